@@ -1,0 +1,5 @@
+//! The subcommands, one module each.
+
+pub mod data;
+pub mod import;
+pub mod recall;

@@ -1,0 +1,74 @@
+//! The `vpr` command line: datasets, imports, fusion and evaluation of place recognition.
+
+mod cmd;
+mod context;
+mod progress;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+use crate::context::Context;
+
+/// Visual place recognition: the base technique plus its predicted complement.
+#[derive(Debug, Parser)]
+#[command(name = "vpr", version, about, propagate_version = true)]
+struct Cli {
+    /// Folder holding the datasets.
+    #[arg(long, global = true, env = "VPR_DATA_ROOT", default_value = "data")]
+    data_root: PathBuf,
+    /// Folder of the manifests (datasets.toml, techniques.toml, experiments/).
+    #[arg(long, global = true, env = "VPR_MANIFESTS")]
+    manifests: Option<PathBuf>,
+    /// No progress bars and no summary lines on stderr.
+    #[arg(long, short, global = true)]
+    quiet: bool,
+    /// More log output (repeat for more).
+    #[arg(long, short, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Check and fetch datasets.
+    #[command(subcommand)]
+    Data(cmd::data::DataCommand),
+    /// Import other tools' outputs.
+    #[command(subcommand)]
+    Import(cmd::import::ImportCommand),
+    /// Recall@1/5/10 of a similarity matrix, or of several fused.
+    Recall(cmd::recall::RecallArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let level = match (cli.quiet, cli.verbose) {
+        (true, _) => "error",
+        (false, 0) => "warn",
+        (false, 1) => "info",
+        (false, _) => "debug",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+
+    let ctx = Context::new(cli.data_root, cli.manifests, cli.quiet);
+    let result = match cli.command {
+        Command::Data(c) => cmd::data::run(&ctx, c),
+        Command::Import(c) => cmd::import::run(&ctx, c),
+        Command::Recall(a) => cmd::recall::run(&ctx, a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

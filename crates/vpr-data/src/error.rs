@@ -1,0 +1,256 @@
+//! The error type of `vpr-data`: every variant names the file or dataset it is about.
+
+use std::io;
+use std::path::PathBuf;
+
+/// Everything that can go wrong while reading datasets, ground truth, arrays and manifests.
+#[derive(Debug, thiserror::Error)]
+pub enum DataError {
+    /// A file or folder could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The operating system's error.
+        #[source]
+        source: io::Error,
+    },
+    /// A dataset lacks one of its folders.
+    #[error(
+        "{path}: missing folder `{what}` (a VPR-Bench dataset has query/, ref/ and ground_truth_new.npy)"
+    )]
+    MissingFolder {
+        /// The dataset folder.
+        path: PathBuf,
+        /// The folder that is missing.
+        what: &'static str,
+    },
+    /// A dataset lacks its ground-truth file.
+    #[error("{path}: missing ground-truth file")]
+    MissingGroundTruth {
+        /// Where the file was looked for.
+        path: PathBuf,
+    },
+    /// A query or reference folder holds no image.
+    #[error("{path}: folder holds no image")]
+    EmptyFolder {
+        /// The folder.
+        path: PathBuf,
+    },
+    /// A file in an image folder is not an image by its extension.
+    #[error("{path}: not an image file (expected one of {expected})")]
+    NotAnImage {
+        /// The file.
+        path: PathBuf,
+        /// The accepted extensions.
+        expected: &'static str,
+    },
+    /// An image's file name carries no integer to order it by.
+    #[error("{path}: file name has no integer index to order it by")]
+    NoIndexInName {
+        /// The file.
+        path: PathBuf,
+    },
+    /// Two images share one integer index.
+    #[error("{path}: index {index} is also used by {other}")]
+    DuplicateIndex {
+        /// The second file with the index.
+        path: PathBuf,
+        /// The first file with the index.
+        other: PathBuf,
+        /// The shared index.
+        index: u64,
+    },
+    /// An image could not be decoded.
+    #[error("{path}: cannot decode image")]
+    Image {
+        /// The image file.
+        path: PathBuf,
+        /// The decoder's error.
+        #[source]
+        source: image::ImageError,
+    },
+    /// A `.npy` file is malformed.
+    #[error("{path}: not a valid .npy file: {reason}")]
+    Npy {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A `.npy` array has an element type the reader does not accept.
+    #[error("{path}: array of dtype {found}, expected {expected}")]
+    DType {
+        /// The file.
+        path: PathBuf,
+        /// The dtype in the file.
+        found: String,
+        /// The accepted dtypes.
+        expected: &'static str,
+    },
+    /// An array has the wrong shape.
+    #[error("{path}: array of shape {found:?}, expected {expected}")]
+    Shape {
+        /// The file.
+        path: PathBuf,
+        /// The shape in the file.
+        found: Vec<usize>,
+        /// The expected shape, in words.
+        expected: String,
+    },
+    /// A value that must be finite is NaN or infinite.
+    #[error("{path}: non-finite value at row {row}, column {col}")]
+    NonFinite {
+        /// The file.
+        path: PathBuf,
+        /// Row of the value.
+        row: usize,
+        /// Column of the value.
+        col: usize,
+    },
+    /// A pickle stream could not be decoded.
+    #[error("{path}: cannot decode pickle: {reason}")]
+    Pickle {
+        /// The file.
+        path: PathBuf,
+        /// The decoder's message.
+        reason: String,
+    },
+    /// A pickle decoded to something other than the expected structure.
+    #[error("{path}: expected {expected}, found {found}")]
+    UnexpectedContent {
+        /// The file.
+        path: PathBuf,
+        /// What the file should hold.
+        expected: &'static str,
+        /// What it holds instead.
+        found: String,
+    },
+    /// A ground-truth row is malformed.
+    #[error("{path}: ground-truth row {row}: {reason}")]
+    GroundTruthRow {
+        /// The ground-truth file.
+        path: PathBuf,
+        /// The row.
+        row: usize,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// Ground truth and dataset disagree on the number of queries.
+    #[error("{path}: ground truth has {n_rows} rows but the dataset has {n_queries} queries")]
+    GroundTruthQueries {
+        /// The ground-truth file.
+        path: PathBuf,
+        /// Rows in the ground truth.
+        n_rows: usize,
+        /// Queries in the dataset.
+        n_queries: usize,
+    },
+    /// A ground-truth row names only references the dataset does not have.
+    #[error(
+        "{path}: query {query} lists reference {ref_idx}, but the dataset has {n_refs} references"
+    )]
+    RefOutOfRange {
+        /// The ground-truth file.
+        path: PathBuf,
+        /// The query.
+        query: usize,
+        /// The first out-of-range reference.
+        ref_idx: i64,
+        /// References in the dataset.
+        n_refs: usize,
+    },
+    /// A similarity matrix does not fit the dataset.
+    #[error(
+        "{path}: similarity matrix is {rows}x{cols} but the dataset has {n_queries} queries and {n_refs} references"
+    )]
+    MatrixDoesNotFit {
+        /// The matrix file.
+        path: PathBuf,
+        /// Rows of the matrix.
+        rows: usize,
+        /// Columns of the matrix.
+        cols: usize,
+        /// Queries in the dataset.
+        n_queries: usize,
+        /// References in the dataset.
+        n_refs: usize,
+    },
+    /// A CSV or JSON ground-truth file of the project's own format is malformed.
+    #[error("{path}: line {line}: {reason}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The 1-based line.
+        line: usize,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A manifest is not valid TOML or does not have the expected fields.
+    #[error("{path}: invalid manifest: {reason}")]
+    Manifest {
+        /// The manifest file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A manifest names something that does not exist.
+    #[error("unknown {kind} `{name}` (known: {known})")]
+    Unknown {
+        /// What kind of thing (dataset, technique, experiment).
+        kind: &'static str,
+        /// The name asked for.
+        name: String,
+        /// The names that exist.
+        known: String,
+    },
+    /// A dataset's content does not match the checksum its manifest records.
+    #[error(
+        "dataset `{dataset}` at {path}: content checksum {actual} does not match the manifest's {expected}"
+    )]
+    Checksum {
+        /// The dataset's name.
+        dataset: String,
+        /// Its folder.
+        path: PathBuf,
+        /// The manifest's checksum.
+        expected: String,
+        /// The checksum of the files on disk.
+        actual: String,
+    },
+    /// A dataset could not be fetched.
+    #[error("dataset `{dataset}`: {reason}")]
+    Fetch {
+        /// The dataset's name.
+        dataset: String,
+        /// Why not.
+        reason: String,
+    },
+    /// Split fractions or counts are invalid.
+    #[error("invalid split: {reason}")]
+    Split {
+        /// What is wrong.
+        reason: String,
+    },
+    /// A stored artifact is corrupt or does not match its record.
+    #[error("{path}: corrupt artifact: {reason}")]
+    CorruptArtifact {
+        /// The artifact file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+}
+
+impl DataError {
+    /// Wraps an I/O error with the path it happened on.
+    pub fn io(path: impl Into<PathBuf>, source: io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+}
+
+/// The result type of this crate.
+pub type Result<T, E = DataError> = std::result::Result<T, E>;

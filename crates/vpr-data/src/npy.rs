@@ -1,0 +1,320 @@
+//! Numeric arrays on disk as `.npy` (C order), readable by `numpy.load` as they are.
+//!
+//! Reading checks the header's claimed size against the file before allocating, so a truncated
+//! file or a header that claims more data than the file holds is an error, not an attempt.
+
+use std::fs;
+use std::path::Path;
+
+use ndarray::{Array, ArrayBase, Data, Dimension, Ix2};
+use ndarray_npy::npy::header::{Header, Layout};
+use ndarray_npy::{ReadNpyExt, ReadableElement, WritableElement, WriteNpyExt};
+use py_literal::Value as PyValue;
+
+use crate::atomic::write_atomic;
+use crate::{DataError, Result};
+
+/// The element types this project stores and reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DType {
+    /// 32-bit float (`<f4`).
+    F32,
+    /// 64-bit float (`<f8`).
+    F64,
+    /// 64-bit signed integer (`<i8`).
+    I64,
+    /// 32-bit signed integer (`<i4`).
+    I32,
+    /// Unsigned byte (`|u1`).
+    U8,
+    /// Boolean (`|b1`).
+    Bool,
+    /// Python objects (`|O`): a pickle follows the header.
+    Object,
+}
+
+impl DType {
+    fn from_descr(descr: &str) -> Option<(DType, bool)> {
+        let (order, code) = match descr.as_bytes().first() {
+            Some(b'<' | b'|' | b'=') => (false, &descr[1..]),
+            Some(b'>') => (true, &descr[1..]),
+            _ => (false, descr),
+        };
+        let dtype = match code {
+            "f4" => DType::F32,
+            "f8" => DType::F64,
+            "i8" => DType::I64,
+            "i4" => DType::I32,
+            "u1" => DType::U8,
+            "b1" => DType::Bool,
+            "O" | "O8" => DType::Object,
+            _ => return None,
+        };
+        Some((dtype, order))
+    }
+
+    /// Bytes per element (0 for objects, whose size the pickle decides).
+    pub fn size(self) -> usize {
+        match self {
+            DType::F64 | DType::I64 => 8,
+            DType::F32 | DType::I32 => 4,
+            DType::U8 | DType::Bool => 1,
+            DType::Object => 0,
+        }
+    }
+}
+
+/// A parsed `.npy` header with the bytes of the whole file.
+pub(crate) struct NpyFile {
+    /// The file's bytes, header included.
+    pub bytes: Vec<u8>,
+    /// Offset of the first data byte.
+    pub data_offset: usize,
+    /// Element type and whether it is big-endian.
+    pub dtype: DType,
+    /// The descriptor string as written in the header.
+    pub descr: String,
+    /// The array's shape.
+    pub shape: Vec<usize>,
+}
+
+impl NpyFile {
+    /// Reads and validates a `.npy` file: magic, header, dtype, C order, and that the data
+    /// section is exactly as long as the header claims (object arrays excepted).
+    pub(crate) fn open(path: &Path) -> Result<Self> {
+        let bytes = fs::read(path).map_err(|e| DataError::io(path, e))?;
+        let npy_err = |reason: String| DataError::Npy {
+            path: path.to_owned(),
+            reason,
+        };
+        let mut cursor = &bytes[..];
+        let header = Header::from_reader(&mut cursor).map_err(|e| npy_err(e.to_string()))?;
+        let data_offset = bytes.len() - cursor.len();
+        let descr = match &header.type_descriptor {
+            PyValue::String(s) => s.clone(),
+            other => return Err(npy_err(format!("unsupported structured dtype {other}"))),
+        };
+        let (dtype, big_endian) = DType::from_descr(&descr).ok_or_else(|| DataError::DType {
+            path: path.to_owned(),
+            found: descr.clone(),
+            expected: "f4, f8, i4, i8, u1, b1 or O",
+        })?;
+        if big_endian && dtype.size() > 1 {
+            return Err(DataError::DType {
+                path: path.to_owned(),
+                found: descr,
+                expected: "a little-endian dtype",
+            });
+        }
+        if header.layout == Layout::Fortran {
+            return Err(npy_err(
+                "Fortran-ordered arrays are not supported; save in C order".into(),
+            ));
+        }
+        if dtype != DType::Object {
+            let claimed = header
+                .shape
+                .iter()
+                .try_fold(dtype.size(), |acc, &d| acc.checked_mul(d))
+                .ok_or_else(|| npy_err(format!("shape {:?} overflows", header.shape)))?;
+            let actual = bytes.len() - data_offset;
+            if claimed != actual {
+                return Err(npy_err(format!(
+                    "header claims {claimed} data bytes for shape {:?} but the file holds {actual}{}",
+                    header.shape,
+                    if actual < claimed { " (truncated)" } else { "" }
+                )));
+            }
+        }
+        Ok(NpyFile {
+            bytes,
+            data_offset,
+            dtype,
+            descr,
+            shape: header.shape,
+        })
+    }
+}
+
+/// Reads an array whose element type is exactly `A`.
+pub fn read_array<A, D>(path: &Path) -> Result<Array<A, D>>
+where
+    A: ReadableElement,
+    D: Dimension,
+{
+    let file = NpyFile::open(path)?;
+    if file.dtype == DType::Object {
+        return Err(DataError::DType {
+            path: path.to_owned(),
+            found: file.descr,
+            expected: "a numeric dtype",
+        });
+    }
+    Array::<A, D>::read_npy(&file.bytes[..]).map_err(|e| DataError::Npy {
+        path: path.to_owned(),
+        reason: e.to_string(),
+    })
+}
+
+/// Reads a 2-D numeric array of any supported dtype as `f32`, checking every value is finite.
+///
+/// This is how similarity matrices and descriptors are read: users' matrices may be float64 or
+/// integer, but everything downstream computes in f32.
+pub fn read_matrix_f32(path: &Path) -> Result<Array<f32, Ix2>> {
+    let file = NpyFile::open(path)?;
+    if file.shape.len() != 2 {
+        return Err(DataError::Shape {
+            path: path.to_owned(),
+            found: file.shape,
+            expected: "a 2-D matrix".into(),
+        });
+    }
+    let read_err = |e: ndarray_npy::ReadNpyError| DataError::Npy {
+        path: path.to_owned(),
+        reason: e.to_string(),
+    };
+    let matrix = match file.dtype {
+        DType::F32 => Array::<f32, Ix2>::read_npy(&file.bytes[..]).map_err(read_err)?,
+        DType::F64 => Array::<f64, Ix2>::read_npy(&file.bytes[..])
+            .map_err(read_err)?
+            .mapv(|v| v as f32),
+        DType::I64 => Array::<i64, Ix2>::read_npy(&file.bytes[..])
+            .map_err(read_err)?
+            .mapv(|v| v as f32),
+        DType::I32 => Array::<i32, Ix2>::read_npy(&file.bytes[..])
+            .map_err(read_err)?
+            .mapv(|v| v as f32),
+        DType::U8 => Array::<u8, Ix2>::read_npy(&file.bytes[..])
+            .map_err(read_err)?
+            .mapv(f32::from),
+        DType::Bool | DType::Object => {
+            return Err(DataError::DType {
+                path: path.to_owned(),
+                found: file.descr,
+                expected: "a numeric dtype (f4, f8, i4, i8, u1)",
+            });
+        }
+    };
+    check_finite(path, &matrix)?;
+    Ok(matrix)
+}
+
+/// Errors on the first NaN or infinite value, naming its position.
+pub fn check_finite(path: &Path, matrix: &Array<f32, Ix2>) -> Result<()> {
+    match matrix.indexed_iter().find(|(_, v)| !v.is_finite()) {
+        Some(((row, col), _)) => Err(DataError::NonFinite {
+            path: path.to_owned(),
+            row,
+            col,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// Writes an array as `.npy` atomically (temp file, fsync, rename).
+pub fn write_array<A, S, D>(path: &Path, array: &ArrayBase<S, D>) -> Result<()>
+where
+    A: WritableElement,
+    S: Data<Elem = A>,
+    D: Dimension,
+{
+    write_atomic(path, |w| {
+        array.write_npy(w).map_err(|e| match e {
+            ndarray_npy::WriteNpyError::Io(io) => io,
+            other => std::io::Error::other(other.to_string()),
+        })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::{Array1, array};
+
+    #[test]
+    fn round_trips_every_stored_dtype() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.npy");
+        let f = array![[1.5f32, -2.0], [0.0, 3.25]];
+        write_array(&p, &f).unwrap();
+        assert_eq!(read_array::<f32, Ix2>(&p).unwrap(), f);
+        assert_eq!(read_matrix_f32(&p).unwrap(), f);
+        let d = array![[1.5f64, 2.0]];
+        write_array(&p, &d).unwrap();
+        assert_eq!(read_matrix_f32(&p).unwrap(), array![[1.5f32, 2.0]]);
+        let i = Array1::from(vec![-3i64, 7, 1 << 40]);
+        write_array(&p, &i).unwrap();
+        assert_eq!(read_array::<i64, ndarray::Ix1>(&p).unwrap(), i);
+        let b = array![[true, false]];
+        write_array(&p, &b).unwrap();
+        assert_eq!(read_array::<bool, Ix2>(&p).unwrap(), b);
+        let u = array![[0u8, 255]];
+        write_array(&p, &u).unwrap();
+        assert_eq!(read_matrix_f32(&p).unwrap(), array![[0.0f32, 255.0]]);
+    }
+
+    #[test]
+    fn writes_a_version_1_header_numpy_reads() {
+        // numpy.save writes `…(1, 2), }` and numpy.load takes any Python dict literal, so the
+        // layout that matters is the magic, the 64-byte-aligned header and the raw data.
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.npy");
+        write_array(&p, &array![[1.0f32, 2.0]]).unwrap();
+        let bytes = fs::read(&p).unwrap();
+        assert_eq!(&bytes[..10], b"\x93NUMPY\x01\x00\x76\x00");
+        let header = std::str::from_utf8(&bytes[10..128]).unwrap();
+        assert!(header.starts_with("{'descr': '<f4', 'fortran_order': False, 'shape': (1, 2)}"));
+        assert!(header.ends_with(" \n"), "{header:?}");
+        assert_eq!(bytes.len(), 128 + 8);
+        assert_eq!(&bytes[128..], &[0, 0, 0x80, 0x3f, 0, 0, 0, 0x40]);
+    }
+
+    #[test]
+    fn truncated_file_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.npy");
+        write_array(&p, &Array::<f32, Ix2>::zeros((10, 10))).unwrap();
+        let bytes = fs::read(&p).unwrap();
+        fs::write(&p, &bytes[..bytes.len() - 7]).unwrap();
+        let msg = read_matrix_f32(&p).unwrap_err().to_string();
+        assert!(msg.contains("s.npy") && msg.contains("truncated"), "{msg}");
+    }
+
+    #[test]
+    fn huge_claimed_shape_is_rejected_before_allocating() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("huge.npy");
+        let mut header = Header {
+            type_descriptor: PyValue::String("<f4".into()),
+            layout: Layout::Standard,
+            shape: vec![1_000_000, 1_000_000],
+        }
+        .to_bytes()
+        .unwrap();
+        header.extend_from_slice(&[0; 16]);
+        fs::write(&p, header).unwrap();
+        let msg = read_matrix_f32(&p).unwrap_err().to_string();
+        assert!(msg.contains("claims 4000000000000 data bytes"), "{msg}");
+    }
+
+    #[test]
+    fn non_npy_and_nan_are_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("x.npy");
+        fs::write(&p, b"hello, world").unwrap();
+        let msg = read_matrix_f32(&p).unwrap_err().to_string();
+        assert!(
+            msg.starts_with(&format!("{}: not a valid .npy file", p.display())),
+            "{msg}"
+        );
+        write_array(&p, &array![[1.0f32, f32::NAN]]).unwrap();
+        let msg = read_matrix_f32(&p).unwrap_err().to_string();
+        assert!(
+            msg.ends_with("non-finite value at row 0, column 1"),
+            "{msg}"
+        );
+        write_array(&p, &Array1::from(vec![1.0f32])).unwrap();
+        let msg = read_matrix_f32(&p).unwrap_err().to_string();
+        assert!(msg.contains("expected a 2-D matrix"), "{msg}");
+    }
+}

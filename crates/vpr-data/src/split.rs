@@ -1,0 +1,142 @@
+//! The paper's geographic split of a dataset's queries by order: train, validation, test.
+
+use std::ops::Range;
+
+use serde::{Deserialize, Serialize};
+
+use crate::{DataError, Result};
+
+/// How a dataset takes part in an experiment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DatasetRole {
+    /// Split into train, validation and test by query order.
+    Combined,
+    /// Test only: never seen in training ("unseen" in the paper).
+    Unseen,
+}
+
+/// Unchecked split fractions, as written in a manifest.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SplitParams {
+    /// Fraction of queries, from the start, used for training.
+    pub train: f64,
+    /// Fraction that follows, used for validation; the rest is the test split.
+    pub val: f64,
+}
+
+impl Default for SplitParams {
+    /// The paper's 60 % / 20 % / 20 %.
+    fn default() -> Self {
+        SplitParams {
+            train: 0.6,
+            val: 0.2,
+        }
+    }
+}
+
+/// Validated split fractions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SplitSpec {
+    train: f64,
+    val: f64,
+}
+
+impl SplitParams {
+    /// Checks that both fractions are in [0, 1] and leave a non-empty share for testing.
+    pub fn validate(self) -> Result<SplitSpec> {
+        let ok = |f: f64| f.is_finite() && (0.0..=1.0).contains(&f);
+        if !ok(self.train) || !ok(self.val) || self.train + self.val >= 1.0 {
+            return Err(DataError::Split {
+                reason: format!(
+                    "train {} and val {} must lie in [0, 1] and sum to less than 1",
+                    self.train, self.val
+                ),
+            });
+        }
+        Ok(SplitSpec {
+            train: self.train,
+            val: self.val,
+        })
+    }
+}
+
+/// Query ranges of one dataset's splits.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Splits {
+    /// Training queries.
+    pub train: Range<usize>,
+    /// Validation queries.
+    pub val: Range<usize>,
+    /// Test queries.
+    pub test: Range<usize>,
+}
+
+impl Splits {
+    /// Splits `n_queries` by order: the first `train` share, the next `val` share, the rest.
+    /// Boundaries are `floor(n · fraction)`, as the paper's `int()` slicing gives.
+    pub fn geographic(n_queries: usize, spec: SplitSpec) -> Self {
+        // The small epsilon keeps 0.7 + 0.1 of 10 queries at 8, not 7.99… → 7.
+        let cut = |f: f64| ((n_queries as f64 * f + 1e-9).floor() as usize).min(n_queries);
+        let a = cut(spec.train);
+        let b = cut(spec.train + spec.val).max(a);
+        Splits {
+            train: 0..a,
+            val: a..b,
+            test: b..n_queries,
+        }
+    }
+
+    /// A test-only dataset: every query is a test query.
+    pub fn test_only(n_queries: usize) -> Self {
+        Splits {
+            train: 0..0,
+            val: 0..0,
+            test: 0..n_queries,
+        }
+    }
+
+    /// The splits a dataset of `role` gets.
+    pub fn for_role(role: DatasetRole, n_queries: usize, spec: SplitSpec) -> Self {
+        match role {
+            DatasetRole::Combined => Self::geographic(n_queries, spec),
+            DatasetRole::Unseen => Self::test_only(n_queries),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_split_of_spedtest() {
+        let s = Splits::geographic(607, SplitParams::default().validate().unwrap());
+        assert_eq!(
+            s,
+            Splits {
+                train: 0..364,
+                val: 364..485,
+                test: 485..607
+            }
+        );
+        let s = Splits::for_role(
+            DatasetRole::Unseen,
+            210,
+            SplitParams::default().validate().unwrap(),
+        );
+        assert_eq!(s.test, 0..210);
+        assert!(s.train.is_empty() && s.val.is_empty());
+    }
+
+    #[test]
+    fn bad_fractions_are_rejected() {
+        for (train, val) in [(0.8, 0.2), (-0.1, 0.2), (f64::NAN, 0.1), (0.5, 1.5)] {
+            assert!(
+                SplitParams { train, val }.validate().is_err(),
+                "{train} {val}"
+            );
+        }
+    }
+}

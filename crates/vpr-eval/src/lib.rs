@@ -1,0 +1,139 @@
+//! Evaluation of place-recognition results: Recall@N of a query×reference similarity matrix
+//! against ground truth.
+
+use ndarray::{ArrayView1, ArrayView2};
+use serde::Serialize;
+use vpr_data::GroundTruth;
+
+/// What can go wrong while evaluating.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EvalError {
+    /// The matrix and the ground truth disagree on the number of queries.
+    #[error("similarity matrix has {rows} queries but the ground truth {path} has {n_queries}")]
+    QueryCount {
+        /// Rows of the matrix.
+        rows: usize,
+        /// Queries in the ground truth.
+        n_queries: usize,
+        /// The ground-truth file.
+        path: String,
+    },
+    /// No N to evaluate at, or N = 0.
+    #[error("recall needs at least one N ≥ 1")]
+    NoN,
+}
+
+/// The rank (0 = best) that a query's best-ranked correct reference gets, ties between equal
+/// scores going to the lower reference index; `None` when the query has no correct reference.
+pub fn rank_of_first_correct(scores: ArrayView1<'_, f32>, correct: &[usize]) -> Option<usize> {
+    correct
+        .iter()
+        .filter(|&&c| c < scores.len())
+        .map(|&c| {
+            let sc = scores[c];
+            scores
+                .iter()
+                .enumerate()
+                .filter(|&(j, &s)| s > sc || (s == sc && j < c))
+                .count()
+        })
+        .min()
+}
+
+/// Recall@N for each N in `ns`: the share of queries whose top N references (by score, ties to
+/// the lower index) hold a correct one. Queries with no correct reference count as failures, as
+/// in VPR-Bench.
+pub fn recall_at(
+    similarity: ArrayView2<'_, f32>,
+    ground_truth: &GroundTruth,
+    ns: &[usize],
+) -> Result<Vec<f64>, EvalError> {
+    if ns.is_empty() || ns.contains(&0) {
+        return Err(EvalError::NoN);
+    }
+    let rows = similarity.nrows();
+    if rows != ground_truth.n_queries() {
+        return Err(EvalError::QueryCount {
+            rows,
+            n_queries: ground_truth.n_queries(),
+            path: ground_truth.path().display().to_string(),
+        });
+    }
+    let ranks: Vec<Option<usize>> = similarity
+        .outer_iter()
+        .enumerate()
+        .map(|(q, row)| rank_of_first_correct(row, ground_truth.correct(q)))
+        .collect();
+    Ok(ns
+        .iter()
+        .map(|&n| {
+            let hits = ranks.iter().filter(|r| r.is_some_and(|r| r < n)).count();
+            if rows == 0 {
+                0.0
+            } else {
+                hits as f64 / rows as f64
+            }
+        })
+        .collect())
+}
+
+/// Recall@1, @5 and @10 of one matrix, in the shape `vpr recall --json` prints.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RecallSummary {
+    /// Recall@1.
+    #[serde(rename = "recall@1")]
+    pub r1: f64,
+    /// Recall@5.
+    #[serde(rename = "recall@5")]
+    pub r5: f64,
+    /// Recall@10.
+    #[serde(rename = "recall@10")]
+    pub r10: f64,
+    /// Number of queries evaluated.
+    pub queries: usize,
+}
+
+/// Recall@1, @5 and @10.
+pub fn summary(
+    similarity: ArrayView2<'_, f32>,
+    ground_truth: &GroundTruth,
+) -> Result<RecallSummary, EvalError> {
+    let r = recall_at(similarity, ground_truth, &[1, 5, 10])?;
+    Ok(RecallSummary {
+        r1: r[0],
+        r5: r[1],
+        r10: r[2],
+        queries: similarity.nrows(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::array;
+
+    #[test]
+    fn recall_counts_ties_to_the_lower_index_and_unmatched_as_failures() {
+        let gt = GroundTruth::from_rows("gt", vec![vec![1], vec![2], vec![]]);
+        // Query 0: ref 1 ties ref 0 and loses the tie, so it is rank 1.
+        // Query 1: ref 2 is best. Query 2: no correct reference.
+        let s = array![[0.5f32, 0.5, 0.1], [0.0, 0.2, 0.9], [1.0, 0.0, 0.0]];
+        assert_eq!(
+            recall_at(s.view(), &gt, &[1, 2, 3]).unwrap(),
+            vec![1.0 / 3.0, 2.0 / 3.0, 2.0 / 3.0]
+        );
+        assert_eq!(rank_of_first_correct(s.row(0), &[1]), Some(1));
+        assert_eq!(rank_of_first_correct(s.row(2), &[]), None);
+    }
+
+    #[test]
+    fn mismatched_queries_are_an_error() {
+        let gt = GroundTruth::from_rows("gt.npy", vec![vec![0]]);
+        let s = array![[1.0f32], [2.0]];
+        assert_eq!(
+            recall_at(s.view(), &gt, &[1]).unwrap_err().to_string(),
+            "similarity matrix has 2 queries but the ground truth gt.npy has 1"
+        );
+        assert_eq!(recall_at(s.view(), &gt, &[0]), Err(EvalError::NoN));
+    }
+}

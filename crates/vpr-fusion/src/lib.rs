@@ -1,0 +1,171 @@
+//! Multi-process fusion (Hausler et al. 2019): per query, min–max normalise each technique's
+//! similarity vector over the references, sum the normalised vectors, take the argmax.
+//!
+//! A constant vector (max = min) normalises to zeros rather than NaN, so a technique that cannot
+//! tell references apart for a query adds nothing to the fused score. NaN or infinite scores are
+//! an error naming the technique and the query.
+
+use ndarray::{Array2, ArrayView1, ArrayView2, ArrayViewMut1, Zip};
+
+/// What can go wrong while fusing.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FusionError {
+    /// No technique to fuse.
+    #[error("no technique to fuse")]
+    Empty,
+    /// Two techniques' matrices have different shapes.
+    #[error(
+        "technique {technique} has a {rows}x{cols} matrix, but technique 0 has {expected_rows}x{expected_cols}"
+    )]
+    ShapeMismatch {
+        /// Index of the technique in the list.
+        technique: usize,
+        /// Its rows.
+        rows: usize,
+        /// Its columns.
+        cols: usize,
+        /// Rows of the first technique.
+        expected_rows: usize,
+        /// Columns of the first technique.
+        expected_cols: usize,
+    },
+    /// A score is NaN or infinite.
+    #[error("technique {technique} has a non-finite score for query {query} (reference {ref_idx})")]
+    NonFinite {
+        /// Index of the technique in the list.
+        technique: usize,
+        /// The query (row).
+        query: usize,
+        /// The reference (column).
+        ref_idx: usize,
+    },
+}
+
+/// Min–max normalises one similarity vector in place (Eq. 1): `(s − min) / (max − min)`, or all
+/// zeros when the vector is constant.
+pub fn normalise_in_place(mut scores: ArrayViewMut1<'_, f32>) {
+    let (lo, hi) = scores.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| {
+        (lo.min(s), hi.max(s))
+    });
+    let range = hi - lo;
+    if range > 0.0 && range.is_finite() {
+        let inv = 1.0 / range;
+        scores.mapv_inplace(|s| (s - lo) * inv);
+    } else {
+        scores.fill(0.0);
+    }
+}
+
+/// Fuses techniques' query×reference matrices: the per-query sum of min–max normalised rows
+/// (Eq. 2). Every matrix must have the same shape and only finite scores.
+pub fn fuse(matrices: &[ArrayView2<'_, f32>]) -> Result<Array2<f32>, FusionError> {
+    let first = matrices.first().ok_or(FusionError::Empty)?;
+    let (rows, cols) = first.dim();
+    for (technique, m) in matrices.iter().enumerate() {
+        let (r, c) = m.dim();
+        if (r, c) != (rows, cols) {
+            return Err(FusionError::ShapeMismatch {
+                technique,
+                rows: r,
+                cols: c,
+                expected_rows: rows,
+                expected_cols: cols,
+            });
+        }
+        if let Some(((query, ref_idx), _)) = m.indexed_iter().find(|(_, s)| !s.is_finite()) {
+            return Err(FusionError::NonFinite {
+                technique,
+                query,
+                ref_idx,
+            });
+        }
+    }
+    let mut fused = Array2::<f32>::zeros((rows, cols));
+    let mut row = ndarray::Array1::<f32>::zeros(cols);
+    for m in matrices {
+        for (q, mut out) in fused.outer_iter_mut().enumerate() {
+            row.assign(&m.row(q));
+            normalise_in_place(row.view_mut());
+            Zip::from(&mut out).and(&row).for_each(|o, &r| *o += r);
+        }
+    }
+    Ok(fused)
+}
+
+/// The index of the highest score, ties going to the lowest index; `None` for an empty vector.
+pub fn argmax(scores: ArrayView1<'_, f32>) -> Option<usize> {
+    let mut best: Option<(usize, f32)> = None;
+    for (i, &s) in scores.iter().enumerate() {
+        if best.is_none_or(|(_, b)| s > b) {
+            best = Some((i, s));
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
+/// The indices of the `k` highest scores, best first, ties going to the lower index.
+pub fn top_k(scores: ArrayView1<'_, f32>, k: usize) -> Vec<usize> {
+    let mut idx: Vec<usize> = (0..scores.len()).collect();
+    let k = k.min(idx.len());
+    let cmp = |&a: &usize, &b: &usize| scores[b].total_cmp(&scores[a]).then(a.cmp(&b));
+    if k < idx.len() && k > 0 {
+        idx.select_nth_unstable_by(k - 1, cmp);
+    }
+    idx.truncate(k);
+    idx.sort_unstable_by(cmp);
+    idx
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::array;
+
+    #[test]
+    fn normalises_to_unit_range_and_constant_to_zero() {
+        let mut v = array![2.0f32, 4.0, 3.0];
+        normalise_in_place(v.view_mut());
+        assert_eq!(v, array![0.0, 1.0, 0.5]);
+        let mut c = array![7.0f32, 7.0];
+        normalise_in_place(c.view_mut());
+        assert_eq!(c, array![0.0, 0.0]);
+    }
+
+    #[test]
+    fn fusion_sums_normalised_rows() {
+        let a = array![[0.0f32, 10.0, 5.0]];
+        let b = array![[1.0f32, 0.0, 3.0]];
+        let f = fuse(&[a.view(), b.view()]).unwrap();
+        let expected = array![[1.0 / 3.0, 1.0, 0.5 + 1.0]];
+        assert!(
+            f.iter().zip(&expected).all(|(x, y)| (x - y).abs() < 1e-6),
+            "{f}"
+        );
+        assert_eq!(argmax(f.row(0)), Some(2));
+    }
+
+    #[test]
+    fn errors_name_the_technique() {
+        let a = array![[0.0f32, 1.0]];
+        let b = array![[0.0f32, f32::NAN]];
+        assert_eq!(
+            fuse(&[a.view(), b.view()]).unwrap_err().to_string(),
+            "technique 1 has a non-finite score for query 0 (reference 1)"
+        );
+        let c = array![[0.0f32], [1.0]];
+        assert!(matches!(
+            fuse(&[a.view(), c.view()]),
+            Err(FusionError::ShapeMismatch { technique: 1, .. })
+        ));
+        assert_eq!(fuse(&[]), Err(FusionError::Empty));
+    }
+
+    #[test]
+    fn ties_go_to_the_lowest_index() {
+        let v = array![1.0f32, 3.0, 3.0, 0.0, 3.0];
+        assert_eq!(argmax(v.view()), Some(1));
+        assert_eq!(top_k(v.view(), 3), vec![1, 2, 4]);
+        assert_eq!(top_k(v.view(), 10), vec![1, 2, 4, 0, 3]);
+        assert!(top_k(v.view(), 0).is_empty());
+    }
+}

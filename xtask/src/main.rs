@@ -1,0 +1,70 @@
+//! `cargo xtask`: the project's automation (native dependencies, the checks, reproducing results).
+//!
+//! Run it through the alias in `.cargo/config.toml`: `cargo xtask setup`, `cargo xtask test`,
+//! `cargo xtask reproduce`. It links no heavy crates, so it builds in seconds on a fresh clone.
+
+mod cmd;
+mod reproduce;
+mod setup;
+mod stages;
+mod test;
+mod util;
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context as _, Result};
+use clap::{Parser, Subcommand};
+
+/// Command line of `cargo xtask`.
+#[derive(Debug, Parser)]
+#[command(
+    name = "cargo xtask",
+    about = "Automation for the visual place recognition toolkit"
+)]
+struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// The subcommands of `cargo xtask`.
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Fetch what cargo cannot (onnxruntime, the open-nsfw model, a CPU libtorch) into a cache
+    /// outside the clone, and write `<cache>/env.sh`.
+    Setup(setup::SetupArgs),
+    /// Run setup, then `cargo fmt --check`, `cargo clippy -D warnings` and `cargo test`.
+    Test(test::TestArgs),
+    /// Reproduce an experiment end to end with the release `vpr` binary.
+    Reproduce(reproduce::ReproduceArgs),
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Parses the command line, moves to the project root and runs the subcommand.
+fn run() -> Result<()> {
+    let cli = Cli::parse();
+    let root = project_root();
+    std::env::set_current_dir(&root)
+        .with_context(|| format!("cannot change directory to {}", root.display()))?;
+    match cli.command {
+        Command::Setup(args) => setup::run(&args).map(|_| ()),
+        Command::Test(args) => test::run(&args),
+        Command::Reproduce(args) => reproduce::run(&root, &args),
+    }
+}
+
+/// The project root: the parent of this crate's manifest directory, fixed at compile time.
+fn project_root() -> PathBuf {
+    let manifest_dir = Path::new(env!("CARGO_MANIFEST_DIR"));
+    manifest_dir.parent().unwrap_or(manifest_dir).to_path_buf()
+}
