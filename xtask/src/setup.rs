@@ -93,10 +93,15 @@ const LIBTORCH_SO_SCRIPT: &str = "/* CPU-only libtorch.so written by `cargo xtas
      stands for libtorch_cpu.so, without the CUDA build's libtorch_cuda.so */\n\
      INPUT(AS_NEEDED(libtorch_cpu.so))\n";
 
-/// Folders (relative to the cache) that hold only what [`ARTIFACTS`] puts there: anything else
-/// found in them (a leftover temp file, a stray `libtorch_cuda.so` that torch-sys would link) is
-/// removed.
-const EXCLUSIVE_DIRS: &[&str] = &["libtorch-2.13.0-cpu", "libtorch-2.13.0-cpu/lib"];
+/// Folders (relative to the cache) that hold only what [`ARTIFACTS`] puts there, and whether they
+/// belong to the libtorch cut: anything else found in them (a temp file left by an interrupted run,
+/// a stray `libtorch_cuda.so` that torch-sys would link) is removed.
+const EXCLUSIVE_DIRS: &[(&str, bool)] = &[
+    ("onnxruntime-1.31.1", false),
+    ("models", false),
+    ("libtorch-2.13.0-cpu", true),
+    ("libtorch-2.13.0-cpu/lib", true),
+];
 
 /// Paths (relative to [`LIBTORCH_DIR`]) that torch-sys's build script reads from `$LIBTORCH`.
 const LIBTORCH_REQUIRED: &[&str] = &[
@@ -314,10 +319,12 @@ fn ensure(cache: &Path, skip_torch: bool) -> Result<bool> {
     {
         changed |= ensure_artifact(cache, artifact)?;
     }
-    if !skip_torch {
-        for dir in EXCLUSIVE_DIRS {
+    for (dir, torch) in EXCLUSIVE_DIRS {
+        if !(skip_torch && *torch) {
             changed |= remove_strays(cache, dir)?;
         }
+    }
+    if !skip_torch {
         for required in LIBTORCH_REQUIRED {
             let path = cache.join(LIBTORCH_DIR).join(required);
             if !path.exists() {

@@ -1,0 +1,12 @@
+//! Place-recognition techniques. Each describes an image into a fixed-length f32 row and scores
+//! query rows against reference rows into a query×reference similarity matrix.
+//!
+//! Implemented natively: SAD on patch-normalised thumbnails ([`sad`]). HOG and CoHOG follow.
+
+mod error;
+pub mod matching;
+pub mod sad;
+pub mod technique;
+
+pub use error::{DescriptorError, Result};
+pub use technique::{Technique, check_dim, describe_all};

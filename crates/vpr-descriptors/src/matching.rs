@@ -1,0 +1,98 @@
+//! Matching kernels shared by techniques: dot products and cosine similarity of descriptor rows
+//! as one GEMM.
+
+use ndarray::{Array2, ArrayView2, Axis};
+
+/// `a · bᵀ` for row-major `a` (m×k) and `b` (n×k), as one f32 GEMM (the `gemm` crate, using
+/// rayon's threads when the product is large enough to gain from them).
+pub fn dot_products(a: ArrayView2<'_, f32>, b: ArrayView2<'_, f32>) -> Array2<f32> {
+    let (m, k) = a.dim();
+    let (n, k2) = b.dim();
+    assert_eq!(k, k2, "descriptor lengths differ");
+    let mut out = Array2::<f32>::zeros((m, n));
+    if m == 0 || n == 0 {
+        return out;
+    }
+    let a = a.as_standard_layout();
+    let b = b.as_standard_layout();
+    let threads = rayon::current_num_threads();
+    let parallelism = if threads > 1 && m * n * k > 1 << 20 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: `gemm` takes raw pointers and strides; each buffer outlives the call and
+    // the strides describe exactly the buffers' row-major layouts.
+    #[allow(unsafe_code)]
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            out.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            a.as_ptr(),
+            1,
+            k as isize,
+            b.as_ptr(),
+            k as isize,
+            1,
+            0.0f32,
+            1.0f32,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+    out
+}
+
+/// Cosine similarity of every row of `a` with every row of `b`; a zero row has similarity 0
+/// with everything (it has no direction), never NaN.
+pub fn cosine_similarity(a: ArrayView2<'_, f32>, b: ArrayView2<'_, f32>) -> Array2<f32> {
+    let inv_norms = |m: ArrayView2<'_, f32>| {
+        m.map_axis(Axis(1), |r| {
+            let n = r.dot(&r).sqrt();
+            if n > 0.0 { 1.0 / n } else { 0.0 }
+        })
+    };
+    let (na, nb) = (inv_norms(a), inv_norms(b));
+    let mut s = dot_products(a, b);
+    for (mut row, &ia) in s.outer_iter_mut().zip(&na) {
+        row.zip_mut_with(&nb, |v, &ib| *v *= ia * ib);
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::array;
+
+    #[test]
+    fn dot_products_match_the_plain_product() {
+        let a = array![[1.0f32, 2.0, 3.0], [0.0, -1.0, 0.5]];
+        let b = array![
+            [1.0f32, 0.0, 1.0],
+            [2.0, 2.0, 2.0],
+            [0.0, 0.0, 0.0],
+            [-1.0, 1.0, 4.0]
+        ];
+        assert_eq!(dot_products(a.view(), b.view()), a.dot(&b.t()));
+        // Non-standard layouts (a transposed view) give the same answer.
+        let bt = b.t().to_owned();
+        assert_eq!(dot_products(a.view(), bt.t()), a.dot(&b.t()));
+    }
+
+    #[test]
+    fn cosine_of_zero_rows_is_zero() {
+        let a = array![[3.0f32, 4.0], [0.0, 0.0]];
+        let b = array![[3.0f32, 4.0], [-4.0, 3.0]];
+        let s = cosine_similarity(a.view(), b.view());
+        assert!((s[[0, 0]] - 1.0).abs() < 1e-6 && s[[0, 1]].abs() < 1e-6);
+        assert_eq!(s.row(1).to_vec(), vec![0.0, 0.0]);
+    }
+}
