@@ -10,6 +10,8 @@ use vpr_data::Manifests;
 pub struct Context {
     /// Folder holding the datasets.
     pub data_root: PathBuf,
+    /// The artifact store.
+    pub store: vpr_data::ArtifactStore,
     manifests: Option<PathBuf>,
     /// No progress bars or summaries.
     pub quiet: bool,
@@ -17,9 +19,15 @@ pub struct Context {
 
 impl Context {
     /// Settings from the command line.
-    pub fn new(data_root: PathBuf, manifests: Option<PathBuf>, quiet: bool) -> Self {
+    pub fn new(
+        data_root: PathBuf,
+        artifacts: PathBuf,
+        manifests: Option<PathBuf>,
+        quiet: bool,
+    ) -> Self {
         Context {
             data_root,
+            store: vpr_data::ArtifactStore::new(artifacts),
             manifests,
             quiet,
         }

@@ -21,6 +21,14 @@ struct Cli {
     /// Folder of the manifests (datasets.toml, techniques.toml, experiments/).
     #[arg(long, global = true, env = "VPR_MANIFESTS")]
     manifests: Option<PathBuf>,
+    /// Folder of the artifact store (computed matrices, labels, models).
+    #[arg(
+        long,
+        global = true,
+        env = "VPR_ARTIFACTS",
+        default_value = "artifacts"
+    )]
+    artifacts: PathBuf,
     /// No progress bars and no summary lines on stderr.
     #[arg(long, short, global = true)]
     quiet: bool,
@@ -41,6 +49,10 @@ enum Command {
     Import(cmd::import::ImportCommand),
     /// Recall@1/5/10 of a similarity matrix, or of several fused.
     Recall(cmd::recall::RecallArgs),
+    /// Fuse similarity matrices by multi-process fusion, streamed in blocks of queries.
+    Fuse(cmd::fuse::FuseArgs),
+    /// Multi-hot labels of which (base, candidate) fusions localise each query.
+    Labels(cmd::labels::LabelsArgs),
 }
 
 fn main() -> ExitCode {
@@ -58,11 +70,13 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
 
-    let ctx = Context::new(cli.data_root, cli.manifests, cli.quiet);
+    let ctx = Context::new(cli.data_root, cli.artifacts, cli.manifests, cli.quiet);
     let result = match cli.command {
         Command::Data(c) => cmd::data::run(&ctx, c),
         Command::Import(c) => cmd::import::run(&ctx, c),
         Command::Recall(a) => cmd::recall::run(&ctx, a),
+        Command::Fuse(a) => cmd::fuse::run(&ctx, a),
+        Command::Labels(a) => cmd::labels::run(&ctx, a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -293,3 +293,46 @@ fn tampered_dataset_fails_its_checksum() {
         "{err}"
     );
 }
+
+#[test]
+fn fusing_misfitting_matrices_names_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    write_npy_f32(&tmp.path().join("a.npy"), 2, 2, &[0.0, 1.0, 1.0, 0.0]);
+    write_npy_f32(&tmp.path().join("b.npy"), 2, 3, &[0.0; 6]);
+    write_npy_f32(
+        &tmp.path().join("c.npy"),
+        2,
+        2,
+        &[0.0, f32::INFINITY, 1.0, 0.0],
+    );
+    let fuse = |b: &str| {
+        fails(
+            &[
+                "fuse",
+                "--similarity",
+                "a.npy",
+                "--similarity",
+                b,
+                "--out",
+                "f.npy",
+            ],
+            tmp.path(),
+        )
+    };
+    let err = fuse("b.npy");
+    assert!(err.contains("b.npy: 2x3 matrix, but a.npy is 2x2"), "{err}");
+    let err = fuse("c.npy");
+    assert!(
+        err.contains("c.npy: non-finite value at row 0, column 1"),
+        "{err}"
+    );
+    let err = fails(
+        &["fuse", "--similarity", "a.npy", "--out", "f.npy"],
+        tmp.path(),
+    );
+    assert!(
+        err.contains("fusion needs at least two --similarity matrices"),
+        "{err}"
+    );
+    assert!(!tmp.path().join("f.npy").exists());
+}

@@ -318,3 +318,172 @@ mod tests {
         assert!(msg.contains("expected a 2-D matrix"), "{msg}");
     }
 }
+
+/// Reads a 2-D float `.npy` file a block of rows at a time, holding only the block in memory.
+#[derive(Debug)]
+pub struct MatrixReader {
+    path: std::path::PathBuf,
+    file: std::io::BufReader<fs::File>,
+    data_offset: u64,
+    rows: usize,
+    cols: usize,
+    dtype: DType,
+}
+
+impl MatrixReader {
+    /// Opens `path`, checking its header and that the file holds exactly the data it claims.
+    pub fn open(path: &Path) -> Result<Self> {
+        use std::io::{Seek, SeekFrom};
+        let npy_err = |reason: String| DataError::Npy {
+            path: path.to_owned(),
+            reason,
+        };
+        let file = fs::File::open(path).map_err(|e| DataError::io(path, e))?;
+        let len = file.metadata().map_err(|e| DataError::io(path, e))?.len();
+        let mut file = std::io::BufReader::new(file);
+        let header = Header::from_reader(&mut file).map_err(|e| npy_err(e.to_string()))?;
+        let data_offset = file.stream_position().map_err(|e| DataError::io(path, e))?;
+        let descr = match &header.type_descriptor {
+            PyValue::String(s) => s.clone(),
+            other => return Err(npy_err(format!("unsupported structured dtype {other}"))),
+        };
+        let dtype = match DType::from_descr(&descr) {
+            Some((d @ (DType::F32 | DType::F64), false)) => d,
+            _ => {
+                return Err(DataError::DType {
+                    path: path.to_owned(),
+                    found: descr,
+                    expected: "little-endian f4 or f8",
+                });
+            }
+        };
+        let [rows, cols] = header.shape[..] else {
+            return Err(DataError::Shape {
+                path: path.to_owned(),
+                found: header.shape,
+                expected: "a 2-D matrix".into(),
+            });
+        };
+        if header.layout == Layout::Fortran {
+            return Err(npy_err(
+                "Fortran-ordered arrays are not supported; save in C order".into(),
+            ));
+        }
+        let claimed = (rows as u64)
+            .checked_mul(cols as u64)
+            .and_then(|n| n.checked_mul(dtype.size() as u64));
+        let actual = len - data_offset;
+        if claimed != Some(actual) {
+            return Err(npy_err(format!(
+                "header claims {} data bytes for shape [{rows}, {cols}] but the file holds {actual}{}",
+                claimed.map_or("more than 2^64".into(), |c| c.to_string()),
+                if claimed.is_none_or(|c| actual < c) {
+                    " (truncated)"
+                } else {
+                    ""
+                }
+            )));
+        }
+        file.seek(SeekFrom::Start(data_offset))
+            .map_err(|e| DataError::io(path, e))?;
+        Ok(MatrixReader {
+            path: path.to_owned(),
+            file,
+            data_offset,
+            rows,
+            cols,
+            dtype,
+        })
+    }
+
+    /// Number of rows.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Number of columns.
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    /// The file being read.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Rows `start..start + len` as f32, checked finite.
+    pub fn read_rows(&mut self, start: usize, len: usize) -> Result<Array<f32, Ix2>> {
+        use std::io::{Read, Seek, SeekFrom};
+        let len = len.min(self.rows.saturating_sub(start));
+        let size = self.dtype.size();
+        let offset = self.data_offset + (start * self.cols * size) as u64;
+        self.file
+            .seek(SeekFrom::Start(offset))
+            .map_err(|e| DataError::io(&self.path, e))?;
+        let mut bytes = vec![0u8; len * self.cols * size];
+        self.file
+            .read_exact(&mut bytes)
+            .map_err(|e| DataError::io(&self.path, e))?;
+        let values: Vec<f32> = match self.dtype {
+            DType::F64 => bytes
+                .chunks_exact(8)
+                .map(|c| {
+                    f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32
+                })
+                .collect(),
+            _ => bytes
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+        };
+        let block =
+            Array::from_shape_vec((len, self.cols), values).map_err(|e| DataError::Npy {
+                path: self.path.clone(),
+                reason: e.to_string(),
+            })?;
+        if let Some(((row, col), _)) = block.indexed_iter().find(|(_, v)| !v.is_finite()) {
+            return Err(DataError::NonFinite {
+                path: self.path.clone(),
+                row: row + start,
+                col,
+            });
+        }
+        Ok(block)
+    }
+}
+
+/// The `.npy` header bytes of a C-order little-endian f32 matrix, for writing one block by block.
+pub fn f32_matrix_header(rows: usize, cols: usize) -> Vec<u8> {
+    Header {
+        type_descriptor: PyValue::String("<f4".into()),
+        layout: Layout::Standard,
+        shape: vec![rows, cols],
+    }
+    .to_bytes()
+    .unwrap_or_default()
+}
+
+#[cfg(test)]
+mod reader_tests {
+    use super::*;
+    use ndarray::array;
+
+    #[test]
+    fn block_reads_equal_the_whole_and_header_matches_the_writer() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.npy");
+        let m = array![[1.0f64, 2.0], [3.0, 4.0], [5.0, 6.0]];
+        write_array(&p, &m).unwrap();
+        let mut r = MatrixReader::open(&p).unwrap();
+        assert_eq!((r.rows(), r.cols()), (3, 2));
+        assert_eq!(
+            r.read_rows(1, 5).unwrap(),
+            array![[3.0f32, 4.0], [5.0, 6.0]]
+        );
+        assert_eq!(r.read_rows(0, 1).unwrap(), array![[1.0f32, 2.0]]);
+        let q = dir.path().join("f.npy");
+        write_array(&q, &array![[0.5f32, 1.5]]).unwrap();
+        let bytes = fs::read(&q).unwrap();
+        assert_eq!(&bytes[..bytes.len() - 8], &f32_matrix_header(1, 2)[..]);
+    }
+}

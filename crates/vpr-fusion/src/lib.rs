@@ -92,6 +92,117 @@ pub fn fuse(matrices: &[ArrayView2<'_, f32>]) -> Result<Array2<f32>, FusionError
     Ok(fused)
 }
 
+/// A source of similarity rows that can be read a block of queries at a time, so fusing many
+/// large matrices never needs them all in memory.
+pub trait RowSource {
+    /// The error reading a block can give.
+    type Error: From<FusionError>;
+    /// Number of queries (rows).
+    fn n_rows(&self) -> usize;
+    /// Number of references (columns).
+    fn n_cols(&self) -> usize;
+    /// Rows `start..start + len` as a `len × n_cols` matrix.
+    fn read_rows(&mut self, start: usize, len: usize) -> Result<Array2<f32>, Self::Error>;
+}
+
+/// An in-memory matrix as a [`RowSource`].
+impl RowSource for ArrayView2<'_, f32> {
+    type Error = FusionError;
+    fn n_rows(&self) -> usize {
+        self.nrows()
+    }
+    fn n_cols(&self) -> usize {
+        self.ncols()
+    }
+    fn read_rows(&mut self, start: usize, len: usize) -> Result<Array2<f32>, FusionError> {
+        Ok(self.slice(ndarray::s![start..start + len, ..]).to_owned())
+    }
+}
+
+/// Per query, the fused ranking's best references.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TopK {
+    /// For each query, up to `k` `(reference, fused score)` pairs, best first.
+    pub rows: Vec<Vec<(usize, f32)>>,
+}
+
+impl TopK {
+    /// The best reference of each query (`None` for a matrix without references).
+    pub fn best(&self) -> Vec<Option<usize>> {
+        self.rows
+            .iter()
+            .map(|r| r.first().map(|&(i, _)| i))
+            .collect()
+    }
+}
+
+/// Fuses techniques streamed in blocks of `block_rows` queries, calling `on_block(start, fused)`
+/// for each fused block in order. Peak memory is one block per technique plus one fused block.
+/// The result equals [`fuse`] of the whole matrices, row for row.
+pub fn fuse_streamed<S: RowSource>(
+    sources: &mut [S],
+    block_rows: usize,
+    mut on_block: impl FnMut(usize, ArrayView2<'_, f32>) -> Result<(), S::Error>,
+) -> Result<(), S::Error> {
+    let first = sources.first().ok_or(FusionError::Empty)?;
+    let (rows, cols) = (first.n_rows(), first.n_cols());
+    for (technique, s) in sources.iter().enumerate() {
+        if (s.n_rows(), s.n_cols()) != (rows, cols) {
+            return Err(FusionError::ShapeMismatch {
+                technique,
+                rows: s.n_rows(),
+                cols: s.n_cols(),
+                expected_rows: rows,
+                expected_cols: cols,
+            }
+            .into());
+        }
+    }
+    let block_rows = block_rows.max(1);
+    let mut start = 0;
+    while start < rows {
+        let len = block_rows.min(rows - start);
+        let blocks = sources
+            .iter_mut()
+            .map(|s| s.read_rows(start, len))
+            .collect::<Result<Vec<_>, _>>()?;
+        let views: Vec<_> = blocks.iter().map(|b| b.view()).collect();
+        let fused = fuse(&views).map_err(|e| match e {
+            FusionError::NonFinite {
+                technique,
+                query,
+                ref_idx,
+            } => FusionError::NonFinite {
+                technique,
+                query: query + start,
+                ref_idx,
+            },
+            other => other,
+        })?;
+        on_block(start, fused.view())?;
+        start += len;
+    }
+    Ok(())
+}
+
+/// The top `k` references of every query under the fusion of `sources`, streamed in blocks.
+pub fn fuse_top_k<S: RowSource>(
+    sources: &mut [S],
+    block_rows: usize,
+    k: usize,
+) -> Result<TopK, S::Error> {
+    let mut rows = Vec::new();
+    fuse_streamed(sources, block_rows, |_, block| {
+        rows.extend(
+            block
+                .outer_iter()
+                .map(|r| top_k(r, k).into_iter().map(|i| (i, r[i])).collect()),
+        );
+        Ok(())
+    })?;
+    Ok(TopK { rows })
+}
+
 /// The index of the highest score, ties going to the lowest index; `None` for an empty vector.
 pub fn argmax(scores: ArrayView1<'_, f32>) -> Option<usize> {
     let mut best: Option<(usize, f32)> = None;

@@ -1,5 +1,7 @@
 //! The subcommands, one module each.
 
 pub mod data;
+pub mod fuse;
 pub mod import;
+pub mod labels;
 pub mod recall;

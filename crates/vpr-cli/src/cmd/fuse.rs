@@ -1,0 +1,140 @@
+//! `vpr fuse`: multi-process fusion of similarity matrices, streamed from disk in blocks of
+//! queries so that no matrix is ever wholly in memory.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use clap::Args;
+use ndarray::{Array2, Axis};
+use vpr_data::npy::{MatrixReader, f32_matrix_header, write_array};
+use vpr_data::{DataError, atomic::write_atomic};
+use vpr_fusion::{FusionError, RowSource, fuse_streamed, top_k};
+
+use crate::context::Context;
+
+/// Arguments of `vpr fuse`.
+#[derive(Debug, Args)]
+pub struct FuseArgs {
+    /// Query×reference similarity matrices (.npy, f32 or f64), two or more.
+    #[arg(long = "similarity", required = true)]
+    similarities: Vec<PathBuf>,
+    /// Where to write the fused Q×R f32 matrix or, with `--top-k`, the Q×K int64 matrix of each
+    /// query's best references, best first.
+    #[arg(long)]
+    out: PathBuf,
+    /// Keep only each query's K best references.
+    #[arg(long)]
+    top_k: Option<usize>,
+    /// Queries fused at a time.
+    #[arg(long, default_value_t = 512)]
+    block: usize,
+}
+
+/// A `.npy` file as a fusion row source.
+struct NpySource(MatrixReader);
+
+/// Either a read error or a fusion error, naming the file.
+#[derive(Debug, thiserror::Error)]
+enum SourceError {
+    #[error(transparent)]
+    Data(#[from] DataError),
+    #[error(transparent)]
+    Fusion(#[from] FusionError),
+}
+
+impl RowSource for NpySource {
+    type Error = SourceError;
+    fn n_rows(&self) -> usize {
+        self.0.rows()
+    }
+    fn n_cols(&self) -> usize {
+        self.0.cols()
+    }
+    fn read_rows(&mut self, start: usize, len: usize) -> Result<Array2<f32>, SourceError> {
+        Ok(self.0.read_rows(start, len)?)
+    }
+}
+
+/// Runs `vpr fuse`.
+pub fn run(ctx: &Context, args: FuseArgs) -> Result<()> {
+    if args.similarities.len() < 2 {
+        bail!("fusion needs at least two --similarity matrices");
+    }
+    if args.top_k == Some(0) {
+        bail!("--top-k must be at least 1");
+    }
+    let mut sources = args
+        .similarities
+        .iter()
+        .map(|p| Ok(NpySource(MatrixReader::open(p)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let (rows, cols) = (sources[0].n_rows(), sources[0].n_cols());
+    let name = |e: SourceError| -> anyhow::Error {
+        match e {
+            SourceError::Fusion(FusionError::ShapeMismatch {
+                technique,
+                rows: r,
+                cols: c,
+                ..
+            }) => {
+                anyhow::anyhow!(
+                    "{}: {r}x{c} matrix, but {} is {rows}x{cols}",
+                    args.similarities[technique].display(),
+                    args.similarities[0].display()
+                )
+            }
+            SourceError::Fusion(FusionError::NonFinite {
+                technique,
+                query,
+                ref_idx,
+            }) => {
+                anyhow::anyhow!(
+                    "{}: non-finite value at row {query}, column {ref_idx}",
+                    args.similarities[technique].display()
+                )
+            }
+            other => other.into(),
+        }
+    };
+    match args.top_k {
+        Some(k) => {
+            let k = k.min(cols);
+            let mut best = Array2::<i64>::zeros((rows, k));
+            fuse_streamed(&mut sources, args.block, |start, block| {
+                for (q, row) in block.axis_iter(Axis(0)).enumerate() {
+                    for (j, r) in top_k(row, k).into_iter().enumerate() {
+                        best[[start + q, j]] = r as i64;
+                    }
+                }
+                Ok(())
+            })
+            .map_err(name)?;
+            write_array(&args.out, &best)?;
+        }
+        None => {
+            // The fused matrix is written block by block inside one atomic write.
+            let mut failure = None;
+            write_atomic(&args.out, |w| {
+                w.write_all(&f32_matrix_header(rows, cols))?;
+                let result = fuse_streamed(&mut sources, args.block, |_, block| {
+                    for v in block.iter() {
+                        w.write_all(&v.to_le_bytes())
+                            .map_err(|e| DataError::io(&args.out, e))?;
+                    }
+                    Ok(())
+                });
+                result.map_err(|e| {
+                    failure = Some(e);
+                    std::io::Error::other("fusion failed")
+                })
+            })
+            .map_err(|e| failure.take().map_or_else(|| e.into(), name))?;
+        }
+    }
+    ctx.say(format!(
+        "fused {} matrices of {rows}x{cols} into {}",
+        args.similarities.len(),
+        args.out.display()
+    ));
+    Ok(())
+}

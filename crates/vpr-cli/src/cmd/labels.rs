@@ -1,0 +1,185 @@
+//! `vpr labels --experiment`: the multi-hot labels of an experiment's datasets, stored in the
+//! artifact store, with Table I and per-pair statistics.
+
+use std::path::PathBuf;
+
+use anyhow::{Context as _, Result, bail};
+use clap::Args;
+use ndarray::Array2;
+use serde::Serialize;
+use serde_json::json;
+use vpr_data::{
+    ArtifactKey, Dataset, DatasetRole, Experiment, Splits, TechniqueEntry, dataset::file_sha256,
+    read_precomputed,
+};
+use vpr_labels::{Labels, Stats, TableOne, label};
+
+use crate::context::Context;
+
+/// Bumped whenever the labels' definition changes.
+const LABELS_VERSION: u32 = 1;
+
+/// Arguments of `vpr labels`.
+#[derive(Debug, Args)]
+pub struct LabelsArgs {
+    /// The experiment: a name under data-manifests/experiments/ or a path to its TOML.
+    #[arg(long)]
+    experiment: String,
+    /// VPR-Bench's files, for techniques of kind `vpr-bench-precomputed`.
+    #[arg(long, env = "VPR_BENCH_DIR", default_value = "../shared/vpr-bench")]
+    vpr_bench_dir: PathBuf,
+    /// Print the statistics as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// One dataset's outcome.
+#[derive(Debug, Serialize)]
+struct DatasetReport {
+    dataset: String,
+    role: DatasetRole,
+    table_one: TableOne,
+    /// Statistics over the test split's queries (all of them, as the test set keeps them).
+    test: Stats,
+    /// Statistics over every query.
+    all: Stats,
+}
+
+/// Runs `vpr labels`.
+pub fn run(ctx: &Context, args: LabelsArgs) -> Result<()> {
+    let manifests = ctx.manifests()?;
+    let experiment = manifests.experiment(&args.experiment)?;
+    let mut reports = Vec::new();
+    for (entry, role) in &experiment.datasets {
+        let dir = ctx.data_root.join(&entry.folder);
+        let ds = Dataset::open(&dir).with_context(|| {
+            format!(
+                "dataset `{}` (run `vpr data fetch {}`)",
+                entry.name, entry.name
+            )
+        })?;
+        let labels = dataset_labels(ctx, &args, &experiment, &ds)?;
+        let splits = Splits::for_role(*role, ds.n_queries(), experiment.split);
+        let all: Vec<usize> = (0..ds.n_queries()).collect();
+        let test: Vec<usize> = splits.test.clone().collect();
+        reports.push(DatasetReport {
+            dataset: entry.name.clone(),
+            role: *role,
+            table_one: labels.table_one(&splits),
+            test: labels.stats(&test),
+            all: labels.stats(&all),
+        });
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&reports)?);
+    } else {
+        for r in &reports {
+            print_report(r);
+        }
+    }
+    Ok(())
+}
+
+/// The labels of one dataset, from the store or computed and stored.
+fn dataset_labels(
+    ctx: &Context,
+    args: &LabelsArgs,
+    experiment: &Experiment,
+    ds: &Dataset,
+) -> Result<Labels> {
+    let base = similarity(ctx, args, &experiment.base, ds)?;
+    let candidates = experiment
+        .candidates
+        .iter()
+        .map(|t| Ok((t.name.as_str(), similarity(ctx, args, t, ds)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let views: Vec<_> = candidates.iter().map(|(n, m)| (*n, m.view())).collect();
+    let labels = label(
+        (&experiment.base.name, base.view()),
+        &views,
+        ds.ground_truth(),
+    )?;
+    let determinants = json!({
+        "version": LABELS_VERSION,
+        "base": experiment.base.name,
+        "candidates": labels.candidates,
+        "ground_truth": file_sha256(ds.ground_truth().path())?,
+    });
+    let key = |kind: &str| ArtifactKey::new(ds.name(), "labels", kind, &determinants);
+    ctx.store.save_array(&key("pairs"), &labels.pairs)?;
+    ctx.store.save_array(&key("alone"), &labels.alone)?;
+    ctx.store.save_array(&key("all-fused"), &labels.all_fused)?;
+    Ok(labels)
+}
+
+/// A technique's similarity matrix on a dataset, through the artifact store.
+fn similarity(
+    ctx: &Context,
+    args: &LabelsArgs,
+    technique: &TechniqueEntry,
+    ds: &Dataset,
+) -> Result<Array2<f32>> {
+    match technique.kind.as_str() {
+        "vpr-bench-precomputed" => {
+            let param = |name: &str| {
+                technique
+                    .params
+                    .get(name)
+                    .and_then(|v| v.as_str())
+                    .with_context(|| {
+                        format!(
+                            "technique `{}`: parameter `{name}` (a string) is missing",
+                            technique.name
+                        )
+                    })
+            };
+            let path = args
+                .vpr_bench_dir
+                .join("precomputed_matches")
+                .join(param("dataset")?)
+                .join(param("folder")?)
+                .join("precomputed_data_corrected.npy");
+            let determinants = json!({ "source": file_sha256(&path)? });
+            let key = ArtifactKey::new(ds.name(), &technique.name, "similarity", &determinants);
+            let matrix = ctx.store.get_or_compute(&key, || -> Result<_> {
+                let m = read_precomputed(&path)?.similarity;
+                ds.check_matrix(&path, m.nrows(), m.ncols())?;
+                Ok(m)
+            })?;
+            Ok(matrix)
+        }
+        other => bail!(
+            "technique `{}` of kind `{other}` has no similarity stage yet; only `vpr-bench-precomputed` techniques can be labelled",
+            technique.name
+        ),
+    }
+}
+
+fn print_report(r: &DatasetReport) {
+    let t = &r.table_one;
+    println!(
+        "{} ({:?}): queries train/val/test {}/{}/{}, curated {}/{}/{}",
+        r.dataset,
+        r.role,
+        t.all.train,
+        t.all.val,
+        t.all.test,
+        t.curated.train,
+        t.curated.val,
+        t.curated.test
+    );
+    println!(
+        "  all {} queries: base R@1 {:.4}, MPF of all {:.4}, oracle of pairs {:.4}",
+        r.all.queries, r.all.base_recall_at_1, r.all.all_fused_recall_at_1, r.all.oracle
+    );
+    println!(
+        "  {:<24} {:>9} {:>8} {:>7}",
+        "candidate", "pair R@1", "alone", "unique"
+    );
+    for p in &r.all.pairs {
+        println!(
+            "  {:<24} {:>9.4} {:>8.4} {:>7}",
+            p.candidate, p.positive_rate, p.alone_recall_at_1, p.unique_solves
+        );
+    }
+}

@@ -1,0 +1,56 @@
+//! Normalise + sum + argmax of two Q×R f32 matrices, beside a plain copy of the same bytes,
+//! so the fusion's throughput reads as a share of this machine's memory bandwidth.
+
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use ndarray::{Array2, ArrayView2};
+use vpr_fusion::{FusionError, argmax, fuse_streamed};
+
+/// A seeded pseudo-random matrix (xorshift), so every run benches the same input.
+fn matrix(rows: usize, cols: usize, seed: u64) -> Array2<f32> {
+    let mut state = seed | 1;
+    Array2::from_shape_simple_fn((rows, cols), || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 40) as f32 / (1u64 << 24) as f32
+    })
+}
+
+fn bench(c: &mut Criterion) {
+    let n = 5000;
+    let (a, b) = (matrix(n, n, 1), matrix(n, n, 2));
+    let bytes = 2 * n * n * std::mem::size_of::<f32>();
+    let mut group = c.benchmark_group("fusion");
+    group
+        .sample_size(10)
+        .throughput(Throughput::Bytes(bytes as u64));
+    group.bench_function(BenchmarkId::new("copy", format!("2x{n}x{n}")), |bench| {
+        let mut out = vec![0.0f32; 2 * n * n];
+        bench.iter(|| {
+            out[..n * n].copy_from_slice(a.as_slice().unwrap());
+            out[n * n..].copy_from_slice(b.as_slice().unwrap());
+            std::hint::black_box(&out);
+        })
+    });
+    for block in [256usize, 5000] {
+        group.bench_function(
+            BenchmarkId::new("normalise_sum_argmax", format!("2x{n}x{n}/block{block}")),
+            |bench| {
+                bench.iter(|| {
+                    let mut sources: Vec<ArrayView2<'_, f32>> = vec![a.view(), b.view()];
+                    let mut best = Vec::with_capacity(n);
+                    fuse_streamed(&mut sources, block, |_, f| {
+                        best.extend(f.outer_iter().map(argmax));
+                        Ok::<_, FusionError>(())
+                    })
+                    .unwrap();
+                    std::hint::black_box(best)
+                })
+            },
+        );
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
