@@ -2,6 +2,7 @@
 
 mod cmd;
 mod context;
+mod pipeline;
 mod progress;
 
 use std::path::PathBuf;
@@ -49,6 +50,8 @@ enum Command {
     Import(cmd::import::ImportCommand),
     /// Recall@1/5/10 of a similarity matrix, or of several fused.
     Recall(cmd::recall::RecallArgs),
+    /// A technique's similarity matrix on a dataset.
+    Similarity(cmd::similarity::SimilarityArgs),
     /// Fuse similarity matrices by multi-process fusion, streamed in blocks of queries.
     Fuse(cmd::fuse::FuseArgs),
     /// Multi-hot labels of which (base, candidate) fusions localise each query.
@@ -76,6 +79,7 @@ fn main() -> ExitCode {
         Command::Import(c) => cmd::import::run(&ctx, c),
         Command::Recall(a) => cmd::recall::run(&ctx, a),
         Command::Fuse(a) => cmd::fuse::run(&ctx, a),
+        Command::Similarity(a) => cmd::similarity::run(&ctx, a),
         Command::Labels(a) => cmd::labels::run(&ctx, a),
     };
     match result {

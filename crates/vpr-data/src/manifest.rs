@@ -195,9 +195,25 @@ impl Manifests {
         let datasets_path = dir.join("datasets.toml");
         let techniques_path = dir.join("techniques.toml");
         let datasets = read_toml::<DatasetsFile>(&datasets_path)?.dataset;
-        let techniques = read_toml::<TechniquesFile>(&techniques_path)?.technique;
         check_unique(&datasets_path, datasets.iter().map(|d| d.name.as_str()))?;
-        check_unique(&techniques_path, techniques.iter().map(|t| t.name.as_str()))?;
+        // Techniques may be split by family: techniques.toml, then techniques-*.toml by name.
+        let mut technique_files = vec![techniques_path.clone()];
+        let mut families: Vec<PathBuf> = fs::read_dir(dir)
+            .map_err(|e| DataError::io(dir, e))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("techniques-") && n.ends_with(".toml"))
+            })
+            .collect();
+        families.sort();
+        technique_files.extend(families);
+        let mut techniques = Vec::new();
+        for path in &technique_files {
+            techniques.extend(read_toml::<TechniquesFile>(path)?.technique);
+            check_unique(path, techniques.iter().map(|t| t.name.as_str()))?;
+        }
         for d in &datasets {
             let hex_ok =
                 d.checksum.len() == 64 && d.checksum.bytes().all(|b| b.is_ascii_hexdigit());

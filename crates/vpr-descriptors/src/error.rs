@@ -35,6 +35,70 @@ pub enum DescriptorError {
         /// The length the technique produces.
         expected: usize,
     },
+    /// An ONNX model that cannot be used: missing, unreadable, corrupt or refused by ONNX
+    /// Runtime.
+    #[error("onnx model {}: {reason}", .path.display())]
+    OnnxModel {
+        /// The model file.
+        path: std::path::PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// An ONNX model whose sha256 differs from the one its parameters name.
+    #[error("onnx model {}: sha256 is {found}, expected {expected}", .path.display())]
+    OnnxChecksum {
+        /// The model file.
+        path: std::path::PathBuf,
+        /// The sha256 the parameters name.
+        expected: String,
+        /// The file's sha256.
+        found: String,
+    },
+    /// A tensor name that is not in the ONNX model's graph.
+    #[error(
+        "onnx model {}: no {what} named `{name}`; nearest: {}",
+        .path.display(),
+        .nearest.join(", ")
+    )]
+    OnnxTensorNotFound {
+        /// The model file.
+        path: std::path::PathBuf,
+        /// What was looked for (`input`, `tensor`).
+        what: &'static str,
+        /// The name asked for.
+        name: String,
+        /// The model's names closest to it (by edit distance), best first.
+        nearest: Vec<String>,
+    },
+    /// An input tensor whose shape does not fit the parameters.
+    #[error(
+        "onnx model {}: input `{name}` has shape {model:?} (-1 = any), the parameters give {configured:?}",
+        .path.display()
+    )]
+    OnnxInputShape {
+        /// The model file.
+        path: std::path::PathBuf,
+        /// The input's name.
+        name: String,
+        /// The input's shape as the model declares it.
+        model: Vec<i64>,
+        /// The shape the parameters produce.
+        configured: Vec<i64>,
+    },
+    /// ONNX Runtime failed while running a model.
+    #[error("onnx model {}: inference failed: {reason}", .path.display())]
+    OnnxInference {
+        /// The model file.
+        path: std::path::PathBuf,
+        /// ONNX Runtime's message.
+        reason: String,
+    },
+    /// The ONNX Runtime library cannot be found or loaded.
+    #[error("onnx runtime: {reason}")]
+    OnnxRuntime {
+        /// Why, and what to do about it.
+        reason: String,
+    },
 }
 
 /// The result type of this crate.

@@ -3,8 +3,12 @@
 //!
 //! Implemented natively: SAD on patch-normalised thumbnails ([`sad`]). HOG and CoHOG follow.
 
+pub mod cohog;
 mod error;
+pub mod hog;
 pub mod matching;
+#[cfg(feature = "onnx")]
+pub mod onnx;
 pub mod sad;
 pub mod technique;
 

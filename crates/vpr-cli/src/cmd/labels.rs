@@ -3,18 +3,18 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context as _, Result, bail};
+use anyhow::{Context as _, Result};
 use clap::Args;
 use ndarray::Array2;
 use serde::Serialize;
 use serde_json::json;
 use vpr_data::{
-    ArtifactKey, Dataset, DatasetRole, Experiment, Splits, TechniqueEntry, dataset::file_sha256,
-    read_precomputed,
+    ArtifactKey, DatasetRole, Experiment, Splits, TechniqueEntry, dataset::file_sha256,
 };
 use vpr_labels::{Labels, Stats, TableOne, label};
 
 use crate::context::Context;
+use crate::pipeline::{self, StageDataset};
 
 /// Bumped whenever the labels' definition changes.
 const LABELS_VERSION: u32 = 1;
@@ -52,13 +52,14 @@ pub fn run(ctx: &Context, args: LabelsArgs) -> Result<()> {
     let mut reports = Vec::new();
     for (entry, role) in &experiment.datasets {
         let dir = ctx.data_root.join(&entry.folder);
-        let ds = Dataset::open(&dir).with_context(|| {
+        let sd = StageDataset::open(&dir).with_context(|| {
             format!(
                 "dataset `{}` (run `vpr data fetch {}`)",
                 entry.name, entry.name
             )
         })?;
-        let labels = dataset_labels(ctx, &args, &experiment, &ds)?;
+        let labels = dataset_labels(ctx, &args, &experiment, &sd)?;
+        let ds = &sd.ds;
         let splits = Splits::for_role(*role, ds.n_queries(), experiment.split);
         let all: Vec<usize> = (0..ds.n_queries()).collect();
         let test: Vec<usize> = splits.test.clone().collect();
@@ -85,13 +86,14 @@ fn dataset_labels(
     ctx: &Context,
     args: &LabelsArgs,
     experiment: &Experiment,
-    ds: &Dataset,
+    sd: &StageDataset,
 ) -> Result<Labels> {
-    let base = similarity(ctx, args, &experiment.base, ds)?;
+    let ds = &sd.ds;
+    let base = similarity(ctx, args, &experiment.base, sd)?;
     let candidates = experiment
         .candidates
         .iter()
-        .map(|t| Ok((t.name.as_str(), similarity(ctx, args, t, ds)?)))
+        .map(|t| Ok((t.name.as_str(), similarity(ctx, args, t, sd)?)))
         .collect::<Result<Vec<_>>>()?;
     let views: Vec<_> = candidates.iter().map(|(n, m)| (*n, m.view())).collect();
     let labels = label(
@@ -117,42 +119,10 @@ fn similarity(
     ctx: &Context,
     args: &LabelsArgs,
     technique: &TechniqueEntry,
-    ds: &Dataset,
+    sd: &StageDataset,
 ) -> Result<Array2<f32>> {
-    match technique.kind.as_str() {
-        "vpr-bench-precomputed" => {
-            let param = |name: &str| {
-                technique
-                    .params
-                    .get(name)
-                    .and_then(|v| v.as_str())
-                    .with_context(|| {
-                        format!(
-                            "technique `{}`: parameter `{name}` (a string) is missing",
-                            technique.name
-                        )
-                    })
-            };
-            let path = args
-                .vpr_bench_dir
-                .join("precomputed_matches")
-                .join(param("dataset")?)
-                .join(param("folder")?)
-                .join("precomputed_data_corrected.npy");
-            let determinants = json!({ "source": file_sha256(&path)? });
-            let key = ArtifactKey::new(ds.name(), &technique.name, "similarity", &determinants);
-            let matrix = ctx.store.get_or_compute(&key, || -> Result<_> {
-                let m = read_precomputed(&path)?.similarity;
-                ds.check_matrix(&path, m.nrows(), m.ncols())?;
-                Ok(m)
-            })?;
-            Ok(matrix)
-        }
-        other => bail!(
-            "technique `{}` of kind `{other}` has no similarity stage yet; only `vpr-bench-precomputed` techniques can be labelled",
-            technique.name
-        ),
-    }
+    let built = pipeline::build(technique, &toml::Table::new())?;
+    pipeline::similarity(ctx, sd, &technique.name, &built, &args.vpr_bench_dir)
 }
 
 fn print_report(r: &DatasetReport) {

@@ -5,3 +5,4 @@ pub mod fuse;
 pub mod import;
 pub mod labels;
 pub mod recall;
+pub mod similarity;

@@ -1,0 +1,319 @@
+//! Training the MLP with libtorch (`tch`), exactly as the paper's final model was trained:
+//! BCE-with-logits, Adam, shuffled mini-batches, validation loss every epoch, and the authors'
+//! stop rule — ReduceLROnPlateau (factor 0.1, patience 1) and stop at the first drop.
+
+use ndarray::{Array1, Array2, ArrayView2};
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, ModuleT, OptimizerConfig};
+use tch::{Device, Kind, Reduction, Tensor};
+
+use crate::model::{Classifier, Layer, ModelConfig};
+use crate::pca::Pca;
+use crate::{ClassifierError, Result};
+
+/// Training settings, as the experiment manifest gives them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainParams {
+    /// Widths of the hidden layers.
+    pub hidden: Vec<usize>,
+    /// Dropout after each hidden layer.
+    pub dropout: f64,
+    /// Adam's learning rate.
+    pub learning_rate: f64,
+    /// Mini-batch size.
+    pub batch_size: usize,
+    /// Upper bound on epochs.
+    pub max_epochs: usize,
+    /// Seed of libtorch's generator (initial weights, shuffling, dropout).
+    pub seed: u64,
+}
+
+impl Default for TrainParams {
+    /// The paper's final model.
+    fn default() -> Self {
+        TrainParams {
+            hidden: vec![32],
+            dropout: 0.126450,
+            learning_rate: 4.550325e-4,
+            batch_size: 8,
+            max_epochs: 100,
+            seed: 0,
+        }
+    }
+}
+
+/// One epoch of the training log.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Epoch {
+    /// 1-based epoch number.
+    pub epoch: usize,
+    /// Mean training loss over the epoch's batches.
+    pub train_loss: f64,
+    /// Validation loss after the epoch.
+    pub val_loss: f64,
+    /// Learning rate used during the epoch.
+    pub learning_rate: f64,
+}
+
+/// The training log: loss per epoch and why training stopped.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrainingLog {
+    /// Every epoch run.
+    pub epochs: Vec<Epoch>,
+    /// `"lr-drop"` (the authors' rule) or `"max-epochs"`.
+    pub stopped_by: &'static str,
+}
+
+/// PyTorch's `ReduceLROnPlateau(mode="min", factor, patience, threshold=1e-4, rel)`.
+struct Plateau {
+    best: f64,
+    bad_epochs: usize,
+    patience: usize,
+}
+
+impl Plateau {
+    /// Whether the learning rate drops after an epoch with validation loss `loss`.
+    fn step(&mut self, loss: f64) -> bool {
+        if loss < self.best * (1.0 - 1e-4) {
+            self.best = loss;
+            self.bad_epochs = 0;
+        } else {
+            self.bad_epochs += 1;
+        }
+        if self.bad_epochs > self.patience {
+            self.bad_epochs = 0;
+            return true;
+        }
+        false
+    }
+}
+
+fn tensor(x: ArrayView2<'_, f32>) -> Tensor {
+    let x = x.as_standard_layout();
+    Tensor::from_slice(x.as_slice().unwrap_or(&[])).reshape([x.nrows() as i64, x.ncols() as i64])
+}
+
+fn check(features: ArrayView2<'_, f32>, labels: ArrayView2<'_, f32>) -> Result<()> {
+    if features.nrows() != labels.nrows() {
+        return Err(ClassifierError::Counts {
+            features: features.nrows(),
+            labels: labels.nrows(),
+        });
+    }
+    if let Some(((row, col), _)) = features.indexed_iter().find(|(_, v)| !v.is_finite()) {
+        return Err(ClassifierError::NonFinite { row, col });
+    }
+    Ok(())
+}
+
+fn torch_err(e: tch::TchError) -> ClassifierError {
+    ClassifierError::Torch {
+        reason: e.to_string(),
+    }
+}
+
+/// Trains the MLP on PCA features (`train_x`, n × k) and multi-hot labels (`train_y`, n ×
+/// outputs, 0/1), validating on `val_x`/`val_y`; returns the exported classifier and the log.
+///
+/// Deterministic for `params.seed`: libtorch's generator is seeded and runs on one thread.
+pub fn train(
+    config: ModelConfig,
+    pca: Pca,
+    params: &TrainParams,
+    (train_x, train_y): (ArrayView2<'_, f32>, ArrayView2<'_, f32>),
+    (val_x, val_y): (ArrayView2<'_, f32>, ArrayView2<'_, f32>),
+) -> Result<(Classifier, TrainingLog)> {
+    check(train_x, train_y)?;
+    check(val_x, val_y)?;
+    if train_y.iter().all(|&v| v <= 0.0) {
+        return Err(ClassifierError::NoPositive);
+    }
+    if params.batch_size == 0
+        || params.max_epochs == 0
+        || train_x.nrows() == 0
+        || val_x.nrows() == 0
+    {
+        return Err(ClassifierError::TooSmall {
+            what: "the classifier",
+            reason: format!(
+                "{} training and {} validation rows, batch {}",
+                train_x.nrows(),
+                val_x.nrows(),
+                params.batch_size
+            ),
+        });
+    }
+    let outputs = config.candidates.len() + usize::from(config.none_class);
+    if train_y.ncols() != outputs || val_y.ncols() != outputs || train_x.ncols() != pca.output_dim()
+    {
+        return Err(ClassifierError::Config {
+            param: "labels",
+            reason: format!(
+                "{} label columns for {outputs} outputs, {} features for {} PCA dims",
+                train_y.ncols(),
+                train_x.ncols(),
+                pca.output_dim()
+            ),
+        });
+    }
+    tch::manual_seed(params.seed as i64);
+    tch::set_num_threads(1);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let root = vs.root();
+    let mut net = nn::seq_t();
+    let mut width = train_x.ncols() as i64;
+    for (i, &h) in params.hidden.iter().enumerate() {
+        net = net.add(nn::linear(
+            &root / format!("l{i}"),
+            width,
+            h as i64,
+            Default::default(),
+        ));
+        let p = params.dropout;
+        net = net
+            .add_fn(|x| x.relu())
+            .add_fn_t(move |x, train| x.dropout(p, train));
+        width = h as i64;
+    }
+    let last = params.hidden.len();
+    net = net.add(nn::linear(
+        &root / format!("l{last}"),
+        width,
+        outputs as i64,
+        Default::default(),
+    ));
+    let mut opt = nn::Adam::default()
+        .build(&vs, params.learning_rate)
+        .map_err(torch_err)?;
+
+    let (x, y) = (tensor(train_x), tensor(train_y));
+    let (vx, vy) = (tensor(val_x), tensor(val_y));
+    let n = train_x.nrows() as i64;
+    let mut plateau = Plateau {
+        best: f64::INFINITY,
+        bad_epochs: 0,
+        patience: 1,
+    };
+    let mut log = TrainingLog {
+        epochs: Vec::new(),
+        stopped_by: "max-epochs",
+    };
+    for epoch in 1..=params.max_epochs {
+        let order = Tensor::randperm(n, (Kind::Int64, Device::Cpu));
+        let (mut total, mut batches) = (0.0, 0);
+        for start in (0..n).step_by(params.batch_size) {
+            let idx = order.narrow(0, start, (params.batch_size as i64).min(n - start));
+            let logits = net.forward_t(&x.index_select(0, &idx), true);
+            let loss = logits.binary_cross_entropy_with_logits::<Tensor>(
+                &y.index_select(0, &idx),
+                None,
+                None,
+                Reduction::Mean,
+            );
+            opt.backward_step(&loss);
+            total += loss.double_value(&[]);
+            batches += 1;
+        }
+        let val_loss = tch::no_grad(|| {
+            net.forward_t(&vx, false)
+                .binary_cross_entropy_with_logits::<Tensor>(&vy, None, None, Reduction::Mean)
+                .double_value(&[])
+        });
+        log.epochs.push(Epoch {
+            epoch,
+            train_loss: total / f64::from(batches),
+            val_loss,
+            learning_rate: params.learning_rate,
+        });
+        if plateau.step(val_loss) {
+            log.stopped_by = "lr-drop";
+            break;
+        }
+    }
+    let variables = vs.variables();
+    let layers = (0..=last)
+        .map(|i| {
+            let get = |what: &str| {
+                variables
+                    .get(&format!("l{i}.{what}"))
+                    .ok_or_else(|| ClassifierError::Torch {
+                        reason: format!("layer l{i} has no {what}"),
+                    })
+            };
+            let w = get("weight")?;
+            let b = get("bias")?;
+            let (rows, cols) = (w.size()[0] as usize, w.size()[1] as usize);
+            let w: Vec<f32> = Vec::try_from(w.contiguous().view([-1])).map_err(torch_err)?;
+            let b: Vec<f32> = Vec::try_from(b.contiguous()).map_err(torch_err)?;
+            let weight =
+                Array2::from_shape_vec((rows, cols), w).map_err(|e| ClassifierError::Torch {
+                    reason: e.to_string(),
+                })?;
+            Ok(Layer {
+                weight,
+                bias: Array1::from(b),
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let classifier = Classifier::new(
+        ModelConfig {
+            hidden: params.hidden.clone(),
+            dropout: params.dropout,
+            ..config
+        },
+        pca,
+        layers,
+    )?;
+    Ok((classifier, log))
+}
+
+/// libtorch's own forward pass of an exported classifier's layers (eval mode), for checking the
+/// pure-Rust predictor against it.
+pub fn torch_logits(classifier: &Classifier, features: ArrayView2<'_, f32>) -> Result<Array2<f32>> {
+    let mut x = tensor(features);
+    for (i, l) in classifier.layers.iter().enumerate() {
+        let w = tensor(l.weight.view());
+        let b = Tensor::from_slice(l.bias.as_slice().unwrap_or(&[]));
+        x = x.linear(&w, Some(&b));
+        if i + 1 < classifier.layers.len() {
+            x = x.relu();
+        }
+    }
+    let (rows, cols) = (x.size()[0] as usize, x.size()[1] as usize);
+    let v: Vec<f32> = Vec::try_from(x.contiguous().view([-1])).map_err(torch_err)?;
+    Array2::from_shape_vec((rows, cols), v).map_err(|e| ClassifierError::Torch {
+        reason: e.to_string(),
+    })
+}
+
+/// Mean BCE-with-logits of `logits` against `labels` (for reporting; matches libtorch's).
+pub fn bce_with_logits(logits: ArrayView2<'_, f32>, labels: ArrayView2<'_, f32>) -> f64 {
+    let n = logits.len().max(1) as f64;
+    logits
+        .iter()
+        .zip(labels.iter())
+        .map(|(&z, &y)| {
+            let (z, y) = (f64::from(z), f64::from(y));
+            z.max(0.0) - z * y + (-z.abs()).exp().ln_1p()
+        })
+        .sum::<f64>()
+        / n
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plateau_drops_after_two_bad_epochs() {
+        let mut p = Plateau {
+            best: f64::INFINITY,
+            bad_epochs: 0,
+            patience: 1,
+        };
+        assert!(!p.step(1.0));
+        assert!(!p.step(0.9));
+        assert!(!p.step(0.95));
+        assert!(p.step(0.9));
+    }
+}

@@ -1,0 +1,130 @@
+//! Training with libtorch: convergence, determinism for a seed, parity of the pure-Rust
+//! predictor with libtorch's forward pass, and the bad inputs training must refuse.
+#![cfg(feature = "train")]
+
+use ndarray::{Array2, Axis};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use vpr_classifier::train::{TrainParams, bce_with_logits, torch_logits, train};
+use vpr_classifier::{ClassifierError, Difference, ModelConfig, Pca};
+
+/// Learnable multi-label data: label j is on where feature j is positive.
+fn data(n: usize, k: usize, outputs: usize, seed: u64) -> (Array2<f32>, Array2<f32>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let x = Array2::from_shape_simple_fn((n, k), || StandardNormal.sample(&mut rng));
+    let y = Array2::from_shape_fn((n, outputs), |(i, j)| f32::from(x[[i, j]] > 0.0));
+    (x, y)
+}
+
+fn identity_pca(k: usize) -> Pca {
+    Pca {
+        mean: ndarray::Array1::zeros(k),
+        components: Array2::eye(k),
+        variances: ndarray::Array1::ones(k),
+    }
+}
+
+fn config(outputs: usize) -> ModelConfig {
+    ModelConfig {
+        base: "base".into(),
+        candidates: (0..outputs).map(|i| format!("t{i}")).collect(),
+        none_class: false,
+        hidden: vec![32],
+        dropout: 0.126450,
+        difference: Difference::QueryMinusRef,
+    }
+}
+
+#[test]
+fn converges_deterministically_and_matches_libtorch() {
+    let (x, y) = data(1500, 128, 4, 1);
+    let (vx, vy) = data(300, 128, 4, 2);
+    let params = TrainParams::default();
+    let run = || {
+        train(
+            config(4),
+            identity_pca(128),
+            &params,
+            (x.view(), y.view()),
+            (vx.view(), vy.view()),
+        )
+        .unwrap()
+    };
+    let (model, log) = run();
+    let first = &log.epochs[0];
+    let last = log.epochs.last().unwrap();
+    assert!(log.epochs.len() >= 3, "{log:?}");
+    assert!(
+        last.val_loss < 0.6 * first.val_loss,
+        "validation loss {} → {}",
+        first.val_loss,
+        last.val_loss
+    );
+    assert!(last.train_loss < first.train_loss);
+    // The pure-Rust forward pass is libtorch's, to 1e-5.
+    let ours = model.logits_batch(vx.view());
+    let theirs = torch_logits(&model, vx.view()).unwrap();
+    let diff = ours
+        .iter()
+        .zip(theirs.iter())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(diff <= 1e-5, "max |Δlogit| = {diff}");
+    // The reported validation loss is the exported model's loss (dropout off).
+    assert!((bce_with_logits(ours.view(), vy.view()) - last.val_loss).abs() < 1e-5);
+    // Same seed, same model and log, bit for bit.
+    let (again, log2) = run();
+    assert!(
+        model == again,
+        "two runs with one seed gave different weights"
+    );
+    assert!(
+        model.to_bytes().unwrap() == again.to_bytes().unwrap(),
+        "same model, different bytes"
+    );
+    assert_eq!(log, log2);
+    // It learned the rule: most validation labels are right.
+    let right = ours
+        .iter()
+        .zip(vy.iter())
+        .filter(|(z, y)| (**z > 0.0) == (**y > 0.5))
+        .count();
+    assert!(
+        right as f64 / vy.len() as f64 > 0.9,
+        "{right} of {}",
+        vy.len()
+    );
+}
+
+#[test]
+fn refuses_bad_training_data() {
+    let (x, y) = data(40, 8, 2, 3);
+    let p = TrainParams {
+        max_epochs: 2,
+        ..TrainParams::default()
+    };
+    let fit = |x: &Array2<f32>, y: &Array2<f32>| {
+        train(
+            config(2),
+            identity_pca(8),
+            &p,
+            (x.view(), y.view()),
+            (x.view(), y.view()),
+        )
+        .map(|_| ())
+    };
+    let zeros = Array2::<f32>::zeros(y.dim());
+    assert!(matches!(fit(&x, &zeros), Err(ClassifierError::NoPositive)));
+    let short = y.slice_axis(Axis(0), (0..30).into()).to_owned();
+    assert_eq!(
+        fit(&x, &short).unwrap_err().to_string(),
+        "40 feature rows but 30 label rows"
+    );
+    let mut nan = x.clone();
+    nan[[5, 1]] = f32::NAN;
+    assert_eq!(
+        fit(&nan, &y).unwrap_err().to_string(),
+        "non-finite feature at row 5, column 1"
+    );
+}

@@ -1,0 +1,52 @@
+//! `vpr similarity`: a technique's query×reference similarity matrix on a dataset, reusing
+//! cached descriptors.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+use vpr_data::npy;
+
+use crate::context::Context;
+use crate::pipeline::{self, StageDataset};
+
+/// Arguments of `vpr similarity`.
+#[derive(Debug, Args)]
+pub struct SimilarityArgs {
+    /// The dataset folder.
+    #[arg(long)]
+    dataset: PathBuf,
+    /// The technique's name in the manifests (`sad`, `hog`, `cohog`, `resnet-s2`…).
+    #[arg(long)]
+    technique: String,
+    /// Override a parameter of the technique: `--set size=128`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Where to write the matrix (.npy, f32).
+    #[arg(long)]
+    out: PathBuf,
+    /// VPR-Bench's files, for techniques of kind `vpr-bench-precomputed`.
+    #[arg(long, env = "VPR_BENCH_DIR", default_value = "../shared/vpr-bench")]
+    vpr_bench_dir: PathBuf,
+}
+
+/// Runs `vpr similarity`.
+pub fn run(ctx: &Context, args: SimilarityArgs) -> Result<()> {
+    let manifests = ctx.manifests()?;
+    let entry = manifests.technique(&args.technique)?;
+    let overrides = pipeline::parse_overrides(&args.sets)?;
+    let built = pipeline::build(entry, &overrides)?;
+    let sd = StageDataset::open(&args.dataset)?;
+    // Overridden parameters change the fingerprint, so they get artifacts of their own.
+    let m = pipeline::similarity(ctx, &sd, &entry.name, &built, &args.vpr_bench_dir)?;
+    npy::write_array(&args.out, &m)?;
+    ctx.say(format!(
+        "wrote the {}x{} {} similarity matrix of {} to {}",
+        m.nrows(),
+        m.ncols(),
+        entry.name,
+        sd.ds.name(),
+        args.out.display()
+    ));
+    Ok(())
+}

@@ -1,0 +1,233 @@
+//! The describe and similarity stages: techniques built from manifest entries, their
+//! descriptors and similarity matrices computed once and kept in the artifact store.
+
+use std::path::Path;
+
+use anyhow::{Context as _, Result, bail};
+use ndarray::Array2;
+use serde::de::DeserializeOwned;
+use serde_json::json;
+use vpr_data::{
+    ArtifactKey, DataError, Dataset, TechniqueEntry, content_checksum, read_precomputed,
+};
+use vpr_descriptors::cohog::CoHogParams;
+use vpr_descriptors::hog::HogParams;
+use vpr_descriptors::onnx::{OnnxParams, OnnxTechnique};
+use vpr_descriptors::sad::SadParams;
+use vpr_descriptors::{DescriptorError, Technique, describe_all};
+
+use crate::context::Context;
+use crate::progress;
+
+/// A technique ready to run.
+pub enum Built {
+    /// A technique implemented in Rust.
+    Native(Box<dyn Technique>),
+    /// A network run by ONNX Runtime, described in batches.
+    Onnx(Box<OnnxTechnique>),
+    /// A matrix VPR-Bench stored: no descriptors, only similarities.
+    Precomputed { dataset: String, folder: String },
+}
+
+/// An error of either the data or the descriptor layer, for [`describe_all`].
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    /// Reading an image failed.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// Describing it failed.
+    #[error(transparent)]
+    Descriptor(#[from] DescriptorError),
+}
+
+/// Parses `key=value` overrides: the value as a TOML value, else as a string.
+pub fn parse_overrides(sets: &[String]) -> Result<toml::Table> {
+    let mut table = toml::Table::new();
+    for set in sets {
+        let (key, value) = set
+            .split_once('=')
+            .with_context(|| format!("--set `{set}`: expected key=value"))?;
+        let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_owned()));
+        table.insert(key.trim().to_owned(), parsed);
+    }
+    Ok(table)
+}
+
+fn params<T: DeserializeOwned>(entry: &TechniqueEntry, overrides: &toml::Table) -> Result<T> {
+    let mut table = entry.params.clone();
+    table.extend(overrides.clone());
+    toml::Value::Table(table)
+        .try_into()
+        .with_context(|| format!("technique `{}`: invalid parameters", entry.name))
+}
+
+/// Builds the technique a manifest entry describes, with `overrides` on its parameters.
+pub fn build(entry: &TechniqueEntry, overrides: &toml::Table) -> Result<Built> {
+    let native = |t: Box<dyn Technique>| Ok(Built::Native(t));
+    match entry.kind.as_str() {
+        "sad" => native(Box::new(params::<SadParams>(entry, overrides)?.validate()?)),
+        "hog" => native(Box::new(params::<HogParams>(entry, overrides)?.validate()?)),
+        "cohog" => native(Box::new(
+            params::<CoHogParams>(entry, overrides)?.validate()?,
+        )),
+        "onnx" => {
+            let p: OnnxParams = params(entry, overrides)?;
+            let t = p
+                .validate()
+                .with_context(|| format!("technique `{}`", entry.name))?;
+            Ok(Built::Onnx(Box::new(t)))
+        }
+        "vpr-bench-precomputed" => {
+            let get = |k: &str| {
+                entry
+                    .params
+                    .get(k)
+                    .and_then(|v| v.as_str())
+                    .map(str::to_owned)
+                    .with_context(|| {
+                        format!(
+                            "technique `{}`: parameter `{k}` (a string) is missing",
+                            entry.name
+                        )
+                    })
+            };
+            Ok(Built::Precomputed {
+                dataset: get("dataset")?,
+                folder: get("folder")?,
+            })
+        }
+        other => bail!(
+            "technique `{}`: unknown kind `{other}` (known: sad, hog, cohog, onnx, vpr-bench-precomputed)",
+            entry.name
+        ),
+    }
+}
+
+/// Which images of a dataset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    /// The query images.
+    Query,
+    /// The reference images.
+    Ref,
+}
+
+/// A dataset opened for the stages, with the checksum that keys its artifacts.
+pub struct StageDataset {
+    /// The dataset.
+    pub ds: Dataset,
+    /// Its content checksum.
+    pub checksum: String,
+}
+
+impl StageDataset {
+    /// Opens a dataset folder and computes its content checksum.
+    pub fn open(dir: &Path) -> Result<Self> {
+        let ds = Dataset::open(dir)?;
+        let checksum = content_checksum(dir)?;
+        Ok(StageDataset { ds, checksum })
+    }
+}
+
+fn fingerprint(built: &Built) -> serde_json::Value {
+    match built {
+        Built::Native(t) => t.fingerprint(),
+        Built::Onnx(t) => t.fingerprint(),
+        Built::Precomputed { dataset, folder } => json!({ "vpr-bench": [dataset, folder] }),
+    }
+}
+
+/// The descriptors of one side of a dataset, from the store or computed.
+pub fn descriptors(
+    ctx: &Context,
+    sd: &StageDataset,
+    name: &str,
+    built: &Built,
+    side: Side,
+) -> Result<Array2<f32>> {
+    let (kind, paths) = match side {
+        Side::Query => ("query-descriptors", sd.ds.queries()),
+        Side::Ref => ("ref-descriptors", sd.ds.refs()),
+    };
+    let key = ArtifactKey::new(
+        sd.ds.name(),
+        name,
+        kind,
+        &json!({ "technique": fingerprint(built), "dataset": sd.checksum }),
+    );
+    let label = format!(
+        "{name} {}",
+        if side == Side::Query {
+            "queries"
+        } else {
+            "refs"
+        }
+    );
+    ctx.store.get_or_compute(&key, || -> Result<Array2<f32>> {
+        let bar = progress::bar(paths.len() as u64, &label, ctx.quiet);
+        let load = |i: usize| vpr_data::dataset::load_image(&paths[i]);
+        let tick = || bar.inc(1);
+        let out = match built {
+            Built::Native(t) => {
+                describe_all::<StageError>(t.as_ref(), paths.len(), |i| Ok(load(i)?), &tick)?
+            }
+            Built::Onnx(t) => t.describe_all::<StageError>(paths.len(), |i| Ok(load(i)?), &tick)?,
+            Built::Precomputed { .. } => {
+                bail!("technique `{name}` is a VPR-Bench import and has no descriptors")
+            }
+        };
+        bar.finish_and_clear();
+        Ok(out)
+    })
+}
+
+/// The query×reference similarity matrix of a technique on a dataset, from the store or
+/// computed (describing what is not yet described).
+pub fn similarity(
+    ctx: &Context,
+    sd: &StageDataset,
+    name: &str,
+    built: &Built,
+    vpr_bench_dir: &Path,
+) -> Result<Array2<f32>> {
+    if let Built::Precomputed { dataset, folder } = built {
+        let path = vpr_bench_dir
+            .join("precomputed_matches")
+            .join(dataset)
+            .join(folder)
+            .join("precomputed_data_corrected.npy");
+        let source = vpr_data::dataset::file_sha256(&path)?;
+        let key = ArtifactKey::new(
+            sd.ds.name(),
+            name,
+            "similarity",
+            &json!({ "source": source }),
+        );
+        return ctx.store.get_or_compute(&key, || -> Result<_> {
+            let m = read_precomputed(&path)?.similarity;
+            sd.ds.check_matrix(&path, m.nrows(), m.ncols())?;
+            Ok(m)
+        });
+    }
+    let key = ArtifactKey::new(
+        sd.ds.name(),
+        name,
+        "similarity",
+        &json!({ "technique": fingerprint(built), "dataset": sd.checksum }),
+    );
+    if let Some(m) = ctx.store.load_array(&key)? {
+        return Ok(m);
+    }
+    let q = descriptors(ctx, sd, name, built, Side::Query)?;
+    let r = descriptors(ctx, sd, name, built, Side::Ref)?;
+    let m = match built {
+        Built::Native(t) => t.similarity(q.view(), r.view())?,
+        Built::Onnx(t) => t.similarity(q.view(), r.view())?,
+        Built::Precomputed { .. } => bail!("technique `{name}` is a VPR-Bench import"),
+    };
+    ctx.store.save_array(&key, &m)?;
+    Ok(m)
+}

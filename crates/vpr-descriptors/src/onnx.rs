@@ -1,0 +1,806 @@
+//! CNN techniques through ONNX Runtime: an image is resized, normalised and fed to an ONNX
+//! model; a graph output or any intermediate tensor, pooled or flattened and L2-normalised, is
+//! its descriptor.
+//!
+//! Loading the model is the one piece of file IO a technique does: [`OnnxParams::validate`]
+//! reads the model file, checks its sha256, adds the requested intermediate tensor as a graph
+//! output (see [`proto`]) and creates the session. Images still come from the caller.
+//!
+//! The model path in the parameters is resolved as follows: `${VAR}` is replaced by the
+//! environment variable `VAR`, and `${VAR:-default}` by `VAR` or, when it is unset or empty,
+//! by `default`; a path still relative after that is taken relative to the toolkit's cache
+//! ([`runtime::cache_dir`], where `cargo xtask setup` puts models). The manifest entries use
+//! `${VPR_OPENNSFW_MODEL:-models/open-nsfw.onnx}`.
+//!
+//! Describing is batched: [`OnnxTechnique::describe_batch`] pre-processes a batch in parallel
+//! (rayon) and runs it as one tensor; [`OnnxTechnique::describe_all`] also loads the next
+//! batch while the current one runs. The [`Technique`] trait's per-image `describe_into` is a
+//! batch of one.
+
+pub mod proto;
+pub mod runtime;
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use image::imageops::FilterType;
+use image::{DynamicImage, RgbImage};
+use ndarray::{Array2, Array4, ArrayView2, ArrayViewD, ArrayViewMut1, Axis};
+use ort::session::{OutputSelector, RunOptions, Session};
+use ort::value::{TensorRef, ValueType};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+use sha2::{Digest, Sha256};
+
+use crate::technique::{Technique, check_dim};
+use crate::{DescriptorError, Result};
+
+/// Bumped whenever the output for the same parameters and model changes.
+const VERSION: u32 = 1;
+
+/// The technique kind.
+const KIND: &str = "onnx";
+
+/// How many nearest names an unknown tensor name's error lists.
+const NEAREST: usize = 5;
+
+/// Order of a 4-d image tensor's axes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Layout {
+    /// Batch, channels, height, width.
+    #[default]
+    Nchw,
+    /// Batch, height, width, channels.
+    Nhwc,
+}
+
+/// How an image is brought to the network's input size.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ResizePolicy {
+    /// Resize to `width`×`height`, ignoring the aspect ratio.
+    #[default]
+    Stretch,
+    /// Resize so that the shorter side is `resize_shorter`, keeping the aspect ratio, then
+    /// crop `width`×`height` from the centre.
+    ShorterSideCrop,
+}
+
+/// Order of the colour channels the network expects.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ColourOrder {
+    /// Red, green, blue.
+    #[default]
+    Rgb,
+    /// Blue, green, red (Caffe models).
+    Bgr,
+}
+
+/// How the output tensor of one image becomes a row.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Pooling {
+    /// All values in the tensor's own order (channel-major for NCHW).
+    #[default]
+    Flatten,
+    /// Mean over the spatial positions, one value per channel.
+    Average,
+    /// Maximum over the spatial positions, one value per channel.
+    Max,
+    /// Generalised mean `(mean(max(x, 1e-6)^p))^(1/p)` over the spatial positions (`gem_p`).
+    Gem,
+}
+
+/// How descriptor rows are compared.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Matching {
+    /// Cosine similarity.
+    #[default]
+    Cosine,
+    /// Dot product.
+    Dot,
+}
+
+fn one() -> f32 {
+    1.0
+}
+fn ones() -> [f32; 3] {
+    [1.0; 3]
+}
+fn yes() -> bool {
+    true
+}
+fn eight() -> usize {
+    8
+}
+
+/// Parameters of an ONNX technique as written in a manifest, not yet checked.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OnnxParams {
+    /// The model file (see the module docs for how it is resolved).
+    pub model: String,
+    /// The model file's sha256, lower-case hex; checked at load.
+    pub sha256: String,
+    /// Name of the image input tensor.
+    pub input: String,
+    /// Axis order of the input tensor.
+    #[serde(default)]
+    pub layout: Layout,
+    /// Network input width.
+    pub width: u32,
+    /// Network input height.
+    pub height: u32,
+    /// How images are brought to `width`×`height`.
+    #[serde(default)]
+    pub resize: ResizePolicy,
+    /// Shorter side before the centre crop (only with `shorter-side-crop`); at least
+    /// `max(width, height)`.
+    #[serde(default)]
+    pub resize_shorter: Option<u32>,
+    /// Colour order of the input channels.
+    #[serde(default)]
+    pub colour: ColourOrder,
+    /// Factor applied to pixel values in 0..=255 before the mean is subtracted.
+    #[serde(default = "one")]
+    pub scale: f32,
+    /// Subtracted per channel, in the input's channel order (after `colour`).
+    #[serde(default)]
+    pub mean: [f32; 3],
+    /// Divides per channel after the mean, in the input's channel order.
+    #[serde(default = "ones")]
+    pub std: [f32; 3],
+    /// The tensor to describe with: a graph output, or any intermediate tensor by name.
+    pub output: String,
+    /// Axis order of a 4-d output tensor (for pooling).
+    #[serde(default)]
+    pub output_layout: Layout,
+    /// How one image's output becomes a row.
+    #[serde(default)]
+    pub pooling: Pooling,
+    /// The GeM exponent (only with `gem`; default 3).
+    #[serde(default)]
+    pub gem_p: Option<f32>,
+    /// Whether rows are scaled to unit length.
+    #[serde(default = "yes")]
+    pub l2_normalise: bool,
+    /// How rows are compared.
+    #[serde(default)]
+    pub matching: Matching,
+    /// Images per inference run.
+    #[serde(default = "eight")]
+    pub batch_size: usize,
+    /// ONNX Runtime's intra-op threads (0 = its default, one per core).
+    #[serde(default)]
+    pub intra_threads: usize,
+}
+
+/// A loaded, checked ONNX technique.
+pub struct OnnxTechnique {
+    params: OnnxParams,
+    path: PathBuf,
+    session: Mutex<Session>,
+    /// The model's batch size when its input fixes one.
+    fixed_batch: Option<usize>,
+    /// One image's output shape.
+    sample_shape: Vec<usize>,
+    dim: usize,
+}
+
+impl std::fmt::Debug for OnnxTechnique {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OnnxTechnique")
+            .field("params", &self.params)
+            .field("path", &self.path)
+            .field("sample_shape", &self.sample_shape)
+            .field("dim", &self.dim)
+            .finish_non_exhaustive()
+    }
+}
+
+fn param(param: &str, reason: impl Into<String>) -> DescriptorError {
+    DescriptorError::Param {
+        technique: KIND,
+        param: param.into(),
+        reason: reason.into(),
+    }
+}
+
+/// Resolves a model path as the module docs describe.
+pub fn resolve_model_path(spec: &str) -> Result<PathBuf> {
+    let mut out = String::new();
+    let mut rest = spec;
+    while let Some(start) = rest.find("${") {
+        out.push_str(&rest[..start]);
+        let after = &rest[start + 2..];
+        let end = after
+            .find('}')
+            .ok_or_else(|| param("model", format!("`{spec}`: unclosed `${{`")))?;
+        let inner = &after[..end];
+        let (var, default) = match inner.split_once(":-") {
+            Some((v, d)) => (v, Some(d)),
+            None => (inner, None),
+        };
+        match (std::env::var(var).ok().filter(|v| !v.is_empty()), default) {
+            (Some(v), _) => out.push_str(&v),
+            (None, Some(d)) => out.push_str(d),
+            (None, None) => {
+                return Err(param(
+                    "model",
+                    format!(
+                        "`{spec}`: environment variable {var} is not set (run `cargo xtask setup` \
+                         and source env.sh from the cache, or set it)"
+                    ),
+                ));
+            }
+        }
+        rest = &after[end + 1..];
+    }
+    out.push_str(rest);
+    let path = PathBuf::from(out);
+    if path.is_relative() {
+        let cache = runtime::cache_dir().ok_or_else(|| {
+            param(
+                "model",
+                format!("`{spec}` is relative but there is no cache folder (set VPR_CACHE)"),
+            )
+        })?;
+        return Ok(cache.join(path));
+    }
+    Ok(path)
+}
+
+impl OnnxParams {
+    /// Checks the parameters, loads and checks the model and creates its session.
+    pub fn validate(self) -> Result<OnnxTechnique> {
+        self.check()?;
+        let path = resolve_model_path(&self.model)?;
+        OnnxTechnique::load(self, path)
+    }
+
+    fn check(&self) -> Result<()> {
+        if self.sha256.len() != 64 || !self.sha256.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return Err(param("sha256", "must be 64 hex digits"));
+        }
+        if self.width == 0 || self.height == 0 {
+            return Err(param("width", "input sides must be positive"));
+        }
+        match (self.resize, self.resize_shorter) {
+            (ResizePolicy::Stretch, Some(_)) => {
+                return Err(param(
+                    "resize_shorter",
+                    "only used with `shorter-side-crop`",
+                ));
+            }
+            (ResizePolicy::ShorterSideCrop, None) => {
+                return Err(param("resize_shorter", "required with `shorter-side-crop`"));
+            }
+            (ResizePolicy::ShorterSideCrop, Some(s)) if s < self.width.max(self.height) => {
+                return Err(param(
+                    "resize_shorter",
+                    format!(
+                        "{s} is smaller than the {}x{} crop",
+                        self.width, self.height
+                    ),
+                ));
+            }
+            _ => {}
+        }
+        if !self.scale.is_finite() || self.scale == 0.0 {
+            return Err(param("scale", "must be finite and non-zero"));
+        }
+        if self.mean.iter().any(|m| !m.is_finite()) {
+            return Err(param("mean", "must be finite"));
+        }
+        if self.std.iter().any(|s| !s.is_finite() || *s == 0.0) {
+            return Err(param("std", "must be finite and non-zero"));
+        }
+        match (self.pooling, self.gem_p) {
+            (Pooling::Gem, Some(p)) if !(p.is_finite() && p > 0.0) => {
+                return Err(param("gem_p", format!("{p} is not a positive number")));
+            }
+            (Pooling::Gem, _) | (_, None) => {}
+            (_, Some(_)) => return Err(param("gem_p", "only used with `gem` pooling")),
+        }
+        if self.batch_size == 0 {
+            return Err(param("batch_size", "must be positive"));
+        }
+        if self.input.is_empty() || self.output.is_empty() {
+            return Err(param("output", "tensor names must not be empty"));
+        }
+        Ok(())
+    }
+
+    /// The input tensor's shape for `n` images (-1 for `n = None`).
+    fn input_shape(&self, n: Option<usize>) -> Vec<i64> {
+        let n = n.map_or(-1, |n| n as i64);
+        let (h, w) = (i64::from(self.height), i64::from(self.width));
+        match self.layout {
+            Layout::Nchw => vec![n, 3, h, w],
+            Layout::Nhwc => vec![n, h, w, 3],
+        }
+    }
+}
+
+/// The sha256 of `bytes` as lower-case hex, as `sha256` parameters are written.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    hex::encode(Sha256::digest(bytes))
+}
+
+impl OnnxTechnique {
+    fn load(params: OnnxParams, path: PathBuf) -> Result<Self> {
+        let model_err = |reason: String| DescriptorError::OnnxModel {
+            path: path.clone(),
+            reason,
+        };
+        let bytes = std::fs::read(&path).map_err(|e| model_err(format!("cannot read: {e}")))?;
+        let found = sha256_hex(&bytes);
+        if !found.eq_ignore_ascii_case(&params.sha256) {
+            return Err(DescriptorError::OnnxChecksum {
+                path,
+                expected: params.sha256.to_ascii_lowercase(),
+                found,
+            });
+        }
+        let names = proto::graph_names(&bytes)
+            .map_err(|e| model_err(format!("not a readable onnx model: {e}")))?;
+        let not_found = |what: &'static str, name: &str, candidates: Vec<&str>| {
+            DescriptorError::OnnxTensorNotFound {
+                path: path.clone(),
+                what,
+                name: name.to_string(),
+                nearest: proto::nearest(name, candidates, NEAREST),
+            }
+        };
+        if !names.inputs.contains(&params.input) {
+            return Err(not_found(
+                "input",
+                &params.input,
+                names.inputs.iter().map(String::as_str).collect(),
+            ));
+        }
+        if !names.has_tensor(&params.output) {
+            return Err(not_found("tensor", &params.output, names.tensors()));
+        }
+        let model = if names.outputs.contains(&params.output) {
+            bytes
+        } else {
+            proto::add_graph_outputs(&bytes, &[&params.output])
+                .map_err(|e| model_err(format!("cannot add output `{}`: {e}", params.output)))?
+        };
+
+        let env = runtime::environment()?;
+        let ort_err = |e: &dyn std::fmt::Display| model_err(format!("onnx runtime: {e}"));
+        let mut builder = Session::builder(env).map_err(|e| ort_err(&e))?;
+        if params.intra_threads > 0 {
+            builder = builder
+                .with_intra_threads(params.intra_threads)
+                .map_err(|e| ort_err(&e))?;
+        }
+        let session = builder
+            .commit_from_memory(&model)
+            .map_err(|e| ort_err(&e))?;
+        drop(model);
+
+        let declared = session
+            .inputs()
+            .iter()
+            .find(|i| i.name() == params.input)
+            .map(|i| i.dtype().clone());
+        let shape: Vec<i64> = match declared {
+            Some(ValueType::Tensor { shape, .. }) => shape.to_vec(),
+            Some(other) => {
+                return Err(model_err(format!(
+                    "input `{}` is a {other}, not a tensor",
+                    params.input
+                )));
+            }
+            None => {
+                let inputs: Vec<&str> = session.inputs().iter().map(|i| i.name()).collect();
+                return Err(not_found("input", &params.input, inputs));
+            }
+        };
+        let configured = params.input_shape(None);
+        let fits = shape.len() == 4
+            && shape
+                .iter()
+                .zip(&configured)
+                .skip(1)
+                .all(|(&m, &c)| m < 0 || m == c);
+        if !fits {
+            return Err(DescriptorError::OnnxInputShape {
+                path,
+                name: params.input.clone(),
+                model: shape,
+                configured,
+            });
+        }
+        let fixed_batch = (shape[0] > 0).then_some(shape[0] as usize);
+        if let Some(k) = fixed_batch
+            && k != params.batch_size
+        {
+            return Err(param(
+                "batch_size",
+                format!(
+                    "the model's input `{}` takes batches of exactly {k}",
+                    params.input
+                ),
+            ));
+        }
+
+        let mut technique = OnnxTechnique {
+            params,
+            path,
+            session: Mutex::new(session),
+            fixed_batch,
+            sample_shape: Vec::new(),
+            dim: 0,
+        };
+        // One dry run finds the output's shape and whether the model accepts the input.
+        let probe = Array4::<f32>::zeros(technique.tensor_dims(1));
+        let sample_shape = technique.run_raw(probe, |out| Ok(out.shape()[1..].to_vec()))?;
+        let dim = match (technique.params.pooling, sample_shape.len()) {
+            (Pooling::Flatten, _) => sample_shape.iter().product(),
+            (_, 1) => sample_shape[0],
+            (_, 3) => match technique.params.output_layout {
+                Layout::Nchw => sample_shape[0],
+                Layout::Nhwc => sample_shape[2],
+            },
+            (p, _) => {
+                return Err(param(
+                    "pooling",
+                    format!(
+                        "{p:?} pooling needs a 4-d (or 2-d) output, `{}` has shape {:?} per image",
+                        technique.params.output, sample_shape
+                    )
+                    .to_lowercase(),
+                ));
+            }
+        };
+        if dim == 0 {
+            return Err(param(
+                "output",
+                format!("`{}` is empty", technique.params.output),
+            ));
+        }
+        technique.sample_shape = sample_shape;
+        technique.dim = dim;
+        Ok(technique)
+    }
+
+    /// The validated parameters.
+    pub fn params(&self) -> &OnnxParams {
+        &self.params
+    }
+
+    /// The resolved model file.
+    pub fn model_path(&self) -> &Path {
+        &self.path
+    }
+
+    /// One image's output tensor shape, before pooling.
+    pub fn output_shape(&self) -> &[usize] {
+        &self.sample_shape
+    }
+
+    fn tensor_dims(&self, n: usize) -> (usize, usize, usize, usize) {
+        let (h, w) = (self.params.height as usize, self.params.width as usize);
+        match self.params.layout {
+            Layout::Nchw => (n, 3, h, w),
+            Layout::Nhwc => (n, h, w, 3),
+        }
+    }
+
+    /// Values per image in the input tensor.
+    fn sample_len(&self) -> usize {
+        3 * self.params.height as usize * self.params.width as usize
+    }
+
+    /// Pre-processes one image into `out` (one sample of the input tensor, in its layout).
+    pub fn preprocess_into(&self, image: &DynamicImage, out: &mut [f32]) -> Result<()> {
+        let p = &self.params;
+        if image.width() == 0 || image.height() == 0 {
+            return Err(DescriptorError::Image {
+                technique: KIND,
+                width: image.width(),
+                height: image.height(),
+                reason: "the image is empty".into(),
+            });
+        }
+        if out.len() != self.sample_len() {
+            return Err(DescriptorError::Dim {
+                technique: KIND,
+                found: out.len(),
+                expected: self.sample_len(),
+            });
+        }
+        let rgb = fit(image.to_rgb8(), p);
+        let (w, h) = (p.width as usize, p.height as usize);
+        let order: [usize; 3] = match p.colour {
+            ColourOrder::Rgb => [0, 1, 2],
+            ColourOrder::Bgr => [2, 1, 0],
+        };
+        let mul: [f32; 3] = std::array::from_fn(|c| p.scale / p.std[c]);
+        let add: [f32; 3] = std::array::from_fn(|c| -p.mean[c] / p.std[c]);
+        for (i, px) in rgb.pixels().enumerate() {
+            for c in 0..3 {
+                let v = f32::from(px.0[order[c]]) * mul[c] + add[c];
+                let at = match p.layout {
+                    Layout::Nchw => c * w * h + i,
+                    Layout::Nhwc => i * 3 + c,
+                };
+                out[at] = v;
+            }
+        }
+        Ok(())
+    }
+
+    /// Pre-processes images in parallel into one input tensor.
+    fn prepare(&self, images: &[&DynamicImage]) -> Result<Array4<f32>> {
+        let mut batch = Array4::<f32>::zeros(self.tensor_dims(images.len()));
+        let len = self.sample_len();
+        if let Some(data) = batch.as_slice_mut() {
+            data.par_chunks_mut(len)
+                .zip(images.par_iter())
+                .try_for_each(|(out, image)| self.preprocess_into(image, out))?;
+        }
+        Ok(batch)
+    }
+
+    /// Runs one input tensor and hands the requested output (batch first) to `f`.
+    fn run_raw<T>(
+        &self,
+        batch: Array4<f32>,
+        f: impl FnOnce(ArrayViewD<'_, f32>) -> Result<T>,
+    ) -> Result<T> {
+        let n = batch.shape()[0];
+        let batch = match self.fixed_batch {
+            Some(k) if n < k => {
+                let mut padded = Array4::<f32>::zeros(self.tensor_dims(k));
+                padded
+                    .slice_mut(ndarray::s![..n, .., .., ..])
+                    .assign(&batch);
+                padded
+            }
+            _ => batch,
+        };
+        let fail = |reason: String| DescriptorError::OnnxInference {
+            path: self.path.clone(),
+            reason,
+        };
+        let tensor = TensorRef::from_array_view(batch.view()).map_err(|e| fail(e.to_string()))?;
+        let options = RunOptions::new()
+            .map_err(|e| fail(e.to_string()))?
+            .with_outputs(OutputSelector::no_default().with(self.params.output.as_str()));
+        let mut session = self.session.lock().unwrap_or_else(|p| p.into_inner());
+        let outputs = session
+            .run_with_options(ort::inputs![self.params.input.as_str() => tensor], &options)
+            .map_err(|e| fail(e.to_string()))?;
+        let value = outputs
+            .get(self.params.output.as_str())
+            .ok_or_else(|| fail(format!("no output `{}`", self.params.output)))?;
+        let view = value
+            .try_extract_array::<f32>()
+            .map_err(|e| fail(format!("output `{}`: {e}", self.params.output)))?;
+        if view.ndim() == 0 || view.shape()[0] < n {
+            return Err(fail(format!(
+                "output `{}` has shape {:?} for a batch of {n}",
+                self.params.output,
+                view.shape()
+            )));
+        }
+        f(view.slice_axis(Axis(0), (0..n).into()))
+    }
+
+    /// Turns one image's output into its row.
+    fn postprocess(&self, sample: ArrayViewD<'_, f32>, mut row: ArrayViewMut1<'_, f32>) {
+        let p = &self.params;
+        let spatial = |c_axis: usize| {
+            // (channels, positions) view of a 3-d sample.
+            let s = sample.shape();
+            let (c, hw) = (s[c_axis], s.iter().product::<usize>() / s[c_axis].max(1));
+            (c, hw)
+        };
+        match (p.pooling, sample.ndim()) {
+            (Pooling::Flatten, _) | (_, 1) => {
+                for (o, v) in row.iter_mut().zip(sample.iter()) {
+                    *o = *v;
+                }
+            }
+            (pool, _) => {
+                let c_axis = match p.output_layout {
+                    Layout::Nchw => 0,
+                    Layout::Nhwc => 2,
+                };
+                let (_, hw) = spatial(c_axis);
+                let gem_p = p.gem_p.unwrap_or(3.0);
+                for (c, o) in row.iter_mut().enumerate() {
+                    let lane = sample.index_axis(Axis(c_axis), c);
+                    *o = match pool {
+                        Pooling::Average => lane.sum() / hw as f32,
+                        Pooling::Max => lane.fold(f32::NEG_INFINITY, |m, &v| m.max(v)),
+                        _ => {
+                            let s: f32 = lane.iter().map(|&v| v.max(1e-6).powf(gem_p)).sum();
+                            (s / hw as f32).powf(1.0 / gem_p)
+                        }
+                    };
+                }
+            }
+        }
+        if p.l2_normalise {
+            let norm = row.dot(&row).sqrt();
+            if norm > 0.0 {
+                row.mapv_inplace(|v| v / norm);
+            }
+        }
+    }
+
+    /// Runs a prepared tensor and post-processes it into rows.
+    fn infer(&self, batch: Array4<f32>) -> Result<Array2<f32>> {
+        let n = batch.shape()[0];
+        let mut rows = Array2::<f32>::zeros((n, self.dim));
+        self.run_raw(batch, |out| {
+            let got = &out.shape()[1..];
+            if got != self.sample_shape.as_slice() {
+                return Err(DescriptorError::OnnxInference {
+                    path: self.path.clone(),
+                    reason: format!(
+                        "output `{}` has shape {got:?} per image, expected {:?}",
+                        self.params.output, self.sample_shape
+                    ),
+                });
+            }
+            for (sample, row) in out.outer_iter().zip(rows.outer_iter_mut()) {
+                self.postprocess(sample, row);
+            }
+            Ok(())
+        })?;
+        Ok(rows)
+    }
+
+    fn describe_refs(&self, images: &[&DynamicImage]) -> Result<Array2<f32>> {
+        let mut out = Array2::<f32>::zeros((images.len(), self.dim));
+        for (chunk, mut rows) in images
+            .chunks(self.params.batch_size)
+            .zip(out.axis_chunks_iter_mut(Axis(0), self.params.batch_size))
+        {
+            rows.assign(&self.infer(self.prepare(chunk)?)?);
+        }
+        Ok(out)
+    }
+
+    /// Describes images in batches of `batch_size` (pre-processing in parallel) into an
+    /// `images.len() × dim` matrix.
+    pub fn describe_batch(&self, images: &[DynamicImage]) -> Result<Array2<f32>> {
+        let refs: Vec<&DynamicImage> = images.iter().collect();
+        self.describe_refs(&refs)
+    }
+
+    /// Describes `n` images into an `n × dim` matrix: `load(i)` decodes image `i` (the
+    /// caller's IO). Each batch is loaded and pre-processed in parallel while the previous one
+    /// runs; `tick` is called once per image, for progress.
+    pub fn describe_all<E>(
+        &self,
+        n: usize,
+        load: impl Fn(usize) -> std::result::Result<DynamicImage, E> + Sync,
+        tick: &(dyn Fn() + Sync),
+    ) -> std::result::Result<Array2<f32>, E>
+    where
+        E: From<DescriptorError> + Send,
+    {
+        let bs = self.params.batch_size;
+        let prepare = |start: usize| -> std::result::Result<Array4<f32>, E> {
+            let end = (start + bs).min(n);
+            let images: Vec<DynamicImage> = (start..end)
+                .into_par_iter()
+                .map(&load)
+                .collect::<std::result::Result<_, E>>()?;
+            let refs: Vec<&DynamicImage> = images.iter().collect();
+            Ok(self.prepare(&refs)?)
+        };
+        let mut out = Array2::<f32>::zeros((n, self.dim));
+        if n == 0 {
+            return Ok(out);
+        }
+        let mut next = prepare(0)?;
+        let mut start = 0;
+        while start < n {
+            let cur = next;
+            let after = start + bs;
+            let (rows, prepared) =
+                rayon::join(|| self.infer(cur), || (after < n).then(|| prepare(after)));
+            let rows = rows?;
+            out.slice_mut(ndarray::s![start..start + rows.nrows(), ..])
+                .assign(&rows);
+            for _ in 0..rows.nrows() {
+                tick();
+            }
+            match prepared {
+                Some(p) => next = p?,
+                None => break,
+            }
+            start = after;
+        }
+        Ok(out)
+    }
+}
+
+/// Brings an image to the network's input size by the parameters' resize policy.
+fn fit(rgb: RgbImage, p: &OnnxParams) -> RgbImage {
+    let (w, h) = (p.width, p.height);
+    let resize = |img: RgbImage, nw: u32, nh: u32| {
+        if img.dimensions() == (nw, nh) {
+            img
+        } else {
+            image::imageops::resize(&img, nw, nh, FilterType::Triangle)
+        }
+    };
+    match (p.resize, p.resize_shorter) {
+        (ResizePolicy::ShorterSideCrop, Some(shorter)) => {
+            let (iw, ih) = rgb.dimensions();
+            let scale = f64::from(shorter) / f64::from(iw.min(ih));
+            let side = |v: u32| ((f64::from(v) * scale).round() as u32).max(shorter);
+            let (nw, nh) = if iw <= ih {
+                (shorter, side(ih))
+            } else {
+                (side(iw), shorter)
+            };
+            let big = resize(rgb, nw, nh);
+            let (x, y) = ((nw - w) / 2, (nh - h) / 2);
+            image::imageops::crop_imm(&big, x, y, w, h).to_image()
+        }
+        _ => resize(rgb, w, h),
+    }
+}
+
+impl Technique for OnnxTechnique {
+    fn kind(&self) -> &'static str {
+        KIND
+    }
+
+    fn dim(&self) -> usize {
+        self.dim
+    }
+
+    fn fingerprint(&self) -> Value {
+        // The model is identified by its checksum, not by where it lies; batch size and thread
+        // count only change rounding in the last bits, so they stay out of artifact keys.
+        let mut params = serde_json::to_value(&self.params).unwrap_or(Value::Null);
+        if let Some(map) = params.as_object_mut() {
+            map.remove("model");
+            map.remove("batch_size");
+            map.remove("intra_threads");
+        }
+        json!({ "kind": KIND, "version": VERSION, "params": params })
+    }
+
+    fn describe_into(&self, image: &DynamicImage, mut out: ArrayViewMut1<'_, f32>) -> Result<()> {
+        if out.len() != self.dim {
+            return Err(DescriptorError::Dim {
+                technique: KIND,
+                found: out.len(),
+                expected: self.dim,
+            });
+        }
+        let rows = self.describe_refs(&[image])?;
+        out.assign(&rows.row(0));
+        Ok(())
+    }
+
+    fn similarity(
+        &self,
+        queries: ArrayView2<'_, f32>,
+        refs: ArrayView2<'_, f32>,
+    ) -> Result<Array2<f32>> {
+        check_dim(KIND, queries, self.dim)?;
+        check_dim(KIND, refs, self.dim)?;
+        Ok(match self.params.matching {
+            Matching::Cosine => crate::matching::cosine_similarity(queries, refs),
+            Matching::Dot => crate::matching::dot_products(queries, refs),
+        })
+    }
+}

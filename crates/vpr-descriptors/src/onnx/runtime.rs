@@ -1,0 +1,96 @@
+//! Finding and loading the ONNX Runtime shared library, once per process.
+//!
+//! The library is loaded at run time (`ort`'s `load-dynamic`), from `$ORT_DYLIB_PATH`, else
+//! from the toolkit's cache where `cargo xtask setup` puts it
+//! (`<cache>/onnxruntime-1.31.1/libonnxruntime.so.1.31.1`). ONNX Runtime allows one
+//! environment per process, so the first successful load is kept in a [`OnceLock`] and shared
+//! by every session; a failed load is not remembered, so it is retried (and reported) next time.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock};
+
+use ort::environment::Environment;
+
+use crate::{DescriptorError, Result};
+
+/// The ONNX Runtime version `cargo xtask setup` installs.
+pub const ORT_VERSION: &str = "1.31.1";
+
+static ENV: OnceLock<Environment> = OnceLock::new();
+static INIT: Mutex<()> = Mutex::new(());
+
+/// The toolkit's cache folder: `$VPR_CACHE`, else `$XDG_CACHE_HOME/vpr-toolkit`, else
+/// `~/.cache/vpr-toolkit` (as `cargo xtask setup` decides it). `None` without a home folder.
+pub fn cache_dir() -> Option<PathBuf> {
+    let var = |k: &str| {
+        std::env::var_os(k)
+            .filter(|v| !v.is_empty())
+            .map(PathBuf::from)
+    };
+    var("VPR_CACHE")
+        .or_else(|| var("XDG_CACHE_HOME").map(|d| d.join("vpr-toolkit")))
+        .or_else(|| var("HOME").map(|h| h.join(".cache").join("vpr-toolkit")))
+}
+
+/// Where the ONNX Runtime library is looked for: `$ORT_DYLIB_PATH`, else the cache.
+pub fn library_path() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH").filter(|v| !v.is_empty()) {
+        return Some(PathBuf::from(p));
+    }
+    let name = if cfg!(target_os = "macos") {
+        format!("libonnxruntime.{ORT_VERSION}.dylib")
+    } else if cfg!(windows) {
+        "onnxruntime.dll".to_string()
+    } else {
+        format!("libonnxruntime.so.{ORT_VERSION}")
+    };
+    cache_dir().map(|d| d.join(format!("onnxruntime-{ORT_VERSION}")).join(name))
+}
+
+fn how_to_fix() -> &'static str {
+    "run `cargo xtask setup` (it installs onnx runtime into the cache and writes env.sh), \
+     or set ORT_DYLIB_PATH to a libonnxruntime of version 1.31"
+}
+
+/// Checks that `path` names a readable file before handing it to the dynamic loader, so a
+/// wrong path gets an error that says what to do.
+pub fn check_library(path: &Path) -> Result<()> {
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_file() => Ok(()),
+        Ok(_) => Err(DescriptorError::OnnxRuntime {
+            reason: format!("{} is not a file; {}", path.display(), how_to_fix()),
+        }),
+        Err(e) => Err(DescriptorError::OnnxRuntime {
+            reason: format!("cannot read {}: {e}; {}", path.display(), how_to_fix()),
+        }),
+    }
+}
+
+/// The process's ONNX Runtime environment, loading the library on first use.
+pub fn environment() -> Result<&'static Environment> {
+    if let Some(env) = ENV.get() {
+        return Ok(env);
+    }
+    let _guard = INIT.lock().unwrap_or_else(|p| p.into_inner());
+    if let Some(env) = ENV.get() {
+        return Ok(env);
+    }
+    let path = library_path().ok_or_else(|| DescriptorError::OnnxRuntime {
+        reason: format!(
+            "ORT_DYLIB_PATH is not set and there is no home folder; {}",
+            how_to_fix()
+        ),
+    })?;
+    check_library(&path)?;
+    let builder = ort::init_from(&path).map_err(|e| DescriptorError::OnnxRuntime {
+        reason: format!("cannot load {}: {e}; {}", path.display(), how_to_fix()),
+    })?;
+    let env =
+        builder
+            .with_name("vpr-toolkit")
+            .build()
+            .map_err(|e| DescriptorError::OnnxRuntime {
+                reason: format!("cannot create an environment from {}: {e}", path.display()),
+            })?;
+    Ok(ENV.get_or_init(|| env))
+}
