@@ -9,9 +9,8 @@ use crate::cmd;
 use crate::setup::{self, SetupArgs};
 use crate::stages::{self, Context};
 
-/// Whether reproduce skips the CPU libtorch in setup. Nothing in the pipeline links torch yet;
-/// flip this to `false` once a stage (training, say) needs it.
-const SKIP_TORCH: bool = true;
+/// Whether reproduce skips the CPU libtorch in setup: it does not, since `vpr train` links it.
+const SKIP_TORCH: bool = false;
 
 /// The experiment run when none is named.
 const DEFAULT_EXPERIMENT: &str = "vpr-bench-spedtest";

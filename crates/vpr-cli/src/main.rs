@@ -2,6 +2,7 @@
 
 mod cmd;
 mod context;
+mod experiment;
 mod pipeline;
 mod progress;
 
@@ -56,6 +57,11 @@ enum Command {
     Fuse(cmd::fuse::FuseArgs),
     /// Multi-hot labels of which (base, candidate) fusions localise each query.
     Labels(cmd::labels::LabelsArgs),
+    /// Train the complementarity classifier of an experiment.
+    #[cfg(feature = "train")]
+    Train(cmd::train::TrainArgs),
+    /// The technique the classifier chooses per query, and its Recall@1.
+    Predict(cmd::predict::PredictArgs),
 }
 
 fn main() -> ExitCode {
@@ -81,6 +87,9 @@ fn main() -> ExitCode {
         Command::Fuse(a) => cmd::fuse::run(&ctx, a),
         Command::Similarity(a) => cmd::similarity::run(&ctx, a),
         Command::Labels(a) => cmd::labels::run(&ctx, a),
+        #[cfg(feature = "train")]
+        Command::Train(a) => cmd::train::run(&ctx, a),
+        Command::Predict(a) => cmd::predict::run(&ctx, a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

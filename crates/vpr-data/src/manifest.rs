@@ -86,6 +86,11 @@ pub struct ClassifierParams {
     pub max_epochs: usize,
     /// Seed of every random choice in training.
     pub seed: u64,
+    /// Whether the network has an extra output for "no candidate localises the query".
+    pub none_class: bool,
+    /// The difference vector's sign: `query-minus-ref` (the paper) or `ref-minus-query` (the
+    /// authors' code).
+    pub difference: String,
 }
 
 impl Default for ClassifierParams {
@@ -98,6 +103,8 @@ impl Default for ClassifierParams {
             batch_size: 8,
             max_epochs: 100,
             seed: 0,
+            none_class: false,
+            difference: "query-minus-ref".into(),
         }
     }
 }
@@ -117,6 +124,10 @@ pub struct ExperimentParams {
     pub base: String,
     /// The techniques the classifier chooses among.
     pub candidates: Vec<String>,
+    /// The technique whose descriptors feed the classifier; the base when absent. (VPR-Bench's
+    /// precomputed files hold scores, not descriptors, so an experiment on them names a proxy.)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub features: Option<String>,
     /// Split fractions of combined datasets.
     #[serde(default)]
     pub split: SplitParams,
@@ -138,6 +149,8 @@ pub struct Experiment {
     pub base: TechniqueEntry,
     /// The candidates' entries.
     pub candidates: Vec<TechniqueEntry>,
+    /// The entry of the technique whose descriptors feed the classifier.
+    pub features: TechniqueEntry,
     /// The checked split.
     pub split: SplitSpec,
 }
@@ -315,6 +328,9 @@ impl Manifests {
             .iter()
             .map(|c| Ok(self.technique(c)?.clone()))
             .collect::<Result<Vec<_>>>()?;
+        let features = self
+            .technique(params.features.as_deref().unwrap_or(&params.base))?
+            .clone();
         let c = &params.classifier;
         if c.pca_dims == 0 || c.batch_size == 0 || c.max_epochs == 0 {
             return Err(invalid(
@@ -328,6 +344,12 @@ impl Manifests {
                 "dropout must lie in [0, 1) and learning_rate be positive".into(),
             ));
         }
+        if !["query-minus-ref", "ref-minus-query"].contains(&c.difference.as_str()) {
+            return Err(invalid(format!(
+                "difference `{}` is neither `query-minus-ref` nor `ref-minus-query`",
+                c.difference
+            )));
+        }
         let split = params
             .split
             .validate()
@@ -338,6 +360,7 @@ impl Manifests {
             datasets,
             base,
             candidates,
+            features,
             split,
         })
     }

@@ -5,6 +5,7 @@
 //! evaluate, report) go in their own files here and are added to an experiment's list in
 //! [`experiment`].
 
+mod classifier;
 mod vpr_bench;
 
 use std::path::{Path, PathBuf};
@@ -67,7 +68,7 @@ impl Stage {
 }
 
 /// The known experiments.
-pub const EXPERIMENTS: &[&str] = &["vpr-bench-spedtest"];
+pub const EXPERIMENTS: &[&str] = &["default", "vpr-bench-spedtest"];
 
 /// The stages of the experiment `name`, in order.
 pub fn experiment(name: &str) -> Result<Vec<Stage>> {
@@ -76,6 +77,15 @@ pub fn experiment(name: &str) -> Result<Vec<Stage>> {
             Stage::new("data", vpr_bench::data),
             Stage::new("import", vpr_bench::import),
             Stage::new("recall", vpr_bench::recall),
+            Stage::new("labels", classifier::labels),
+            Stage::new("train", classifier::train),
+            Stage::new("predict", classifier::predict),
+        ]),
+        "default" => Ok(vec![
+            Stage::new("data", vpr_bench::data),
+            Stage::new("labels", classifier::labels),
+            Stage::new("train", classifier::train),
+            Stage::new("predict", classifier::predict),
         ]),
         _ => bail!(
             "unknown experiment {name} (known: {})",

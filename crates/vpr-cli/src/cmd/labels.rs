@@ -1,7 +1,7 @@
 //! `vpr labels --experiment`: the multi-hot labels of an experiment's datasets, stored in the
 //! artifact store, with Table I and per-pair statistics.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result};
 use clap::Args;
@@ -58,7 +58,7 @@ pub fn run(ctx: &Context, args: LabelsArgs) -> Result<()> {
                 entry.name, entry.name
             )
         })?;
-        let labels = dataset_labels(ctx, &args, &experiment, &sd)?;
+        let labels = dataset_labels(ctx, &args.vpr_bench_dir, &experiment, &sd)?;
         let ds = &sd.ds;
         let splits = Splits::for_role(*role, ds.n_queries(), experiment.split);
         let all: Vec<usize> = (0..ds.n_queries()).collect();
@@ -81,19 +81,20 @@ pub fn run(ctx: &Context, args: LabelsArgs) -> Result<()> {
     Ok(())
 }
 
-/// The labels of one dataset, from the store or computed and stored.
-fn dataset_labels(
+/// The labels of one dataset, computed from its (stored or computed) similarity matrices and
+/// stored.
+pub(crate) fn dataset_labels(
     ctx: &Context,
-    args: &LabelsArgs,
+    vpr_bench_dir: &Path,
     experiment: &Experiment,
     sd: &StageDataset,
 ) -> Result<Labels> {
     let ds = &sd.ds;
-    let base = similarity(ctx, args, &experiment.base, sd)?;
+    let base = similarity(ctx, vpr_bench_dir, &experiment.base, sd)?;
     let candidates = experiment
         .candidates
         .iter()
-        .map(|t| Ok((t.name.as_str(), similarity(ctx, args, t, sd)?)))
+        .map(|t| Ok((t.name.as_str(), similarity(ctx, vpr_bench_dir, t, sd)?)))
         .collect::<Result<Vec<_>>>()?;
     let views: Vec<_> = candidates.iter().map(|(n, m)| (*n, m.view())).collect();
     let labels = label(
@@ -117,12 +118,12 @@ fn dataset_labels(
 /// A technique's similarity matrix on a dataset, through the artifact store.
 fn similarity(
     ctx: &Context,
-    args: &LabelsArgs,
+    vpr_bench_dir: &Path,
     technique: &TechniqueEntry,
     sd: &StageDataset,
 ) -> Result<Array2<f32>> {
     let built = pipeline::build(technique, &toml::Table::new())?;
-    pipeline::similarity(ctx, sd, &technique.name, &built, &args.vpr_bench_dir)
+    pipeline::similarity(ctx, sd, &technique.name, &built, vpr_bench_dir)
 }
 
 fn print_report(r: &DatasetReport) {

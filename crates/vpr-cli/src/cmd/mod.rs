@@ -4,5 +4,8 @@ pub mod data;
 pub mod fuse;
 pub mod import;
 pub mod labels;
+pub mod predict;
 pub mod recall;
 pub mod similarity;
+#[cfg(feature = "train")]
+pub mod train;

@@ -1,0 +1,40 @@
+//! The classifier's stages of any experiment: labels, train, predict, each one `vpr` command;
+//! `predict` keeps its JSON in `results/<experiment>/predict.json`.
+
+use anyhow::{Context as _, Result};
+
+use super::Context;
+use crate::cmd;
+use crate::util::write_atomic;
+
+/// A `vpr` subcommand on this experiment, with VPR-Bench's folder for imported techniques.
+fn experiment_command(ctx: &Context, subcommand: &str) -> std::process::Command {
+    let mut command = ctx.vpr();
+    command
+        .arg(subcommand)
+        .args(["--experiment", &ctx.experiment])
+        .arg("--vpr-bench-dir")
+        .arg(&ctx.bench_dir);
+    command
+}
+
+/// Stage `labels`: similarity matrices of the base and every candidate, and the labels.
+pub fn labels(ctx: &Context) -> Result<()> {
+    cmd::run(&mut experiment_command(ctx, "labels"))
+}
+
+/// Stage `train`: PCA and the MLP.
+pub fn train(ctx: &Context) -> Result<()> {
+    cmd::run(&mut experiment_command(ctx, "train"))
+}
+
+/// Stage `predict`: the chosen technique per query and the Recall@1 table, kept as JSON.
+pub fn predict(ctx: &Context) -> Result<()> {
+    let output = cmd::output(experiment_command(ctx, "predict").arg("--json"))?;
+    let path = ctx.results.join("predict.json");
+    std::fs::create_dir_all(&ctx.results)
+        .with_context(|| format!("cannot create {}", ctx.results.display()))?;
+    write_atomic(&path, &output.stdout)?;
+    println!("{}", String::from_utf8_lossy(&output.stdout));
+    Ok(())
+}
