@@ -3,7 +3,7 @@
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use ndarray::{Array2, ArrayView2};
-use vpr_fusion::{FusionError, argmax, fuse_streamed};
+use vpr_fusion::{FusionError, argmax, fuse_streamed, fused_argmax};
 
 /// A seeded pseudo-random matrix (xorshift), so every run benches the same input.
 fn matrix(rows: usize, cols: usize, seed: u64) -> Array2<f32> {
@@ -32,6 +32,10 @@ fn bench(c: &mut Criterion) {
             std::hint::black_box(&out);
         })
     });
+    group.bench_function(
+        BenchmarkId::new("normalise_sum_argmax", format!("2x{n}x{n}/in-memory")),
+        |bench| bench.iter(|| fused_argmax(&[a.view(), b.view()]).unwrap()),
+    );
     for block in [256usize, 5000] {
         group.bench_function(
             BenchmarkId::new("normalise_sum_argmax", format!("2x{n}x{n}/block{block}")),

@@ -5,7 +5,8 @@
 //! tell references apart for a query adds nothing to the fused score. NaN or infinite scores are
 //! an error naming the technique and the query.
 
-use ndarray::{Array2, ArrayView1, ArrayView2, ArrayViewMut1, Zip};
+use ndarray::{Array1, Array2, ArrayView1, ArrayView2, ArrayViewMut1, Zip};
+use rayon::prelude::*;
 
 /// What can go wrong while fusing.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -56,9 +57,8 @@ pub fn normalise_in_place(mut scores: ArrayViewMut1<'_, f32>) {
     }
 }
 
-/// Fuses techniques' query×reference matrices: the per-query sum of min–max normalised rows
-/// (Eq. 2). Every matrix must have the same shape and only finite scores.
-pub fn fuse(matrices: &[ArrayView2<'_, f32>]) -> Result<Array2<f32>, FusionError> {
+/// Checks that every matrix has the first one's shape and only finite scores.
+fn check(matrices: &[ArrayView2<'_, f32>]) -> Result<(usize, usize), FusionError> {
     let first = matrices.first().ok_or(FusionError::Empty)?;
     let (rows, cols) = first.dim();
     for (technique, m) in matrices.iter().enumerate() {
@@ -80,16 +80,55 @@ pub fn fuse(matrices: &[ArrayView2<'_, f32>]) -> Result<Array2<f32>, FusionError
             });
         }
     }
-    let mut fused = Array2::<f32>::zeros((rows, cols));
-    let mut row = ndarray::Array1::<f32>::zeros(cols);
-    for m in matrices {
-        for (q, mut out) in fused.outer_iter_mut().enumerate() {
-            row.assign(&m.row(q));
-            normalise_in_place(row.view_mut());
-            Zip::from(&mut out).and(&row).for_each(|o, &r| *o += r);
+    Ok((rows, cols))
+}
+
+/// Writes the fused scores of one query into `out`: the sum over techniques of each row
+/// min–max normalised. Each row is read twice (min/max, then the sum) while it sits in cache,
+/// so a whole matrix costs one pass over memory.
+pub fn fuse_row_into(rows: &[ArrayView1<'_, f32>], mut out: ArrayViewMut1<'_, f32>) {
+    out.fill(0.0);
+    for row in rows {
+        let (lo, hi) = row.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| {
+            (lo.min(s), hi.max(s))
+        });
+        let range = hi - lo;
+        if range > 0.0 && range.is_finite() {
+            let inv = 1.0 / range;
+            Zip::from(&mut out)
+                .and(row)
+                .for_each(|o, &s| *o += (s - lo) * inv);
         }
     }
+}
+
+/// Fuses techniques' query×reference matrices: the per-query sum of min–max normalised rows
+/// (Eq. 2). Every matrix must have the same shape and only finite scores. Queries are fused in
+/// parallel.
+pub fn fuse(matrices: &[ArrayView2<'_, f32>]) -> Result<Array2<f32>, FusionError> {
+    let (rows, cols) = check(matrices)?;
+    let mut fused = Array2::<f32>::zeros((rows, cols));
+    Zip::indexed(fused.rows_mut()).par_for_each(|q, out| {
+        let rows: Vec<ArrayView1<'_, f32>> = matrices.iter().map(|m| m.row(q)).collect();
+        fuse_row_into(&rows, out);
+    });
     Ok(fused)
+}
+
+/// The best reference of every query under the fusion of `matrices`, without materialising
+/// the fused matrix: one pass over each matrix, queries in parallel.
+pub fn fused_argmax(matrices: &[ArrayView2<'_, f32>]) -> Result<Vec<usize>, FusionError> {
+    let (rows, cols) = check(matrices)?;
+    let mut best = vec![0usize; rows];
+    best.par_iter_mut().enumerate().for_each_init(
+        || Array1::<f32>::zeros(cols),
+        |buf, (q, b)| {
+            let rows: Vec<ArrayView1<'_, f32>> = matrices.iter().map(|m| m.row(q)).collect();
+            fuse_row_into(&rows, buf.view_mut());
+            *b = argmax(buf.view()).unwrap_or(0);
+        },
+    );
+    Ok(best)
 }
 
 /// A source of similarity rows that can be read a block of queries at a time, so fusing many

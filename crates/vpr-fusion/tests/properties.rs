@@ -127,3 +127,13 @@ proptest! {
         }
     }
 }
+
+proptest! {
+    #[test]
+    fn fused_argmax_is_the_argmax_of_the_fused_matrix(ms in techniques()) {
+        let whole = fuse(&views(&ms)).unwrap();
+        let best = vpr_fusion::fused_argmax(&views(&ms)).unwrap();
+        let expected: Vec<usize> = whole.outer_iter().map(|r| argmax(r).unwrap()).collect();
+        prop_assert_eq!(best, expected);
+    }
+}
