@@ -11,6 +11,9 @@ use crate::model::{Classifier, Layer, ModelConfig};
 use crate::pca::Pca;
 use crate::{ClassifierError, Result};
 
+/// Held while a training runs; see [`train`].
+static TRAINING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Training settings, as the experiment manifest gives them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainParams {
@@ -156,6 +159,11 @@ pub fn train(
             ),
         });
     }
+    // libtorch's generator is process-wide: concurrent trainings would draw from it in turn
+    // and neither would be reproducible, so one training runs at a time.
+    let _guard = TRAINING
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     tch::manual_seed(params.seed as i64);
     tch::set_num_threads(1);
     let vs = nn::VarStore::new(Device::Cpu);
@@ -316,4 +324,64 @@ mod tests {
         assert!(!p.step(0.95));
         assert!(p.step(0.9));
     }
+}
+
+/// One trial of a hyper-parameter sweep.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Trial {
+    /// The settings tried.
+    pub params: TrainParams,
+    /// The best validation loss over its epochs.
+    pub val_loss: f64,
+    /// Epochs it ran.
+    pub epochs: usize,
+}
+
+/// The paper's sweep: seeded random search over batch size, learning rate, hidden width
+/// {32, 64, 128, 256}, 1–3 hidden layers and dropout, each trial trained with the same stop
+/// rule; trials are ranked by validation loss, best first.
+pub fn sweep(
+    config: &ModelConfig,
+    pca: &Pca,
+    base: &TrainParams,
+    trials: usize,
+    seed: u64,
+    train_xy: (ArrayView2<'_, f32>, ArrayView2<'_, f32>),
+    val_xy: (ArrayView2<'_, f32>, ArrayView2<'_, f32>),
+) -> Result<Vec<Trial>> {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Uniform};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let pick = |rng: &mut rand_chacha::ChaCha8Rng, n: usize| -> usize {
+        Uniform::new(0, n).map_or(0, |u| u.sample(rng))
+    };
+    let unit = |rng: &mut rand_chacha::ChaCha8Rng| -> f64 {
+        Uniform::new(0.0f64, 1.0).map_or(0.0, |u| u.sample(rng))
+    };
+    let mut out = Vec::with_capacity(trials);
+    for _ in 0..trials {
+        let width = [32, 64, 128, 256][pick(&mut rng, 4)];
+        let layers = 1 + pick(&mut rng, 3);
+        let params = TrainParams {
+            hidden: vec![width; layers],
+            dropout: 0.5 * unit(&mut rng),
+            // Log-uniform over [1e-5, 1e-2].
+            learning_rate: 10f64.powf(-5.0 + 3.0 * unit(&mut rng)),
+            batch_size: [8, 16, 32, 64][pick(&mut rng, 4)],
+            ..base.clone()
+        };
+        let (_, log) = train(config.clone(), pca.clone(), &params, train_xy, val_xy)?;
+        let val_loss = log
+            .epochs
+            .iter()
+            .map(|e| e.val_loss)
+            .fold(f64::INFINITY, f64::min);
+        out.push(Trial {
+            params,
+            val_loss,
+            epochs: log.epochs.len(),
+        });
+    }
+    out.sort_by(|a, b| a.val_loss.total_cmp(&b.val_loss));
+    Ok(out)
 }

@@ -128,3 +128,42 @@ fn refuses_bad_training_data() {
         "non-finite feature at row 5, column 1"
     );
 }
+
+#[test]
+fn sweep_is_seeded_and_ranked_by_validation_loss() {
+    use vpr_classifier::train::sweep;
+    let (x, y) = data(300, 16, 3, 5);
+    let (vx, vy) = data(100, 16, 3, 6);
+    let base = TrainParams {
+        max_epochs: 8,
+        ..TrainParams::default()
+    };
+    let run = || {
+        sweep(
+            &config(3),
+            &identity_pca(16),
+            &base,
+            3,
+            11,
+            (x.view(), y.view()),
+            (vx.view(), vy.view()),
+        )
+        .unwrap()
+    };
+    let trials = run();
+    assert_eq!(trials.len(), 3);
+    assert!(trials.windows(2).all(|w| w[0].val_loss <= w[1].val_loss));
+    for t in &trials {
+        assert!(
+            [32, 64, 128, 256].contains(&t.params.hidden[0])
+                && (1..=3).contains(&t.params.hidden.len())
+        );
+        assert!((1e-5..=1e-2).contains(&t.params.learning_rate) && t.params.dropout < 0.5);
+        assert!(t.epochs >= 1 && t.epochs <= 8 && t.val_loss.is_finite());
+    }
+    assert_eq!(
+        trials,
+        run(),
+        "the same seed tries the same settings with the same outcome"
+    );
+}

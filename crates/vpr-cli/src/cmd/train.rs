@@ -7,7 +7,7 @@ use anyhow::{Context as _, Result};
 use clap::Args;
 use ndarray::{Array2, Axis, concatenate};
 use vpr_classifier::features::difference_features;
-use vpr_classifier::train::{TrainParams, train};
+use vpr_classifier::train::{TrainParams, sweep, train};
 use vpr_classifier::{ModelConfig, Pca};
 
 use crate::context::Context;
@@ -22,6 +22,10 @@ pub struct TrainArgs {
     /// VPR-Bench's files, for techniques of kind `vpr-bench-precomputed`.
     #[arg(long, env = "VPR_BENCH_DIR", default_value = "../shared/vpr-bench")]
     vpr_bench_dir: PathBuf,
+    /// Before training, run a seeded random search of N settings (batch size, learning rate,
+    /// hidden width and depth, dropout) and train the one with the lowest validation loss.
+    #[arg(long, value_name = "N")]
+    sweep: Option<usize>,
 }
 
 /// Features and multi-hot targets of the curated queries of one split of every dataset; the
@@ -84,7 +88,8 @@ pub fn run(ctx: &Context, args: TrainArgs) -> Result<()> {
         dropout: c.dropout,
         difference: experiment::difference(&exp),
     };
-    let params = TrainParams {
+    // The model's shape is whatever the (swept) settings say; train() records it.
+    let mut params = TrainParams {
         hidden: c.hidden.clone(),
         dropout: c.dropout,
         learning_rate: c.learning_rate,
@@ -92,6 +97,26 @@ pub fn run(ctx: &Context, args: TrainArgs) -> Result<()> {
         max_epochs: c.max_epochs,
         seed: c.seed,
     };
+    if let Some(n) = args.sweep {
+        let trials = sweep(
+            &config,
+            &pca,
+            &params,
+            n,
+            c.seed,
+            (train_x.view(), train_y.view()),
+            (val_x.view(), val_y.view()),
+        )?;
+        for t in &trials {
+            ctx.say(format!(
+                "trial: hidden {:?}, dropout {:.3}, learning rate {:.2e}, batch {}: validation loss {:.5} after {} epochs",
+                t.params.hidden, t.params.dropout, t.params.learning_rate, t.params.batch_size, t.val_loss, t.epochs
+            ));
+        }
+        if let Some(best) = trials.first() {
+            params = best.params.clone();
+        }
+    }
     let (model, log) = train(
         config,
         pca,
