@@ -5,7 +5,7 @@
 //! tell references apart for a query adds nothing to the fused score. NaN or infinite scores are
 //! an error naming the technique and the query.
 
-use ndarray::{Array1, Array2, ArrayView1, ArrayView2, ArrayViewMut1, Zip};
+use ndarray::{Array1, Array2, ArrayView1, ArrayView2, ArrayViewMut1, Axis, Zip};
 use rayon::prelude::*;
 
 /// What can go wrong while fusing.
@@ -57,8 +57,8 @@ pub fn normalise_in_place(mut scores: ArrayViewMut1<'_, f32>) {
     }
 }
 
-/// Checks that every matrix has the first one's shape and only finite scores.
-fn check(matrices: &[ArrayView2<'_, f32>]) -> Result<(usize, usize), FusionError> {
+/// Checks that every matrix has the first one's shape.
+fn check_shapes(matrices: &[ArrayView2<'_, f32>]) -> Result<(usize, usize), FusionError> {
     let first = matrices.first().ok_or(FusionError::Empty)?;
     let (rows, cols) = first.dim();
     for (technique, m) in matrices.iter().enumerate() {
@@ -72,26 +72,52 @@ fn check(matrices: &[ArrayView2<'_, f32>]) -> Result<(usize, usize), FusionError
                 expected_cols: cols,
             });
         }
-        if let Some(((query, ref_idx), _)) = m.indexed_iter().find(|(_, s)| !s.is_finite()) {
-            return Err(FusionError::NonFinite {
-                technique,
-                query,
-                ref_idx,
-            });
-        }
     }
     Ok((rows, cols))
 }
 
+/// Minimum and maximum of a row, or `None` if it holds a NaN or an infinity. Eight lanes at a
+/// time, so the compiler vectorises it; `v * 0.0` is NaN exactly for non-finite `v`.
+fn min_max_finite(row: &[f32]) -> Option<(f32, f32)> {
+    let mut lo = [f32::INFINITY; 8];
+    let mut hi = [f32::NEG_INFINITY; 8];
+    let mut poison = [0.0f32; 8];
+    let chunks = row.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for i in 0..8 {
+            lo[i] = if c[i] < lo[i] { c[i] } else { lo[i] };
+            hi[i] = if c[i] > hi[i] { c[i] } else { hi[i] };
+            poison[i] += c[i] * 0.0;
+        }
+    }
+    let (mut l, mut h, mut p) = (f32::INFINITY, f32::NEG_INFINITY, 0.0f32);
+    for i in 0..8 {
+        l = l.min(lo[i]);
+        h = h.max(hi[i]);
+        p += poison[i];
+    }
+    for &v in rest {
+        l = l.min(v);
+        h = h.max(v);
+        p += v * 0.0;
+    }
+    p.is_finite().then_some((l, h))
+}
+
 /// Writes the fused scores of one query into `out`: the sum over techniques of each row
 /// min–max normalised. Each row is read twice (min/max, then the sum) while it sits in cache,
-/// so a whole matrix costs one pass over memory.
-pub fn fuse_row_into(rows: &[ArrayView1<'_, f32>], mut out: ArrayViewMut1<'_, f32>) {
+/// so a whole matrix costs one pass over memory. Errors with the index of the first technique
+/// whose row holds a non-finite score.
+pub fn fuse_row_into(
+    rows: &[ArrayView1<'_, f32>],
+    mut out: ArrayViewMut1<'_, f32>,
+) -> Result<(), usize> {
     out.fill(0.0);
-    for row in rows {
-        let (lo, hi) = row.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| {
-            (lo.min(s), hi.max(s))
-        });
+    for (t, row) in rows.iter().enumerate() {
+        let contiguous = row.as_slice().map(std::borrow::Cow::Borrowed);
+        let values = contiguous.unwrap_or_else(|| std::borrow::Cow::Owned(row.to_vec()));
+        let (lo, hi) = min_max_finite(&values).ok_or(t)?;
         let range = hi - lo;
         if range > 0.0 && range.is_finite() {
             let inv = 1.0 / range;
@@ -100,35 +126,63 @@ pub fn fuse_row_into(rows: &[ArrayView1<'_, f32>], mut out: ArrayViewMut1<'_, f3
                 .for_each(|o, &s| *o += (s - lo) * inv);
         }
     }
+    Ok(())
+}
+
+/// The error for the first non-finite score of `technique`'s row `query`.
+fn non_finite(matrices: &[ArrayView2<'_, f32>], technique: usize, query: usize) -> FusionError {
+    let ref_idx = matrices[technique]
+        .row(query)
+        .iter()
+        .position(|s| !s.is_finite())
+        .unwrap_or(0);
+    FusionError::NonFinite {
+        technique,
+        query,
+        ref_idx,
+    }
 }
 
 /// Fuses techniques' query×reference matrices: the per-query sum of min–max normalised rows
 /// (Eq. 2). Every matrix must have the same shape and only finite scores. Queries are fused in
 /// parallel.
 pub fn fuse(matrices: &[ArrayView2<'_, f32>]) -> Result<Array2<f32>, FusionError> {
-    let (rows, cols) = check(matrices)?;
+    let (rows, cols) = check_shapes(matrices)?;
     let mut fused = Array2::<f32>::zeros((rows, cols));
-    Zip::indexed(fused.rows_mut()).par_for_each(|q, out| {
-        let rows: Vec<ArrayView1<'_, f32>> = matrices.iter().map(|m| m.row(q)).collect();
-        fuse_row_into(&rows, out);
-    });
-    Ok(fused)
+    let failed = fused
+        .axis_iter_mut(Axis(0))
+        .into_par_iter()
+        .enumerate()
+        .filter_map(|(q, out)| {
+            let rows: Vec<ArrayView1<'_, f32>> = matrices.iter().map(|m| m.row(q)).collect();
+            fuse_row_into(&rows, out).err().map(|t| (q, t))
+        })
+        .min();
+    match failed {
+        Some((query, technique)) => Err(non_finite(matrices, technique, query)),
+        None => Ok(fused),
+    }
 }
 
 /// The best reference of every query under the fusion of `matrices`, without materialising
 /// the fused matrix: one pass over each matrix, queries in parallel.
 pub fn fused_argmax(matrices: &[ArrayView2<'_, f32>]) -> Result<Vec<usize>, FusionError> {
-    let (rows, cols) = check(matrices)?;
-    let mut best = vec![0usize; rows];
-    best.par_iter_mut().enumerate().for_each_init(
-        || Array1::<f32>::zeros(cols),
-        |buf, (q, b)| {
-            let rows: Vec<ArrayView1<'_, f32>> = matrices.iter().map(|m| m.row(q)).collect();
-            fuse_row_into(&rows, buf.view_mut());
-            *b = argmax(buf.view()).unwrap_or(0);
-        },
-    );
-    Ok(best)
+    let (rows, cols) = check_shapes(matrices)?;
+    let best: Vec<Result<usize, usize>> = (0..rows)
+        .into_par_iter()
+        .map_init(
+            || Array1::<f32>::zeros(cols),
+            |buf, q| {
+                let rows: Vec<ArrayView1<'_, f32>> = matrices.iter().map(|m| m.row(q)).collect();
+                fuse_row_into(&rows, buf.view_mut())?;
+                Ok(argmax(buf.view()).unwrap_or(0))
+            },
+        )
+        .collect();
+    best.into_iter()
+        .enumerate()
+        .map(|(q, b)| b.map_err(|t| non_finite(matrices, t, q)))
+        .collect()
 }
 
 /// A source of similarity rows that can be read a block of queries at a time, so fusing many
@@ -242,15 +296,31 @@ pub fn fuse_top_k<S: RowSource>(
     Ok(TopK { rows })
 }
 
-/// The index of the highest score, ties going to the lowest index; `None` for an empty vector.
+/// The index of the highest score, ties going to the lowest index (a NaN never wins);
+/// `None` for an empty vector.
 pub fn argmax(scores: ArrayView1<'_, f32>) -> Option<usize> {
-    let mut best: Option<(usize, f32)> = None;
-    for (i, &s) in scores.iter().enumerate() {
-        if best.is_none_or(|(_, b)| s > b) {
-            best = Some((i, s));
+    if scores.is_empty() {
+        return None;
+    }
+    let values = scores.as_slice().map_or_else(
+        || std::borrow::Cow::Owned(scores.to_vec()),
+        std::borrow::Cow::Borrowed,
+    );
+    // The maximum eight lanes at a time, then the first position holding it: two passes over a
+    // row in cache, both vectorised, instead of one branchy pass.
+    let mut lanes = [f32::NEG_INFINITY; 8];
+    let chunks = values.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for i in 0..8 {
+            lanes[i] = if c[i] > lanes[i] { c[i] } else { lanes[i] };
         }
     }
-    best.map(|(i, _)| i)
+    let max = rest
+        .iter()
+        .chain(&lanes)
+        .fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m });
+    Some(values.iter().position(|&v| v == max).unwrap_or(0))
 }
 
 /// The indices of the `k` highest scores, best first, ties going to the lower index.
