@@ -35,7 +35,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
 use crate::matching::dot_products;
-use crate::technique::{Technique, check_dim};
+use crate::technique::{Technique, check_dims};
 use crate::{DescriptorError, Result};
 
 /// Bumped whenever CoHOG's output changes, so cached descriptors are recomputed.
@@ -346,8 +346,7 @@ impl Technique for CoHog {
         queries: ArrayView2<'_, f32>,
         refs: ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
-        check_dim("cohog", queries, self.dim())?;
-        check_dim("cohog", refs, self.dim())?;
+        check_dims("cohog", queries, refs, self.dim())?;
         let refs = refs.as_standard_layout();
         let queries = queries.as_standard_layout();
         let mut out = Array2::<f32>::zeros((queries.nrows(), refs.nrows()));

@@ -34,7 +34,7 @@ use ndarray::{Array2, ArrayView2, ArrayViewMut1};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-use crate::technique::{Technique, check_dim};
+use crate::technique::{Technique, check_dims};
 use crate::{DescriptorError, Result};
 
 /// Bumped whenever HOG's output changes, so cached descriptors are recomputed.
@@ -628,8 +628,7 @@ impl Technique for Hog {
         queries: ArrayView2<'_, f32>,
         refs: ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
-        check_dim("hog", queries, self.dim())?;
-        check_dim("hog", refs, self.dim())?;
+        check_dims("hog", queries, refs, self.dim())?;
         Ok(crate::matching::cosine_similarity(queries, refs))
     }
 }

@@ -13,4 +13,4 @@ pub mod sad;
 pub mod technique;
 
 pub use error::{DescriptorError, Result};
-pub use technique::{Technique, check_dim, describe_all};
+pub use technique::{Technique, check_dim, check_dims, describe_all};

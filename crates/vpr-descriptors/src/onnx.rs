@@ -33,7 +33,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 use sha2::{Digest, Sha256};
 
-use crate::technique::{Technique, check_dim};
+use crate::technique::{Technique, check_dims};
 use crate::{DescriptorError, Result};
 
 /// Bumped whenever the output for the same parameters and model changes.
@@ -796,8 +796,7 @@ impl Technique for OnnxTechnique {
         queries: ArrayView2<'_, f32>,
         refs: ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
-        check_dim(KIND, queries, self.dim)?;
-        check_dim(KIND, refs, self.dim)?;
+        check_dims(KIND, queries, refs, self.dim)?;
         Ok(match self.params.matching {
             Matching::Cosine => crate::matching::cosine_similarity(queries, refs),
             Matching::Dot => crate::matching::dot_products(queries, refs),

@@ -7,7 +7,7 @@ use ndarray::{Array2, ArrayView2, ArrayViewMut1};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-use crate::technique::{Technique, check_dim};
+use crate::technique::{Technique, check_dims};
 use crate::{DescriptorError, Result};
 
 /// Bumped whenever SAD's output changes, so cached descriptors are recomputed.
@@ -128,8 +128,7 @@ impl Technique for Sad {
         queries: ArrayView2<'_, f32>,
         refs: ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
-        check_dim("sad", queries, self.dim())?;
-        check_dim("sad", refs, self.dim())?;
+        check_dims("sad", queries, refs, self.dim())?;
         let n = self.dim() as f32;
         let mut out = Array2::<f32>::zeros((queries.nrows(), refs.nrows()));
         ndarray::Zip::from(out.rows_mut())

@@ -80,3 +80,14 @@ pub fn check_dim(
     }
     Ok(())
 }
+
+/// Checks that query and reference rows both have the technique's length.
+pub fn check_dims(
+    technique: &'static str,
+    queries: ArrayView2<'_, f32>,
+    refs: ArrayView2<'_, f32>,
+    expected: usize,
+) -> Result<()> {
+    check_dim(technique, queries, expected)?;
+    check_dim(technique, refs, expected)
+}
