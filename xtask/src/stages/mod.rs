@@ -172,11 +172,20 @@ mod tests {
             .iter()
             .map(|s| s.name)
             .collect();
-        assert_eq!(names, ["data", "import", "recall"]);
+        assert_eq!(
+            names,
+            ["data", "import", "recall", "labels", "train", "predict"]
+        );
+        let names: Vec<_> = experiment("default")
+            .unwrap()
+            .iter()
+            .map(|s| s.name)
+            .collect();
+        assert_eq!(names, ["data", "labels", "train", "predict"]);
         let err = experiment("nope").err().unwrap();
         assert_eq!(
             format!("{err:#}"),
-            "unknown experiment nope (known: vpr-bench-spedtest)"
+            "unknown experiment nope (known: default, vpr-bench-spedtest)"
         );
     }
 
