@@ -14,6 +14,24 @@ use crate::cmd::labels::dataset_labels;
 use crate::context::Context;
 use crate::pipeline::{self, Side, StageDataset};
 
+/// The arguments every experiment command takes.
+#[derive(Debug, clap::Args)]
+pub struct ExperimentArgs {
+    /// The experiment: a name under data-manifests/experiments/ or a path to its TOML.
+    #[arg(long)]
+    pub experiment: String,
+    /// VPR-Bench's files, for techniques of kind `vpr-bench-precomputed`.
+    #[arg(long, env = "VPR_BENCH_DIR", default_value = "../shared/vpr-bench")]
+    pub vpr_bench_dir: std::path::PathBuf,
+}
+
+impl ExperimentArgs {
+    /// Reads and validates the experiment.
+    pub fn read(&self, ctx: &Context) -> Result<Experiment> {
+        Ok(ctx.manifests()?.experiment(&self.experiment)?)
+    }
+}
+
 /// One dataset of an experiment, ready for training and prediction.
 pub struct DatasetData {
     /// The dataset's name.

@@ -1,7 +1,7 @@
 //! `vpr labels --experiment`: the multi-hot labels of an experiment's datasets, stored in the
 //! artifact store, with Table I and per-pair statistics.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Context as _, Result};
 use clap::Args;
@@ -14,6 +14,7 @@ use vpr_data::{
 use vpr_labels::{Labels, Stats, TableOne, label};
 
 use crate::context::Context;
+use crate::experiment::ExperimentArgs;
 use crate::pipeline::{self, StageDataset};
 
 /// Bumped whenever the labels' definition changes.
@@ -22,12 +23,8 @@ const LABELS_VERSION: u32 = 1;
 /// Arguments of `vpr labels`.
 #[derive(Debug, Args)]
 pub struct LabelsArgs {
-    /// The experiment: a name under data-manifests/experiments/ or a path to its TOML.
-    #[arg(long)]
-    experiment: String,
-    /// VPR-Bench's files, for techniques of kind `vpr-bench-precomputed`.
-    #[arg(long, env = "VPR_BENCH_DIR", default_value = "../shared/vpr-bench")]
-    vpr_bench_dir: PathBuf,
+    #[command(flatten)]
+    exp: ExperimentArgs,
     /// Print the statistics as JSON on stdout.
     #[arg(long)]
     json: bool,
@@ -47,8 +44,7 @@ struct DatasetReport {
 
 /// Runs `vpr labels`.
 pub fn run(ctx: &Context, args: LabelsArgs) -> Result<()> {
-    let manifests = ctx.manifests()?;
-    let experiment = manifests.experiment(&args.experiment)?;
+    let experiment = args.exp.read(ctx)?;
     let mut reports = Vec::new();
     for (entry, role) in &experiment.datasets {
         let dir = ctx.data_root.join(&entry.folder);
@@ -58,7 +54,7 @@ pub fn run(ctx: &Context, args: LabelsArgs) -> Result<()> {
                 entry.name, entry.name
             )
         })?;
-        let labels = dataset_labels(ctx, &args.vpr_bench_dir, &experiment, &sd)?;
+        let labels = dataset_labels(ctx, &args.exp.vpr_bench_dir, &experiment, &sd)?;
         let ds = &sd.ds;
         let splits = Splits::for_role(*role, ds.n_queries(), experiment.split);
         let all: Vec<usize> = (0..ds.n_queries()).collect();

@@ -1,7 +1,7 @@
 //! `vpr predict --experiment`: the technique the trained classifier chooses for every query, and
 //! the Recall@1 of fusing it with the base, beside the baselines it is meant to beat.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Result, bail};
 use clap::Args;
@@ -12,17 +12,13 @@ use vpr_classifier::features::difference_features;
 use vpr_data::{ArtifactKey, DatasetRole};
 
 use crate::context::Context;
-use crate::experiment::{self, DatasetData};
+use crate::experiment::{self, DatasetData, ExperimentArgs};
 
 /// Arguments of `vpr predict`.
 #[derive(Debug, Args)]
 pub struct PredictArgs {
-    /// The experiment: a name under data-manifests/experiments/ or a path to its TOML.
-    #[arg(long)]
-    experiment: String,
-    /// VPR-Bench's files, for techniques of kind `vpr-bench-precomputed`.
-    #[arg(long, env = "VPR_BENCH_DIR", default_value = "../shared/vpr-bench")]
-    vpr_bench_dir: PathBuf,
+    #[command(flatten)]
+    exp: ExperimentArgs,
     /// Print the results as JSON on stdout.
     #[arg(long)]
     json: bool,
@@ -46,9 +42,8 @@ struct DatasetResult {
 
 /// Runs `vpr predict`.
 pub fn run(ctx: &Context, args: PredictArgs) -> Result<()> {
-    let manifests = ctx.manifests()?;
-    let exp = manifests.experiment(&args.experiment)?;
-    let data = experiment::load(ctx, &exp, &args.vpr_bench_dir)?;
+    let exp = args.exp.read(ctx)?;
+    let data = experiment::load(ctx, &exp, &args.exp.vpr_bench_dir)?;
     let key = experiment::model_key(&exp, &data);
     let model_path = ctx.store.path(&key, "safetensors");
     let Some(bytes) = ctx.store.load_bytes(&key, "safetensors")? else {
@@ -56,7 +51,7 @@ pub fn run(ctx: &Context, args: PredictArgs) -> Result<()> {
             "no trained model of experiment `{}` for these datasets at {} (run `vpr train --experiment {}`)",
             exp.params.name,
             model_path.display(),
-            args.experiment
+            args.exp.experiment
         );
     };
     let model = Classifier::from_bytes(&model_path, &bytes)?;

@@ -1,8 +1,6 @@
 //! `vpr train --experiment`: fit PCA and train the complementarity classifier on an
 //! experiment's training split, choosing on its validation split.
 
-use std::path::PathBuf;
-
 use anyhow::{Context as _, Result};
 use clap::Args;
 use ndarray::{Array2, Axis, concatenate};
@@ -11,17 +9,13 @@ use vpr_classifier::train::{TrainParams, sweep, train};
 use vpr_classifier::{ModelConfig, Pca};
 
 use crate::context::Context;
-use crate::experiment::{self, DatasetData};
+use crate::experiment::{self, DatasetData, ExperimentArgs};
 
 /// Arguments of `vpr train`.
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// The experiment: a name under data-manifests/experiments/ or a path to its TOML.
-    #[arg(long)]
-    experiment: String,
-    /// VPR-Bench's files, for techniques of kind `vpr-bench-precomputed`.
-    #[arg(long, env = "VPR_BENCH_DIR", default_value = "../shared/vpr-bench")]
-    vpr_bench_dir: PathBuf,
+    #[command(flatten)]
+    exp: ExperimentArgs,
     /// Before training, run a seeded random search of N settings (batch size, learning rate,
     /// hidden width and depth, dropout) and train the one with the lowest validation loss.
     #[arg(long, value_name = "N")]
@@ -71,9 +65,8 @@ fn split_rows(
 
 /// Runs `vpr train`.
 pub fn run(ctx: &Context, args: TrainArgs) -> Result<()> {
-    let manifests = ctx.manifests()?;
-    let exp = manifests.experiment(&args.experiment)?;
-    let data = experiment::load(ctx, &exp, &args.vpr_bench_dir)?;
+    let exp = args.exp.read(ctx)?;
+    let data = experiment::load(ctx, &exp, &args.exp.vpr_bench_dir)?;
     let c = &exp.params.classifier;
     let rows = experiment::pca_rows(&data)?;
     let k = c.pca_dims.min(rows.ncols()).min(rows.nrows());
