@@ -24,16 +24,39 @@ fn bench(c: &mut Criterion) {
     group
         .sample_size(10)
         .throughput(Throughput::Bytes(bytes as u64));
-    group.bench_function(BenchmarkId::new("copy", format!("2x{n}x{n}")), |bench| {
-        let mut out = vec![0.0f32; 2 * n * n];
-        bench.iter(|| {
-            out[..n * n].copy_from_slice(a.as_slice().unwrap());
-            out[n * n..].copy_from_slice(b.as_slice().unwrap());
-            std::hint::black_box(&out);
-        })
-    });
+    // The copy runs on as many threads as the fusion (rayon's pool, RAYON_NUM_THREADS), so both
+    // draw on the same share of the machine's memory bandwidth.
     group.bench_function(
-        BenchmarkId::new("normalise_sum_argmax", format!("2x{n}x{n}/in-memory")),
+        BenchmarkId::new(
+            "copy",
+            format!("2x{n}x{n}/threads{}", rayon::current_num_threads()),
+        ),
+        |bench| {
+            let mut out = vec![0.0f32; 2 * n * n];
+            let chunk = 1 << 16;
+            bench.iter(|| {
+                use rayon::prelude::*;
+                let (first, second) = out.split_at_mut(n * n);
+                for (dst, src) in [
+                    (first, a.as_slice().unwrap()),
+                    (second, b.as_slice().unwrap()),
+                ] {
+                    dst.par_chunks_mut(chunk)
+                        .zip(src.par_chunks(chunk))
+                        .for_each(|(d, s)| d.copy_from_slice(s));
+                }
+                std::hint::black_box(&out);
+            })
+        },
+    );
+    group.bench_function(
+        BenchmarkId::new(
+            "normalise_sum_argmax",
+            format!(
+                "2x{n}x{n}/in-memory/threads{}",
+                rayon::current_num_threads()
+            ),
+        ),
         |bench| bench.iter(|| fused_argmax(&[a.view(), b.view()]).unwrap()),
     );
     for block in [256usize, 5000] {

@@ -86,8 +86,8 @@ fn min_max_finite(row: &[f32]) -> Option<(f32, f32)> {
     let rest = chunks.remainder();
     for c in chunks {
         for i in 0..8 {
-            lo[i] = if c[i] < lo[i] { c[i] } else { lo[i] };
-            hi[i] = if c[i] > hi[i] { c[i] } else { hi[i] };
+            lo[i] = lo[i].min(c[i]);
+            hi[i] = hi[i].max(c[i]);
             poison[i] += c[i] * 0.0;
         }
     }
