@@ -64,13 +64,7 @@ pub fn load(
         .datasets
         .iter()
         .map(|(entry, role)| {
-            let dir = ctx.data_root.join(&entry.folder);
-            let sd = StageDataset::open(&dir).with_context(|| {
-                format!(
-                    "dataset `{}` (run `vpr data fetch {}`)",
-                    entry.name, entry.name
-                )
-            })?;
+            let sd = StageDataset::open_entry(ctx, entry)?;
             let labels = dataset_labels(ctx, vpr_bench_dir, experiment, &sd)?;
             let name = &experiment.features.name;
             let queries = pipeline::descriptors(ctx, &sd, name, &features, Side::Query)?;

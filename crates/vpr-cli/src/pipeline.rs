@@ -130,6 +130,16 @@ impl StageDataset {
         let checksum = content_checksum(dir)?;
         Ok(StageDataset { ds, checksum })
     }
+
+    /// Opens a manifest dataset under the data root, saying how to fetch it when it is missing.
+    pub fn open_entry(ctx: &Context, entry: &vpr_data::DatasetEntry) -> Result<Self> {
+        Self::open(&ctx.data_root.join(&entry.folder)).with_context(|| {
+            format!(
+                "dataset `{}` (run `vpr data fetch {}`)",
+                entry.name, entry.name
+            )
+        })
+    }
 }
 
 fn fingerprint(built: &Built) -> serde_json::Value {

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context as _, Result};
+use anyhow::Result;
 use clap::Args;
 use ndarray::Array2;
 use serde::Serialize;
@@ -47,13 +47,7 @@ pub fn run(ctx: &Context, args: LabelsArgs) -> Result<()> {
     let experiment = args.exp.read(ctx)?;
     let mut reports = Vec::new();
     for (entry, role) in &experiment.datasets {
-        let dir = ctx.data_root.join(&entry.folder);
-        let sd = StageDataset::open(&dir).with_context(|| {
-            format!(
-                "dataset `{}` (run `vpr data fetch {}`)",
-                entry.name, entry.name
-            )
-        })?;
+        let sd = StageDataset::open_entry(ctx, entry)?;
         let labels = dataset_labels(ctx, &args.exp.vpr_bench_dir, &experiment, &sd)?;
         let ds = &sd.ds;
         let splits = Splits::for_role(*role, ds.n_queries(), experiment.split);
