@@ -1,12 +1,16 @@
 //! Evaluation of place-recognition results: Recall@N of a query×reference similarity matrix
-//! against ground truth.
+//! against ground truth, and the strategies of the paper's Table II.
+
+pub mod cost;
+pub mod report;
+pub mod strategies;
 
 use ndarray::{ArrayView1, ArrayView2};
 use serde::Serialize;
 use vpr_data::GroundTruth;
 
 /// What can go wrong while evaluating.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EvalError {
     /// The matrix and the ground truth disagree on the number of queries.
     #[error("similarity matrix has {rows} queries but the ground truth {path} has {n_queries}")]
@@ -21,6 +25,48 @@ pub enum EvalError {
     /// No N to evaluate at, or N = 0.
     #[error("recall needs at least one N ≥ 1")]
     NoN,
+    /// An evaluation without candidate techniques.
+    #[error("no candidate technique to evaluate")]
+    NoCandidates,
+    /// The classifier's choices do not cover the dataset's queries.
+    #[error("dataset {dataset}: {chosen} choices for {n_queries} queries")]
+    ChoiceCount {
+        /// The dataset.
+        dataset: String,
+        /// Choices given.
+        chosen: usize,
+        /// Queries of the dataset.
+        n_queries: usize,
+    },
+    /// A choice names a candidate that does not exist.
+    #[error("dataset {dataset}: choice {chosen} but only {n_candidates} candidates")]
+    ChoiceOutOfRange {
+        /// The dataset.
+        dataset: String,
+        /// The out-of-range choice.
+        chosen: usize,
+        /// Candidates there are.
+        n_candidates: usize,
+    },
+    /// Candidate matrices and names disagree.
+    #[error("dataset {dataset}: {matrices} candidate matrices for {names} candidate names")]
+    CandidateCount {
+        /// The dataset.
+        dataset: String,
+        /// Matrices given.
+        matrices: usize,
+        /// Names given.
+        names: usize,
+    },
+    /// The matrices of a dataset cannot be fused.
+    #[error("dataset {dataset}")]
+    Fusion {
+        /// The dataset.
+        dataset: String,
+        /// Why.
+        #[source]
+        source: vpr_fusion::FusionError,
+    },
 }
 
 /// The rank (0 = best) that a query's best-ranked correct reference gets, ties between equal

@@ -8,7 +8,7 @@
 use std::ops::Range;
 
 use ndarray::{Array1, Array2, ArrayView2, Axis};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use vpr_data::{GroundTruth, Splits};
 use vpr_fusion::{FusionError, argmax, fuse, normalise_in_place};
 
@@ -116,7 +116,7 @@ pub fn label(
 }
 
 /// Queries, per split, before and after the paper's curation (Table I).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SplitCounts {
     /// Training queries.
     pub train: usize,
@@ -127,7 +127,7 @@ pub struct SplitCounts {
 }
 
 /// Table I of one dataset.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct TableOne {
     /// All queries per split.
     pub all: SplitCounts,

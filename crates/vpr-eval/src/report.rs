@@ -1,0 +1,438 @@
+//! The experiment report: what `report.json` holds (numbers computed from the stored
+//! artifacts, byte-identical between runs), what `costs.json` and `stage-times.json` hold
+//! (measured, so kept apart), and their rendering as Markdown and CSV.
+
+use std::fmt::Write as _;
+
+use serde::{Deserialize, Serialize};
+use vpr_data::DatasetRole;
+use vpr_labels::TableOne;
+
+use crate::cost::{StrategyCost, TechniqueCost};
+use crate::strategies::{RowKind, Strategy, TableTwo};
+
+/// One dataset of the experiment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetInfo {
+    /// Its name in the manifest.
+    pub name: String,
+    /// Combined or unseen.
+    pub role: DatasetRole,
+    /// Queries.
+    pub n_queries: usize,
+    /// References.
+    pub n_refs: usize,
+    /// Queries per split, all and curated (the paper's Table I).
+    pub table_one: TableOne,
+}
+
+/// Everything `report.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    /// The experiment's name.
+    pub experiment: String,
+    /// Its description from the manifest.
+    pub description: String,
+    /// The base technique.
+    pub base: String,
+    /// The technique whose descriptors feed the classifier.
+    pub features: String,
+    /// The candidate techniques, in the classifier's column order.
+    pub candidates: Vec<String>,
+    /// The datasets, in the experiment's order.
+    pub datasets: Vec<DatasetInfo>,
+    /// Table II and the comparisons beside it.
+    pub table_two: TableTwo,
+}
+
+/// One dataset's measured costs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetCosts {
+    /// The dataset.
+    pub dataset: String,
+    /// The base first, then every candidate.
+    pub techniques: Vec<TechniqueCost>,
+    /// Milliseconds for the classifier's features and forward pass of one query.
+    pub classifier_ms: f64,
+    /// Each strategy's cost per query.
+    pub strategies: Vec<StrategyCost>,
+}
+
+/// Everything `costs.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Costs {
+    /// Per dataset.
+    pub datasets: Vec<DatasetCosts>,
+}
+
+/// One stage's wall time, as `cargo xtask reproduce` records it in `stage-times.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageTime {
+    /// The stage.
+    pub stage: String,
+    /// Seconds it took.
+    pub seconds: f64,
+}
+
+/// The figures the report links to, by file stem inside the results folder.
+pub const FIGURES: [(&str, &str); 3] = [
+    (
+        "fig2-success",
+        "Fig. 2: per test query, ours vs the best average pair (Recall@1)",
+    ),
+    (
+        "fig3-choice",
+        "Fig. 3: the technique ours chose per query along the test sets",
+    ),
+    (
+        "fig4-selection",
+        "Fig. 4: share of test queries for which ours chose each technique",
+    ),
+];
+
+fn role_name(kind: RowKind) -> &'static str {
+    match kind {
+        RowKind::Dataset(DatasetRole::Combined) => "combined",
+        RowKind::Dataset(DatasetRole::Unseen) => "unseen",
+        RowKind::Combined => "pooled",
+        RowKind::Mean => "mean",
+    }
+}
+
+/// Table II (Recall@N for the `n_index`-th N) as a Markdown table.
+fn recall_table(out: &mut String, t: &TableTwo, n_index: usize) {
+    let headings: Vec<String> = Strategy::ALL
+        .iter()
+        .map(|s| match s {
+            Strategy::BestAveragePair => format!("{} ({})", s.heading(), t.best_average_pair),
+            _ => s.heading().to_owned(),
+        })
+        .collect();
+    let _ = writeln!(
+        out,
+        "| dataset | role | test queries | {} |",
+        headings.join(" | ")
+    );
+    let _ = writeln!(out, "|---|---|---:|{}", "---:|".repeat(headings.len()));
+    for row in &t.rows {
+        let name = match &row.dataset_pair {
+            Some(pair) if !row.cells.is_empty() => format!("{} (own pair: {pair})", row.name),
+            _ => row.name.clone(),
+        };
+        let cells: Vec<String> = row
+            .cells
+            .iter()
+            .map(|c| format!("{:.4}", c.recall[n_index]))
+            .collect();
+        let _ = writeln!(
+            out,
+            "| {name} | {} | {} | {} |",
+            role_name(row.kind),
+            row.test_queries,
+            cells.join(" | ")
+        );
+    }
+}
+
+/// The report as Markdown: the tables of `report`, then the measured costs and stage times
+/// when given.
+pub fn markdown(report: &Report, costs: Option<&Costs>, stages: &[StageTime]) -> String {
+    let mut out = String::new();
+    let t = &report.table_two;
+    let _ = writeln!(out, "# Experiment `{}`\n", report.experiment);
+    let _ = writeln!(out, "{}\n", report.description.trim());
+    let _ = writeln!(
+        out,
+        "Base technique: `{}`. Candidates: {}. Classifier features: `{}` descriptors.\n",
+        report.base,
+        report
+            .candidates
+            .iter()
+            .map(|c| format!("`{c}`"))
+            .collect::<Vec<_>>()
+            .join(", "),
+        report.features
+    );
+
+    let _ = writeln!(out, "## Table I: queries per split\n");
+    let _ = writeln!(
+        out,
+        "Training and validation keep only queries some pair localises (curated); the test split keeps every query.\n"
+    );
+    let _ = writeln!(
+        out,
+        "| dataset | role | queries | refs | train | val | test | curated train | curated val | curated test |"
+    );
+    let _ = writeln!(out, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for d in &report.datasets {
+        let (a, c) = (d.table_one.all, d.table_one.curated);
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            d.name,
+            role_name(RowKind::Dataset(d.role)),
+            d.n_queries,
+            d.n_refs,
+            a.train,
+            a.val,
+            a.test,
+            c.train,
+            c.val,
+            c.test
+        );
+    }
+
+    for (i, n) in t.recall_at.iter().enumerate() {
+        let title = if i == 0 {
+            "## Table II: Recall@1 on the test splits".to_owned()
+        } else {
+            format!("### Recall@{n}")
+        };
+        let _ = writeln!(out, "\n{title}\n");
+        if i == 0 {
+            let _ = writeln!(
+                out,
+                "`pooled` is every combined dataset's test split together; `mean` is the mean of the dataset rows (pooled excluded), as in the paper. The oracle takes, per query, the pair that ranks a correct reference best (it needs the ground truth).\n"
+            );
+        }
+        recall_table(&mut out, t, i);
+    }
+
+    if let Some(costs) = costs {
+        let _ = writeln!(out, "\n## Compute per query (ms, measured)\n");
+        let _ = writeln!(
+            out,
+            "Describing one query and matching it against every reference, for each technique a strategy runs; ours adds the classifier.\n"
+        );
+        let headings: Vec<&str> = Strategy::ALL.iter().map(|s| s.heading()).collect();
+        let _ = writeln!(out, "| dataset | {} |", headings.join(" | "));
+        let _ = writeln!(out, "|---|{}", "---:|".repeat(headings.len()));
+        for d in &costs.datasets {
+            let cells: Vec<String> = d
+                .strategies
+                .iter()
+                .map(|s| format!("{:.2}", s.ms))
+                .collect();
+            let _ = writeln!(out, "| {} | {} |", d.dataset, cells.join(" | "));
+        }
+        let _ = writeln!(out, "\nPer technique (describe + match ms):\n");
+        let _ = writeln!(out, "| dataset | {} |", {
+            let mut names = vec![report.base.as_str()];
+            names.extend(report.candidates.iter().map(String::as_str));
+            names.join(" | ")
+        });
+        let _ = writeln!(out, "|---|{}", "---:|".repeat(report.candidates.len() + 1));
+        for d in &costs.datasets {
+            let cells: Vec<String> = d
+                .techniques
+                .iter()
+                .map(|c| format!("{:.2} + {:.2}", c.describe_ms, c.match_ms))
+                .collect();
+            let _ = writeln!(out, "| {} | {} |", d.dataset, cells.join(" | "));
+        }
+    }
+
+    let _ = writeln!(out, "\n## Technique selection\n");
+    let _ = writeln!(
+        out,
+        "Share of test queries for which ours chose each candidate:\n"
+    );
+    let _ = writeln!(out, "| dataset | {} |", report.candidates.join(" | "));
+    let _ = writeln!(out, "|---|{}", "---:|".repeat(report.candidates.len()));
+    for trace in &t.traces {
+        let cells: Vec<String> = trace
+            .chosen_share
+            .iter()
+            .map(|s| format!("{s:.3}"))
+            .collect();
+        let _ = writeln!(out, "| {} | {} |", trace.dataset, cells.join(" | "));
+    }
+    for (stem, caption) in FIGURES {
+        let _ = writeln!(
+            out,
+            "\n![{caption}]({stem}.svg)\n\n{caption} ([PNG]({stem}.png))"
+        );
+    }
+
+    if !stages.is_empty() {
+        let _ = writeln!(out, "\n## Stage times\n");
+        let _ = writeln!(out, "| stage | seconds |");
+        let _ = writeln!(out, "|---|---:|");
+        for s in stages {
+            let _ = writeln!(out, "| {} | {:.1} |", s.stage, s.seconds);
+        }
+    }
+    out
+}
+
+/// Table II as CSV: a line per row, strategy and N.
+pub fn table_two_csv(t: &TableTwo) -> String {
+    let mut out = String::from("row,kind,test_queries,strategy,n,recall\n");
+    for row in &t.rows {
+        for cell in &row.cells {
+            for (n, r) in t.recall_at.iter().zip(&cell.recall) {
+                let strategy = serde_json::to_value(cell.strategy)
+                    .ok()
+                    .and_then(|v| v.as_str().map(str::to_owned))
+                    .unwrap_or_default();
+                let _ = writeln!(
+                    out,
+                    "{},{},{},{strategy},{n},{r}",
+                    row.name,
+                    role_name(row.kind),
+                    row.test_queries
+                );
+            }
+        }
+    }
+    out
+}
+
+/// Table I as CSV.
+pub fn table_one_csv(report: &Report) -> String {
+    let mut out = String::from(
+        "dataset,role,queries,refs,train,val,test,curated_train,curated_val,curated_test\n",
+    );
+    for d in &report.datasets {
+        let (a, c) = (d.table_one.all, d.table_one.curated);
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{},{},{},{},{}",
+            d.name,
+            role_name(RowKind::Dataset(d.role)),
+            d.n_queries,
+            d.n_refs,
+            a.train,
+            a.val,
+            a.test,
+            c.train,
+            c.val,
+            c.test
+        );
+    }
+    out
+}
+
+/// The choice shares as CSV: a line per dataset and candidate.
+pub fn selection_csv(report: &Report) -> String {
+    let mut out = String::from("dataset,candidate,share\n");
+    for trace in &report.table_two.traces {
+        for (c, share) in report.candidates.iter().zip(&trace.chosen_share) {
+            let _ = writeln!(out, "{},{c},{share}", trace.dataset);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::strategies::{Cell, QueryTrace, Row};
+    use vpr_labels::SplitCounts;
+
+    fn report() -> Report {
+        let cells = |r: f64| -> Vec<Cell> {
+            Strategy::ALL
+                .iter()
+                .map(|&strategy| Cell {
+                    strategy,
+                    recall: vec![r, 1.0, 1.0, 1.0],
+                })
+                .collect()
+        };
+        Report {
+            experiment: "x".into(),
+            description: "An experiment.".into(),
+            base: "b".into(),
+            features: "b".into(),
+            candidates: vec!["c0".into(), "c1".into()],
+            datasets: vec![DatasetInfo {
+                name: "d".into(),
+                role: DatasetRole::Combined,
+                n_queries: 10,
+                n_refs: 12,
+                table_one: TableOne {
+                    all: SplitCounts {
+                        train: 6,
+                        val: 2,
+                        test: 2,
+                    },
+                    curated: SplitCounts {
+                        train: 5,
+                        val: 2,
+                        test: 2,
+                    },
+                },
+            }],
+            table_two: TableTwo {
+                recall_at: vec![1, 5, 10, 20],
+                candidates: vec!["c0".into(), "c1".into()],
+                best_average_pair: "c1".into(),
+                rows: vec![
+                    Row {
+                        name: "d".into(),
+                        kind: RowKind::Dataset(DatasetRole::Combined),
+                        test_queries: 2,
+                        dataset_pair: Some("c0".into()),
+                        cells: cells(0.5),
+                    },
+                    Row {
+                        name: "mean".into(),
+                        kind: RowKind::Mean,
+                        test_queries: 2,
+                        dataset_pair: None,
+                        cells: cells(0.5),
+                    },
+                ],
+                traces: vec![QueryTrace {
+                    dataset: "d".into(),
+                    queries: vec![8, 9],
+                    chosen: vec![0, 1],
+                    ours: vec![true, false],
+                    best_average_pair: vec![false, false],
+                    chosen_share: vec![0.5, 0.5],
+                }],
+            },
+        }
+    }
+
+    #[test]
+    fn json_round_trips() {
+        let r = report();
+        let json = serde_json::to_string(&r).unwrap();
+        assert_eq!(serde_json::from_str::<Report>(&json).unwrap(), r);
+    }
+
+    #[test]
+    fn markdown_and_csv_hold_the_cells() {
+        let r = report();
+        let md = markdown(
+            &r,
+            None,
+            &[StageTime {
+                stage: "labels".into(),
+                seconds: 2.25,
+            }],
+        );
+        assert!(
+            md.contains("| d (own pair: c0) | combined | 2 | 0.5000 | 0.5000 |"),
+            "{md}"
+        );
+        assert!(md.contains("best average pair (c1)"));
+        assert!(md.contains("| d | combined | 10 | 12 | 6 | 2 | 2 | 5 | 2 | 2 |"));
+        assert!(md.contains("| labels | 2.2 |") || md.contains("| labels | 2.3 |"));
+        let csv = table_two_csv(&r.table_two);
+        assert!(
+            csv.starts_with("row,kind,test_queries,strategy,n,recall\nd,combined,2,base,1,0.5\n")
+        );
+        assert_eq!(csv.lines().count(), 1 + 2 * 6 * 4);
+        assert_eq!(
+            selection_csv(&r),
+            "dataset,candidate,share\nd,c0,0.5\nd,c1,0.5\n"
+        );
+        assert_eq!(
+            table_one_csv(&r).lines().nth(1),
+            Some("d,combined,10,12,6,2,2,5,2,2")
+        );
+    }
+}
