@@ -1,6 +1,7 @@
-//! End to end through the classifier's stages on real data: `vpr labels`, `vpr train` and
-//! `vpr predict` on a small experiment (HOG base, SAD and CoHOG candidates, two combined
-//! datasets and one unseen), then every reported Recall@1 recomputed from the stored artifacts.
+//! End to end through the experiment stages on real data: `vpr labels`, `vpr train`,
+//! `vpr predict`, `vpr evaluate` and `vpr report` on a small experiment (HOG base, SAD and
+//! CoHOG candidates, two combined datasets and one unseen), then reported cells recomputed from
+//! the stored artifacts and the report checked to be byte-identical when made again.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -38,7 +39,7 @@ fn artifact(dir: &Path, kind: &str, ext: &str) -> PathBuf {
 }
 
 #[test]
-fn labels_train_predict_and_recompute_the_table() {
+fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
     let Some(shared) = shared_dir() else { return };
     let tmp = tempfile::tempdir().unwrap();
     let exp = tmp.path().join("small.toml");
@@ -140,4 +141,127 @@ fn labels_train_predict_and_recompute_the_table() {
             .sum();
         assert!((shares - 1.0).abs() < 1e-9);
     }
+
+    // evaluate → report.json and costs.json; report renders them.
+    run(&["evaluate", "--out", "results"]);
+    let report_bytes = fs::read(tmp.path().join("results/report.json")).unwrap();
+    let report: serde_json::Value = serde_json::from_slice(&report_bytes).unwrap();
+    let rows = report["table_two"]["rows"].as_array().unwrap();
+    let names: Vec<&str> = rows.iter().map(|r| r["name"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        [
+            "corridor",
+            "gardens-point-thumbs",
+            "essex3in1-thumbs",
+            "combined",
+            "mean"
+        ]
+    );
+    let strategies = [
+        "base",
+        "best-average-pair",
+        "best-dataset-pair",
+        "ours",
+        "oracle",
+        "all-fused",
+    ];
+    let cell = |row: usize, strategy: &str, n_index: usize| -> f64 {
+        let s = strategies.iter().position(|&s| s == strategy).unwrap();
+        assert_eq!(rows[row]["cells"][s]["strategy"], strategy);
+        rows[row]["cells"][s]["recall"][n_index].as_f64().unwrap()
+    };
+    // Recall@1 of every strategy matches what predict printed from the labels.
+    for (i, r) in results.as_array().unwrap().iter().enumerate() {
+        for (key, strategy) in [
+            ("base", "base"),
+            ("ours", "ours"),
+            ("oracle", "oracle"),
+            ("all_fused", "all-fused"),
+            ("best_average_pair", "best-average-pair"),
+        ] {
+            assert!(
+                (r[key].as_f64().unwrap() - cell(i, strategy, 0)).abs() < 1e-12,
+                "{i} {key}"
+            );
+        }
+    }
+    // Recall@5 of the base on corridor's test split, recomputed from its stored matrix: a
+    // query counts when fewer than five references outscore its best correct one (ties to the
+    // lower index).
+    let similarity: Array2<f32> = read_array(&artifact(
+        &tmp.path().join("artifacts/corridor/hog-128"),
+        "similarity",
+        "npy",
+    ))
+    .unwrap();
+    let gt = vpr_data::GroundTruth::read(&data_root.join("corridor/ground_truth_new.npy")).unwrap();
+    let test = 88..111;
+    let hits = test
+        .clone()
+        .filter(|&q| {
+            let row = similarity.row(q);
+            gt.correct(q).iter().filter(|&&c| c < row.len()).any(|&c| {
+                let better = row
+                    .iter()
+                    .enumerate()
+                    .filter(|&(j, &s)| s > row[c] || (s == row[c] && j < c))
+                    .count();
+                better < 5
+            })
+        })
+        .count();
+    assert!((cell(0, "base", 1) - hits as f64 / test.len() as f64).abs() < 1e-12);
+    // The mean row is the mean of the three dataset rows.
+    let mean = (0..3).map(|i| cell(i, "ours", 0)).sum::<f64>() / 3.0;
+    assert!((cell(4, "ours", 0) - mean).abs() < 1e-12);
+
+    let costs: serde_json::Value =
+        serde_json::from_slice(&fs::read(tmp.path().join("results/costs.json")).unwrap()).unwrap();
+    for d in costs["datasets"].as_array().unwrap() {
+        let ms: Vec<f64> = d["strategies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["ms"].as_f64().unwrap())
+            .collect();
+        assert_eq!(ms.len(), 6);
+        // Fusing everything runs every technique, so it costs more than the base alone.
+        assert!(ms[0] > 0.0 && ms[5] > ms[0], "{d}");
+    }
+
+    run_vpr(&["--quiet", "report", "--results", "results"], tmp.path());
+    let md = fs::read_to_string(tmp.path().join("results/report.md")).unwrap();
+    assert!(
+        md.contains("## Table II: Recall@1 on the test splits"),
+        "{md}"
+    );
+    assert!(md.contains("| essex3in1-thumbs (own pair:"), "{md}");
+    for csv in ["table1.csv", "table2.csv", "selection.csv"] {
+        assert!(tmp.path().join("results").join(csv).is_file(), "{csv}");
+    }
+    let table2 = fs::read_to_string(tmp.path().join("results/table2.csv")).unwrap();
+    assert_eq!(table2.lines().count(), 1 + 5 * 6 * 4);
+
+    // Made again, on one thread, from the same artifacts: the same bytes.
+    let args = with(&["evaluate", "--out", "again"]);
+    let out = std::process::Command::new(vpr_tests::vpr_bin())
+        .args(&args)
+        .current_dir(tmp.path())
+        .env(
+            "VPR_MANIFESTS",
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../data-manifests"),
+        )
+        .env("RAYON_NUM_THREADS", "1")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        fs::read(tmp.path().join("again/report.json")).unwrap() == report_bytes,
+        "report.json differs between runs"
+    );
 }

@@ -2,6 +2,8 @@
 
 mod cmd;
 mod context;
+mod cost;
+mod evaluation;
 mod experiment;
 mod pipeline;
 mod progress;
@@ -62,6 +64,10 @@ enum Command {
     Train(cmd::train::TrainArgs),
     /// The technique the classifier chooses per query, and its Recall@1.
     Predict(cmd::predict::PredictArgs),
+    /// The report's numbers from the stored artifacts (report.json) and measured costs.
+    Evaluate(cmd::evaluate::EvaluateArgs),
+    /// Render report.json as report.md, CSV tables and figures.
+    Report(cmd::report::ReportArgs),
 }
 
 fn main() -> ExitCode {
@@ -90,6 +96,8 @@ fn main() -> ExitCode {
         #[cfg(feature = "train")]
         Command::Train(a) => cmd::train::run(&ctx, a),
         Command::Predict(a) => cmd::predict::run(&ctx, a),
+        Command::Evaluate(a) => cmd::evaluate::run(&ctx, a),
+        Command::Report(a) => cmd::report::run(&ctx, a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

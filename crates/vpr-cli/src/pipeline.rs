@@ -142,7 +142,8 @@ impl StageDataset {
     }
 }
 
-fn fingerprint(built: &Built) -> serde_json::Value {
+/// Everything that determines what a built technique computes.
+pub fn fingerprint(built: &Built) -> serde_json::Value {
     match built {
         Built::Native(t) => t.fingerprint(),
         Built::Onnx(t) => t.fingerprint(),

@@ -1,11 +1,13 @@
 //! The subcommands, one module each.
 
 pub mod data;
+pub mod evaluate;
 pub mod fuse;
 pub mod import;
 pub mod labels;
 pub mod predict;
 pub mod recall;
+pub mod report;
 pub mod similarity;
 #[cfg(feature = "train")]
 pub mod train;

@@ -3,16 +3,15 @@
 
 use std::path::Path;
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::Args;
-use ndarray::Array1;
 use serde::Serialize;
-use vpr_classifier::Classifier;
-use vpr_classifier::features::difference_features;
-use vpr_data::{ArtifactKey, DatasetRole};
+use vpr_data::DatasetRole;
+use vpr_eval::strategies::{RowKind, Strategy, TableTwo};
 
 use crate::context::Context;
-use crate::experiment::{self, DatasetData, ExperimentArgs};
+use crate::evaluation;
+use crate::experiment::{self, ExperimentArgs};
 
 /// Arguments of `vpr predict`.
 #[derive(Debug, Args)]
@@ -44,127 +43,55 @@ struct DatasetResult {
 pub fn run(ctx: &Context, args: PredictArgs) -> Result<()> {
     let exp = args.exp.read(ctx)?;
     let data = experiment::load(ctx, &exp, &args.exp.vpr_bench_dir)?;
-    let key = experiment::model_key(&exp, &data);
-    let model_path = ctx.store.path(&key, "safetensors");
-    let Some(bytes) = ctx.store.load_bytes(&key, "safetensors")? else {
-        bail!(
-            "no trained model of experiment `{}` for these datasets at {} (run `vpr train --experiment {}`)",
-            exp.params.name,
-            model_path.display(),
-            args.exp.experiment
-        );
-    };
-    let model = Classifier::from_bytes(&model_path, &bytes)?;
-    let candidates: Vec<String> = exp.candidates.iter().map(|t| t.name.clone()).collect();
-    model.check_techniques(&model_path, &exp.base.name, &candidates)?;
-
-    let chosen: Vec<Vec<usize>> = data
+    let model = evaluation::model(ctx, &exp, &data, &args.exp.experiment)?;
+    let chosen = data
         .iter()
-        .map(|d| {
-            let pairs: Vec<(usize, usize)> = d.base_top1.iter().copied().enumerate().collect();
-            let f = difference_features(
-                &model.pca,
-                model.config.difference,
-                d.queries.view(),
-                d.refs.view(),
-                &pairs,
-            )?;
-            let logits = model.logits_batch(f.view());
-            Ok(logits.outer_iter().map(|l| model.choose(l)).collect())
-        })
-        .collect::<Result<_>>()?;
-    for (d, c) in data.iter().zip(&chosen) {
-        let key = ArtifactKey::new(
-            d.sd.ds.name(),
-            &exp.params.name,
-            "predictions",
-            &key.fingerprint,
-        );
-        ctx.store
-            .save_array(&key, &Array1::from_iter(c.iter().map(|&i| i as i64)))?;
-    }
-    let results = evaluate(&data, &chosen, &candidates);
+        .map(|d| evaluation::choose(&model.classifier, d))
+        .collect::<Result<Vec<_>>>()?;
+    evaluation::save_predictions(ctx, &exp, &model, &data, &chosen)?;
+    let table = evaluation::table(ctx, &exp, &data, &chosen, &args.exp.vpr_bench_dir)?;
+    let results = recall_at_1(&table);
     if args.json {
         println!("{}", serde_json::to_string_pretty(&results)?);
     } else {
-        print_table(&results, &model_path);
+        print_table(&results, &model.path);
     }
     Ok(())
 }
 
-/// Share of `queries` that pair column `c` of `d` localises.
-fn pair_rate(d: &DatasetData, queries: &[usize], c: usize) -> f64 {
-    queries
+/// The Recall@1 of each strategy on each dataset row of Table II.
+fn recall_at_1(table: &TableTwo) -> Vec<DatasetResult> {
+    table
+        .rows
         .iter()
-        .filter(|&&q| d.labels.pairs[[q, c]] == 1)
-        .count() as f64
-        / queries.len().max(1) as f64
-}
-
-fn best(rates: impl Iterator<Item = f64>) -> usize {
-    rates
-        .enumerate()
-        .fold(
-            (0, f64::NEG_INFINITY),
-            |b, (i, r)| if r > b.1 { (i, r) } else { b },
-        )
-        .0
-}
-
-fn evaluate(
-    data: &[DatasetData],
-    chosen: &[Vec<usize>],
-    candidates: &[String],
-) -> Vec<DatasetResult> {
-    let n = candidates.len();
-    // The best average pair: the highest Recall@1 over the combined training queries.
-    let train: Vec<(&DatasetData, Vec<usize>)> = data
-        .iter()
-        .filter(|d| d.role == DatasetRole::Combined)
-        .map(|d| (d, d.splits.train.clone().collect()))
-        .collect();
-    let total: usize = train.iter().map(|(_, q)| q.len()).sum();
-    let average = best((0..n).map(|c| {
-        train
-            .iter()
-            .map(|(d, q)| pair_rate(d, q, c) * q.len() as f64)
-            .sum::<f64>()
-            / total.max(1) as f64
-    }));
-    data.iter()
-        .zip(chosen)
-        .map(|(d, chosen)| {
-            let test: Vec<usize> = d.splits.test.clone().collect();
-            let own: Vec<usize> = d.splits.train.clone().collect();
-            let specific = if own.is_empty() {
-                average
-            } else {
-                best((0..n).map(|c| pair_rate(d, &own, c)))
+        .zip(&table.traces)
+        .filter_map(|(row, trace)| {
+            let RowKind::Dataset(role) = row.kind else {
+                return None;
             };
-            let rate = |hit: &dyn Fn(usize) -> bool| {
-                test.iter().filter(|&&q| hit(q)).count() as f64 / test.len().max(1) as f64
+            let r1 = |s: Strategy| {
+                row.cells
+                    .iter()
+                    .find(|c| c.strategy == s)
+                    .map_or(0.0, |c| c.recall[0])
             };
-            let solvable = d.labels.solvable();
-            DatasetResult {
-                dataset: d.name.clone(),
-                role: d.role,
-                test_queries: test.len(),
-                base: rate(&|q| d.labels.alone[[q, 0]] == 1),
-                best_average_pair: pair_rate(d, &test, average),
-                best_dataset_pair: pair_rate(d, &test, specific),
-                ours: rate(&|q| d.labels.pairs[[q, chosen[q]]] == 1),
-                oracle: rate(&|q| solvable[q]),
-                all_fused: rate(&|q| d.labels.all_fused[q] == 1),
-                chosen_share: (0..n)
-                    .map(|c| {
-                        (
-                            candidates[c].clone(),
-                            test.iter().filter(|&&q| chosen[q] == c).count() as f64
-                                / test.len().max(1) as f64,
-                        )
-                    })
+            Some(DatasetResult {
+                dataset: row.name.clone(),
+                role,
+                test_queries: row.test_queries,
+                base: r1(Strategy::Base),
+                best_average_pair: r1(Strategy::BestAveragePair),
+                best_dataset_pair: r1(Strategy::BestDatasetPair),
+                ours: r1(Strategy::Ours),
+                oracle: r1(Strategy::Oracle),
+                all_fused: r1(Strategy::AllFused),
+                chosen_share: table
+                    .candidates
+                    .iter()
+                    .cloned()
+                    .zip(trace.chosen_share.iter().copied())
                     .collect(),
-            }
+            })
         })
         .collect()
 }
