@@ -149,6 +149,6 @@ mod tests {
         .unwrap();
         // One untimed warm-up call, then one per query.
         assert_eq!(calls, 4);
-        assert!(ms >= 0.0 && ms < 100.0);
+        assert!((0.0..100.0).contains(&ms));
     }
 }
