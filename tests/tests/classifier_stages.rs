@@ -91,8 +91,10 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
         "safetensors",
     );
     let first = fs::read(&model).unwrap();
-    // Training again with the same seed writes the same bytes.
-    run(&["train"]);
+    // With unchanged inputs training is skipped; forced, the same seed writes the same bytes.
+    let again = String::from_utf8(run(&["train"])).unwrap();
+    assert!(again.starts_with("model up to date: "), "{again}");
+    run(&["train", "--force"]);
     assert!(
         fs::read(&model).unwrap() == first,
         "retraining changed the model"

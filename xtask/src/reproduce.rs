@@ -13,7 +13,7 @@ use crate::stages::{self, Context};
 const SKIP_TORCH: bool = false;
 
 /// The experiment run when none is named.
-const DEFAULT_EXPERIMENT: &str = "vpr-bench-spedtest";
+const DEFAULT_EXPERIMENT: &str = "default";
 
 /// Options of `cargo xtask reproduce`.
 #[derive(Debug, Clone, clap::Args)]

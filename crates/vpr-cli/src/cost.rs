@@ -90,7 +90,7 @@ pub fn technique(
     let describe_ms = median_ms(&queries, |q| {
         match built {
             Built::Native(t) => drop(t.describe(&images[&q])?),
-            Built::Onnx(t) => drop(t.describe_batch(std::slice::from_ref(&images[&q]))?),
+            Built::Onnx(t) => drop(t.get()?.describe_batch(std::slice::from_ref(&images[&q]))?),
             Built::Precomputed { .. } => bail!("technique `{name}` is a VPR-Bench import"),
         }
         Ok(())
@@ -101,7 +101,7 @@ pub fn technique(
         let one = descriptors.slice(s![q..q + 1, ..]);
         match built {
             Built::Native(t) => drop(t.similarity(one, refs.view())?),
-            Built::Onnx(t) => drop(t.similarity(one, refs.view())?),
+            Built::Onnx(t) => drop(t.get()?.similarity(one, refs.view())?),
             Built::Precomputed { .. } => bail!("technique `{name}` is a VPR-Bench import"),
         }
         Ok(())

@@ -27,7 +27,7 @@ pub struct Model {
 /// Loads the trained model of `exp` on these datasets, checking it was trained for the
 /// experiment's techniques.
 pub fn model(ctx: &Context, exp: &Experiment, data: &[DatasetData], name: &str) -> Result<Model> {
-    let key = experiment::model_key(exp, data);
+    let key = experiment::model_key(exp, data)?;
     let path = ctx.store.path(&key, "safetensors");
     let Some(bytes) = ctx.store.load_bytes(&key, "safetensors")? else {
         bail!(

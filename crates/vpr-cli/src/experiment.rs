@@ -116,14 +116,30 @@ pub fn pca_rows(data: &[DatasetData]) -> Result<Array2<f32>> {
         .context("no training rows for PCA: the experiment has no combined dataset")
 }
 
-/// The artifact key of an experiment's model: it depends on the experiment's settings and on
-/// every dataset's content.
-pub fn model_key(experiment: &Experiment, data: &[DatasetData]) -> ArtifactKey {
+/// The artifact key of an experiment's model: it depends on the experiment's settings, on what
+/// every technique computes (which decides labels and features) and on every dataset's content.
+pub fn model_key(experiment: &Experiment, data: &[DatasetData]) -> Result<ArtifactKey> {
     let checksums: Vec<&str> = data.iter().map(|d| d.sd.checksum.as_str()).collect();
-    ArtifactKey::new(
+    let mut techniques = vec![&experiment.base, &experiment.features];
+    techniques.extend(&experiment.candidates);
+    let fingerprints = techniques
+        .iter()
+        .map(|t| {
+            Ok(pipeline::fingerprint(&pipeline::build(
+                t,
+                &toml::Table::new(),
+            )?))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(ArtifactKey::new(
         "_",
         &experiment.params.name,
         "model",
-        &json!({ "experiment": experiment.params, "datasets": checksums, "version": 1 }),
-    )
+        &json!({
+            "experiment": experiment.params,
+            "techniques": fingerprints,
+            "datasets": checksums,
+            "version": 2,
+        }),
+    ))
 }

@@ -2,6 +2,7 @@
 //! descriptors and similarity matrices computed once and kept in the artifact store.
 
 use std::path::Path;
+use std::sync::OnceLock;
 
 use anyhow::{Context as _, Result, bail};
 use ndarray::Array2;
@@ -23,10 +24,42 @@ use crate::progress;
 pub enum Built {
     /// A technique implemented in Rust.
     Native(Box<dyn Technique>),
-    /// A network run by ONNX Runtime, described in batches.
-    Onnx(Box<OnnxTechnique>),
+    /// A network run by ONNX Runtime, described in batches; loaded on first use.
+    Onnx(Box<LazyOnnx>),
     /// A matrix VPR-Bench stored: no descriptors, only similarities.
     Precomputed { dataset: String, folder: String },
+}
+
+/// An ONNX technique whose model is loaded (read, checked and given a session) only when it
+/// first has images to describe, so that a run that finds everything in the store never pays
+/// for it.
+pub struct LazyOnnx {
+    /// The technique's manifest name, for messages.
+    name: String,
+    /// Its checked parameters.
+    params: OnnxParams,
+    /// The loaded technique.
+    loaded: OnceLock<OnnxTechnique>,
+}
+
+impl LazyOnnx {
+    /// What determines its descriptors (no model loading needed).
+    pub fn fingerprint(&self) -> serde_json::Value {
+        self.params.fingerprint()
+    }
+
+    /// The loaded technique, loading it on the first call.
+    pub fn get(&self) -> Result<&OnnxTechnique> {
+        if let Some(t) = self.loaded.get() {
+            return Ok(t);
+        }
+        let t = self
+            .params
+            .clone()
+            .validate()
+            .with_context(|| format!("technique `{}`", self.name))?;
+        Ok(self.loaded.get_or_init(|| t))
+    }
 }
 
 /// An error of either the data or the descriptor layer, for [`describe_all`].
@@ -75,10 +108,13 @@ pub fn build(entry: &TechniqueEntry, overrides: &toml::Table) -> Result<Built> {
         )),
         "onnx" => {
             let p: OnnxParams = params(entry, overrides)?;
-            let t = p
-                .validate()
+            p.check()
                 .with_context(|| format!("technique `{}`", entry.name))?;
-            Ok(Built::Onnx(Box::new(t)))
+            Ok(Built::Onnx(Box::new(LazyOnnx {
+                name: entry.name.clone(),
+                params: p,
+                loaded: OnceLock::new(),
+            })))
         }
         "vpr-bench-precomputed" => {
             let get = |k: &str| {
@@ -185,7 +221,10 @@ pub fn descriptors(
             Built::Native(t) => {
                 describe_all::<StageError>(t.as_ref(), paths.len(), |i| Ok(load(i)?), &tick)?
             }
-            Built::Onnx(t) => t.describe_all::<StageError>(paths.len(), |i| Ok(load(i)?), &tick)?,
+            Built::Onnx(t) => {
+                t.get()?
+                    .describe_all::<StageError>(paths.len(), |i| Ok(load(i)?), &tick)?
+            }
             Built::Precomputed { .. } => {
                 bail!("technique `{name}` is a VPR-Bench import and has no descriptors")
             }
@@ -236,7 +275,7 @@ pub fn similarity(
     let r = descriptors(ctx, sd, name, built, Side::Ref)?;
     let m = match built {
         Built::Native(t) => t.similarity(q.view(), r.view())?,
-        Built::Onnx(t) => t.similarity(q.view(), r.view())?,
+        Built::Onnx(t) => t.get()?.similarity(q.view(), r.view())?,
         Built::Precomputed { .. } => bail!("technique `{name}` is a VPR-Bench import"),
     };
     ctx.store.save_array(&key, &m)?;

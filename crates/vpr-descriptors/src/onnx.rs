@@ -262,7 +262,21 @@ impl OnnxParams {
         OnnxTechnique::load(self, path)
     }
 
-    fn check(&self) -> Result<()> {
+    /// What determines the descriptors, known before the model is loaded: the parameters
+    /// (the model identified by its checksum, not by where it lies) and the code version. Batch
+    /// size and thread count only change rounding in the last bits, so they stay out.
+    pub fn fingerprint(&self) -> Value {
+        let mut params = serde_json::to_value(self).unwrap_or(Value::Null);
+        if let Some(map) = params.as_object_mut() {
+            map.remove("model");
+            map.remove("batch_size");
+            map.remove("intra_threads");
+        }
+        json!({ "kind": KIND, "version": VERSION, "params": params })
+    }
+
+    /// Checks the parameters alone, without touching the model file.
+    pub fn check(&self) -> Result<()> {
         if self.sha256.len() != 64 || !self.sha256.bytes().all(|b| b.is_ascii_hexdigit()) {
             return Err(param("sha256", "must be 64 hex digits"));
         }
@@ -767,15 +781,7 @@ impl Technique for OnnxTechnique {
     }
 
     fn fingerprint(&self) -> Value {
-        // The model is identified by its checksum, not by where it lies; batch size and thread
-        // count only change rounding in the last bits, so they stay out of artifact keys.
-        let mut params = serde_json::to_value(&self.params).unwrap_or(Value::Null);
-        if let Some(map) = params.as_object_mut() {
-            map.remove("model");
-            map.remove("batch_size");
-            map.remove("intra_threads");
-        }
-        json!({ "kind": KIND, "version": VERSION, "params": params })
+        self.params.fingerprint()
     }
 
     fn describe_into(&self, image: &DynamicImage, mut out: ArrayViewMut1<'_, f32>) -> Result<()> {

@@ -1,5 +1,6 @@
-//! The classifier's stages of any experiment: labels, train, predict, each one `vpr` command;
-//! `predict` keeps its JSON in `results/<experiment>/predict.json`.
+//! The classifier's and the report's stages of any experiment: labels, train, predict,
+//! evaluate and report, each one `vpr` command. `predict` keeps its JSON in
+//! `results/<experiment>/predict.json`; evaluate and report write the rest of that folder.
 
 use anyhow::{Context as _, Result};
 
@@ -37,4 +38,18 @@ pub fn predict(ctx: &Context) -> Result<()> {
     write_atomic(&path, &output.stdout)?;
     println!("{}", String::from_utf8_lossy(&output.stdout));
     Ok(())
+}
+
+/// Stage `evaluate`: `report.json` from the stored artifacts, and `costs.json`.
+pub fn evaluate(ctx: &Context) -> Result<()> {
+    cmd::run(
+        experiment_command(ctx, "evaluate")
+            .arg("--out")
+            .arg(&ctx.results),
+    )
+}
+
+/// Stage `report`: `report.md`, the CSV tables and the figures.
+pub fn report(ctx: &Context) -> Result<()> {
+    cmd::run(ctx.vpr().arg("report").arg("--results").arg(&ctx.results))
 }

@@ -15,6 +15,7 @@ use std::time::Instant;
 use anyhow::{Context as _, Result, bail};
 
 use crate::cmd::Env;
+use crate::util::write_atomic;
 
 /// What every stage may use.
 #[derive(Debug, Clone)]
@@ -80,12 +81,16 @@ pub fn experiment(name: &str) -> Result<Vec<Stage>> {
             Stage::new("labels", classifier::labels),
             Stage::new("train", classifier::train),
             Stage::new("predict", classifier::predict),
+            Stage::new("evaluate", classifier::evaluate),
+            Stage::new("report", classifier::report),
         ]),
         "default" => Ok(vec![
             Stage::new("data", vpr_bench::data),
             Stage::new("labels", classifier::labels),
             Stage::new("train", classifier::train),
             Stage::new("predict", classifier::predict),
+            Stage::new("evaluate", classifier::evaluate),
+            Stage::new("report", classifier::report),
         ]),
         _ => bail!(
             "unknown experiment {name} (known: {})",
@@ -94,19 +99,25 @@ pub fn experiment(name: &str) -> Result<Vec<Stage>> {
     }
 }
 
-/// Runs `stages` in order, timing each, and stops at the first failure naming the stage.
+/// Runs `stages` in order, timing each, and stops at the first failure naming the stage. The
+/// time of every finished stage goes to `stage-times.json` in the results folder before the
+/// next starts, so the report stage can show the ones before it.
 pub fn run_all(ctx: &Context, stages: &[Stage]) -> Result<()> {
     let names: Vec<&str> = stages.iter().map(|stage| stage.name).collect();
     println!("experiment {}: stages {}", ctx.experiment, names.join(", "));
+    let mut times = Vec::new();
     for stage in stages {
         println!("stage {}: running", stage.name);
         let start = Instant::now();
         (stage.run)(ctx).with_context(|| format!("stage {} failed", stage.name))?;
-        println!(
-            "stage {}: done in {:.1}s",
-            stage.name,
-            start.elapsed().as_secs_f64()
-        );
+        let seconds = start.elapsed().as_secs_f64();
+        println!("stage {}: done in {seconds:.1}s", stage.name);
+        times.push(serde_json::json!({ "stage": stage.name, "seconds": seconds }));
+        std::fs::create_dir_all(&ctx.results)
+            .with_context(|| format!("cannot create {}", ctx.results.display()))?;
+        let mut text = serde_json::to_string_pretty(&times)?;
+        text.push('\n');
+        write_atomic(&ctx.results.join("stage-times.json"), text.as_bytes())?;
     }
     Ok(())
 }
@@ -160,9 +171,18 @@ mod tests {
                 Ok(())
             }),
         ];
-        let err = run_all(&context(), &stages).unwrap_err();
+        let dir = tempfile::tempdir().unwrap();
+        let mut ctx = context();
+        ctx.results = dir.path().join("results/x");
+        let err = run_all(&ctx, &stages).unwrap_err();
         assert_eq!(format!("{err:#}"), "stage two failed: boom");
         assert_eq!(*log.borrow(), ["one", "two"]);
+        // Only the finished stage has a time.
+        let times: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(ctx.results.join("stage-times.json")).unwrap())
+                .unwrap();
+        assert_eq!(times.as_array().unwrap().len(), 1);
+        assert_eq!(times[0]["stage"], "one");
     }
 
     #[test]
@@ -174,14 +194,19 @@ mod tests {
             .collect();
         assert_eq!(
             names,
-            ["data", "import", "recall", "labels", "train", "predict"]
+            [
+                "data", "import", "recall", "labels", "train", "predict", "evaluate", "report"
+            ]
         );
         let names: Vec<_> = experiment("default")
             .unwrap()
             .iter()
             .map(|s| s.name)
             .collect();
-        assert_eq!(names, ["data", "labels", "train", "predict"]);
+        assert_eq!(
+            names,
+            ["data", "labels", "train", "predict", "evaluate", "report"]
+        );
         let err = experiment("nope").err().unwrap();
         assert_eq!(
             format!("{err:#}"),

@@ -20,6 +20,9 @@ pub struct TrainArgs {
     /// hidden width and depth, dropout) and train the one with the lowest validation loss.
     #[arg(long, value_name = "N")]
     sweep: Option<usize>,
+    /// Train even when the store holds a model for these exact inputs.
+    #[arg(long)]
+    force: bool,
 }
 
 /// Features and multi-hot targets of the curated queries of one split of every dataset; the
@@ -67,6 +70,14 @@ fn split_rows(
 pub fn run(ctx: &Context, args: TrainArgs) -> Result<()> {
     let exp = args.exp.read(ctx)?;
     let data = experiment::load(ctx, &exp, &args.exp.vpr_bench_dir)?;
+    let key = experiment::model_key(&exp, &data)?;
+    if !args.force && args.sweep.is_none() && ctx.store.load_bytes(&key, "safetensors")?.is_some() {
+        println!(
+            "model up to date: {} (--force trains again)",
+            ctx.store.path(&key, "safetensors").display()
+        );
+        return Ok(());
+    }
     let c = &exp.params.classifier;
     let rows = experiment::pca_rows(&data)?;
     let k = c.pca_dims.min(rows.ncols()).min(rows.nrows());
@@ -117,7 +128,6 @@ pub fn run(ctx: &Context, args: TrainArgs) -> Result<()> {
         (train_x.view(), train_y.view()),
         (val_x.view(), val_y.view()),
     )?;
-    let key = experiment::model_key(&exp, &data);
     let path = ctx
         .store
         .save_bytes(&key, "safetensors", &model.to_bytes()?)?;
