@@ -1,0 +1,279 @@
+//! Localising one query image against a [`Database`]: the paper's online path (describe with
+//! the base, its top-1, the classifier's choice, describe with the chosen technique only, fuse
+//! the two) and, for comparison, a static pair and brute-force fusion of every technique.
+
+use std::time::Instant;
+
+use image::DynamicImage;
+use ndarray::{Array1, Array2, ArrayView2};
+use serde::Serialize;
+use vpr_descriptors::Technique;
+use vpr_fusion::{argmax, fuse_row_into, top_k};
+
+use crate::database::Database;
+use crate::{LocalizeError, Result};
+
+/// A reference and its (fused) score.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Match {
+    /// The reference's index in the database.
+    pub ref_idx: usize,
+    /// Its score: the sum of the techniques' min–max normalised similarities.
+    pub score: f32,
+}
+
+/// Milliseconds spent in each step of one localisation.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct StepTimes {
+    /// Describing the query with the base (and the features technique, when it differs).
+    pub describe_base_ms: f64,
+    /// Scoring it against the base's references and taking its top-1.
+    pub match_base_ms: f64,
+    /// The difference features and the classifier's forward pass.
+    pub classify_ms: f64,
+    /// Describing the query with the other techniques run (the chosen one; every candidate
+    /// for brute force).
+    pub describe_others_ms: f64,
+    /// Scoring against their references.
+    pub match_others_ms: f64,
+    /// Fusion and the top-K.
+    pub fuse_ms: f64,
+}
+
+impl StepTimes {
+    /// Every step together.
+    pub fn total_ms(&self) -> f64 {
+        self.describe_base_ms
+            + self.match_base_ms
+            + self.classify_ms
+            + self.describe_others_ms
+            + self.match_others_ms
+            + self.fuse_ms
+    }
+}
+
+/// The outcome of one localisation.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Localization {
+    /// The candidate fused with the base (none for brute force).
+    pub chosen: Option<String>,
+    /// The best references, best first.
+    pub top: Vec<Match>,
+    /// Where the time went.
+    pub times: StepTimes,
+}
+
+/// Milliseconds since `start`, restarting it.
+fn lap(start: &mut Instant) -> f64 {
+    let now = Instant::now();
+    let ms = now.duration_since(*start).as_secs_f64() * 1e3;
+    *start = now;
+    ms
+}
+
+/// The techniques of a database, ready to localise queries.
+pub struct Localizer<'a> {
+    db: &'a Database,
+    base: &'a dyn Technique,
+    /// `None` when the features technique is the base.
+    features: Option<&'a dyn Technique>,
+    candidates: Vec<&'a dyn Technique>,
+}
+
+impl<'a> Localizer<'a> {
+    /// Binds techniques to a database. `lookup(name)` gives the technique of that name; each
+    /// must have the fingerprint and descriptor length the database was built with.
+    pub fn new(
+        db: &'a Database,
+        lookup: impl Fn(&str) -> Option<&'a dyn Technique>,
+    ) -> Result<Self> {
+        let bind = |name: &str| -> Result<&'a dyn Technique> {
+            let technique = lookup(name).ok_or_else(|| LocalizeError::Technique {
+                technique: name.to_owned(),
+                reason: "not given".into(),
+            })?;
+            let record = db.record(name).ok_or_else(|| LocalizeError::Technique {
+                technique: name.to_owned(),
+                reason: format!("has no references in the database {}", db.dir.display()),
+            })?;
+            if technique.fingerprint() != record.fingerprint {
+                return Err(LocalizeError::Technique {
+                    technique: name.to_owned(),
+                    reason: format!(
+                        "its parameters or code differ from those the database {} was built with: rebuild it",
+                        db.dir.display()
+                    ),
+                });
+            }
+            if technique.dim() != record.dim {
+                return Err(LocalizeError::Technique {
+                    technique: name.to_owned(),
+                    reason: format!(
+                        "describes {} values but the database holds {}",
+                        technique.dim(),
+                        record.dim
+                    ),
+                });
+            }
+            Ok(technique)
+        };
+        let index = &db.index;
+        let base = bind(&index.base)?;
+        let features = if index.features == index.base {
+            None
+        } else {
+            Some(bind(&index.features)?)
+        };
+        let candidates = index
+            .candidates
+            .iter()
+            .map(|c| bind(c))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Localizer {
+            db,
+            base,
+            features,
+            candidates,
+        })
+    }
+
+    /// The database.
+    pub fn database(&self) -> &Database {
+        self.db
+    }
+
+    fn refs(&self, name: &str) -> Result<ArrayView2<'_, f32>> {
+        self.db.refs(name).ok_or_else(|| LocalizeError::Technique {
+            technique: name.to_owned(),
+            reason: "has no references in the database".into(),
+        })
+    }
+
+    /// One technique's similarities of `image` to every reference.
+    fn similarities(&self, t: &dyn Technique, name: &str, row: Vec<f32>) -> Result<Array1<f32>> {
+        let q = Array2::from_shape_vec((1, row.len()), row).map_err(|e| {
+            LocalizeError::Technique {
+                technique: name.to_owned(),
+                reason: e.to_string(),
+            }
+        })?;
+        let s = t.similarity(q.view(), self.refs(name)?)?;
+        Ok(s.row(0).to_owned())
+    }
+
+    /// The fused scores of `rows` and their top `k`.
+    fn fused_top(rows: &[Array1<f32>], k: usize) -> Result<Vec<Match>> {
+        let n = rows.first().map_or(0, Array1::len);
+        let views: Vec<_> = rows.iter().map(|r| r.view()).collect();
+        let mut fused = Array1::<f32>::zeros(n);
+        fuse_row_into(&views, fused.view_mut())
+            .map_err(|technique| LocalizeError::NonFinite { technique })?;
+        Ok(top_k(fused.view(), k)
+            .into_iter()
+            .map(|ref_idx| Match {
+                ref_idx,
+                score: fused[ref_idx],
+            })
+            .collect())
+    }
+
+    /// The base's description and similarities of `image`, and its top-1 reference.
+    fn base_step(
+        &self,
+        image: &DynamicImage,
+        times: &mut StepTimes,
+        clock: &mut Instant,
+    ) -> Result<(Vec<f32>, Array1<f32>, usize)> {
+        let described = self.base.describe(image)?;
+        times.describe_base_ms = lap(clock);
+        let s = self.similarities(self.base, &self.db.index.base, described.clone())?;
+        let top1 = argmax(s.view()).ok_or(LocalizeError::Empty)?;
+        times.match_base_ms = lap(clock);
+        Ok((described, s, top1))
+    }
+
+    /// The paper's online path: the base, the classifier's choice, the chosen technique only,
+    /// and the `k` best references of their fusion.
+    pub fn localize(&self, image: &DynamicImage, k: usize) -> Result<Localization> {
+        let mut times = StepTimes::default();
+        let mut clock = Instant::now();
+        let (base_row, base_sim, top1) = self.base_step(image, &mut times, &mut clock)?;
+        let index = &self.db.index;
+        let query_features = match self.features {
+            None => Array1::from(base_row),
+            Some(t) => Array1::from(t.describe(image)?),
+        };
+        let feature_refs = self.refs(&index.features)?;
+        let model = &self.db.classifier;
+        let f = model.features(query_features.view(), feature_refs.row(top1))?;
+        let chosen = model.choose(model.logits(f.view()).view());
+        times.classify_ms = lap(&mut clock);
+        let (top, chosen_name) = self.pair_steps(image, base_sim, chosen, k, &mut times, &mut clock)?;
+        Ok(Localization {
+            chosen: Some(chosen_name),
+            top,
+            times,
+        })
+    }
+
+    /// Describes with candidate `c`, fuses with the base's similarities and takes the top `k`.
+    fn pair_steps(
+        &self,
+        image: &DynamicImage,
+        base_sim: Array1<f32>,
+        c: usize,
+        k: usize,
+        times: &mut StepTimes,
+        clock: &mut Instant,
+    ) -> Result<(Vec<Match>, String)> {
+        let name = &self.db.index.candidates[c];
+        let technique = self.candidates[c];
+        let row = technique.describe(image)?;
+        times.describe_others_ms = lap(clock);
+        let sim = self.similarities(technique, name, row)?;
+        times.match_others_ms = lap(clock);
+        let top = Self::fused_top(&[base_sim, sim], k)?;
+        times.fuse_ms = lap(clock);
+        Ok((top, name.clone()))
+    }
+
+    /// A static pair: the base fused with candidate `c` for every query.
+    pub fn static_pair(&self, image: &DynamicImage, c: usize, k: usize) -> Result<Localization> {
+        if c >= self.candidates.len() {
+            return Err(LocalizeError::Candidate {
+                index: c,
+                n_candidates: self.candidates.len(),
+            });
+        }
+        let mut times = StepTimes::default();
+        let mut clock = Instant::now();
+        let (_, base_sim, _) = self.base_step(image, &mut times, &mut clock)?;
+        let (top, name) = self.pair_steps(image, base_sim, c, k, &mut times, &mut clock)?;
+        Ok(Localization {
+            chosen: Some(name),
+            top,
+            times,
+        })
+    }
+
+    /// Brute force: every technique described and fused.
+    pub fn brute_force(&self, image: &DynamicImage, k: usize) -> Result<Localization> {
+        let mut times = StepTimes::default();
+        let mut clock = Instant::now();
+        let (_, base_sim, _) = self.base_step(image, &mut times, &mut clock)?;
+        let mut rows = vec![base_sim];
+        for (technique, name) in self.candidates.iter().zip(&self.db.index.candidates) {
+            let row = technique.describe(image)?;
+            times.describe_others_ms += lap(&mut clock);
+            rows.push(self.similarities(*technique, name, row)?);
+            times.match_others_ms += lap(&mut clock);
+        }
+        let top = Self::fused_top(&rows, k)?;
+        times.fuse_ms = lap(&mut clock);
+        Ok(Localization {
+            chosen: None,
+            top,
+            times,
+        })
+    }
+}
