@@ -1,6 +1,10 @@
 //! Evaluation of place-recognition results: Recall@N of a query×reference similarity matrix
 //! against ground truth.
 
+pub mod pr;
+
+pub use pr::{PrCurve, PrPoint, PrSummary, pr_summary, precision_recall_curve};
+
 use ndarray::{ArrayView1, ArrayView2};
 use serde::Serialize;
 use vpr_data::GroundTruth;
@@ -21,6 +25,37 @@ pub enum EvalError {
     /// No N to evaluate at, or N = 0.
     #[error("recall needs at least one N ≥ 1")]
     NoN,
+    /// A per-query input has a different length from the scores.
+    #[error("{what} has {len} entries but scores has {expected}")]
+    LengthMismatch {
+        /// Which input.
+        what: &'static str,
+        /// Its length.
+        len: usize,
+        /// The number of scores.
+        expected: usize,
+    },
+    /// There is no query to evaluate.
+    #[error("precision-recall needs at least one query")]
+    NoQueries,
+    /// A score is NaN or infinite.
+    #[error("score of query {query} is not finite")]
+    NonFiniteScore {
+        /// The query.
+        query: usize,
+    },
+    /// A query's retrieval is marked correct although it has no correct reference.
+    #[error("query {query} has a correct top-1 retrieval but no correct reference")]
+    CorrectWithoutMatch {
+        /// The query.
+        query: usize,
+    },
+    /// No top-1 retrieval is correct, so recall has no denominator.
+    #[error("no query of {queries} has a correct top-1 retrieval, so recall is undefined")]
+    NoCorrectRetrieval {
+        /// The number of queries.
+        queries: usize,
+    },
 }
 
 /// The rank (0 = best) that a query's best-ranked correct reference gets, ties between equal
