@@ -1,8 +1,10 @@
 //! Evaluation of place-recognition results: Recall@N of a query×reference similarity matrix
 //! against ground truth.
 
+pub mod figures;
 pub mod pr;
 
+pub use figures::{DatasetSpan, choice_per_query, selection_share, success_strips};
 pub use pr::{PrCurve, PrPoint, PrSummary, pr_summary, precision_recall_curve};
 
 use ndarray::{ArrayView1, ArrayView2};
@@ -55,6 +57,14 @@ pub enum EvalError {
     NoCorrectRetrieval {
         /// The number of queries.
         queries: usize,
+    },
+    /// A figure cannot be drawn or written.
+    #[error("cannot draw figure {path}: {reason}")]
+    Figure {
+        /// The figure's stem or the file being written.
+        path: String,
+        /// What is wrong.
+        reason: String,
     },
 }
 
