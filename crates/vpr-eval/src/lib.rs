@@ -1,9 +1,15 @@
 //! Evaluation of place-recognition results: Recall@N of a query×reference similarity matrix
-//! against ground truth, and the strategies of the paper's Table II.
+//! against ground truth, VPR-Bench's precision–recall figures, the strategies of the paper's
+//! Table II, the report and its figures.
 
 pub mod cost;
 pub mod report;
+pub mod figures;
+pub mod pr;
 pub mod strategies;
+
+pub use figures::{DatasetSpan, choice_per_query, selection_share, success_strips};
+pub use pr::{PrCurve, PrPoint, PrSummary, pr_summary, precision_recall_curve};
 
 use ndarray::{ArrayView1, ArrayView2};
 use serde::Serialize;
@@ -66,6 +72,44 @@ pub enum EvalError {
         /// Why.
         #[source]
         source: vpr_fusion::FusionError,
+    /// A per-query input has a different length from the scores.
+    #[error("{what} has {len} entries but scores has {expected}")]
+    LengthMismatch {
+        /// Which input.
+        what: &'static str,
+        /// Its length.
+        len: usize,
+        /// The number of scores.
+        expected: usize,
+    },
+    /// There is no query to evaluate.
+    #[error("precision-recall needs at least one query")]
+    NoQueries,
+    /// A score is NaN or infinite.
+    #[error("score of query {query} is not finite")]
+    NonFiniteScore {
+        /// The query.
+        query: usize,
+    },
+    /// A query's retrieval is marked correct although it has no correct reference.
+    #[error("query {query} has a correct top-1 retrieval but no correct reference")]
+    CorrectWithoutMatch {
+        /// The query.
+        query: usize,
+    },
+    /// No top-1 retrieval is correct, so recall has no denominator.
+    #[error("no query of {queries} has a correct top-1 retrieval, so recall is undefined")]
+    NoCorrectRetrieval {
+        /// The number of queries.
+        queries: usize,
+    },
+    /// A figure cannot be drawn or written.
+    #[error("cannot draw figure {path}: {reason}")]
+    Figure {
+        /// The figure's stem or the file being written.
+        path: String,
+        /// What is wrong.
+        reason: String,
     },
 }
 
