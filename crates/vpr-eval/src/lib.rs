@@ -72,6 +72,7 @@ pub enum EvalError {
         /// Why.
         #[source]
         source: vpr_fusion::FusionError,
+    },
     /// A per-query input has a different length from the scores.
     #[error("{what} has {len} entries but scores has {expected}")]
     LengthMismatch {
