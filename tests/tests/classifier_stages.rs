@@ -239,9 +239,20 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
         "{md}"
     );
     assert!(md.contains("| essex3in1-thumbs (own pair:"), "{md}");
-    for csv in ["table1.csv", "table2.csv", "selection.csv"] {
-        assert!(tmp.path().join("results").join(csv).is_file(), "{csv}");
+    for file in [
+        "table1.csv",
+        "table2.csv",
+        "selection.csv",
+        "fig2-success.png",
+        "fig2-success.svg",
+        "fig3-choice.png",
+        "fig3-choice.svg",
+        "fig4-selection.png",
+        "fig4-selection.svg",
+    ] {
+        assert!(tmp.path().join("results").join(file).is_file(), "{file}");
     }
+    assert!(md.contains("## Precision–recall of the top-1 retrievals"), "{md}");
     let table2 = fs::read_to_string(tmp.path().join("results/table2.csv")).unwrap();
     assert_eq!(table2.lines().count(), 1 + 5 * 6 * 4);
 

@@ -3,9 +3,9 @@
 //! Table II, the report and its figures.
 
 pub mod cost;
-pub mod report;
 pub mod figures;
 pub mod pr;
+pub mod report;
 pub mod strategies;
 
 pub use figures::{DatasetSpan, choice_per_query, selection_share, success_strips};

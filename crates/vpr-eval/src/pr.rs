@@ -28,7 +28,7 @@
 //! recall; the points it dropped all have recall 1, so they add no area and no recall at full
 //! precision, and this module returns the whole curve as current scikit-learn does.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::EvalError;
 
@@ -52,7 +52,7 @@ pub struct PrCurve {
 }
 
 /// The two numbers VPR-Bench reports from a precision–recall curve.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PrSummary {
     /// Area under the precision–recall curve (VPR-Bench's `AUC-PR`).
     pub auc: f64,

@@ -134,6 +134,26 @@ fn recall_table(out: &mut String, t: &TableTwo, n_index: usize) {
     }
 }
 
+/// The precision–recall summaries of every row and strategy as a Markdown table.
+fn pr_table(out: &mut String, t: &TableTwo) {
+    let headings: Vec<&str> = Strategy::ALL.iter().map(|s| s.heading()).collect();
+    let _ = writeln!(out, "| dataset | {} |", headings.join(" | "));
+    let _ = writeln!(out, "|---|{}", "---:|".repeat(headings.len()));
+    for row in &t.rows {
+        let cells: Vec<String> = row
+            .cells
+            .iter()
+            .map(|c| {
+                c.pr.map_or_else(
+                    || "–".to_owned(),
+                    |p| format!("{:.3} / {:.3}", p.auc, p.recall_at_full_precision),
+                )
+            })
+            .collect();
+        let _ = writeln!(out, "| {} | {} |", row.name, cells.join(" | "));
+    }
+}
+
 /// The report as Markdown: the tables of `report`, then the measured costs and stage times
 /// when given.
 pub fn markdown(report: &Report, costs: Option<&Costs>, stages: &[StageTime]) -> String {
@@ -197,6 +217,13 @@ pub fn markdown(report: &Report, costs: Option<&Costs>, stages: &[StageTime]) ->
         }
         recall_table(&mut out, t, i);
     }
+
+    let _ = writeln!(out, "\n## Precision–recall of the top-1 retrievals\n");
+    let _ = writeln!(
+        out,
+        "As VPR-Bench reports them: AUC of the precision–recall curve / recall at 100 % precision, thresholding each query's top-1 score (the fused score for fusions). `–` where no top-1 is correct.\n"
+    );
+    pr_table(&mut out, t);
 
     if let Some(costs) = costs {
         let _ = writeln!(out, "\n## Compute per query (ms, measured)\n");
@@ -267,7 +294,8 @@ pub fn markdown(report: &Report, costs: Option<&Costs>, stages: &[StageTime]) ->
 
 /// Table II as CSV: a line per row, strategy and N.
 pub fn table_two_csv(t: &TableTwo) -> String {
-    let mut out = String::from("row,kind,test_queries,strategy,n,recall\n");
+    let mut out =
+        String::from("row,kind,test_queries,strategy,n,recall,pr_auc,recall_at_full_precision\n");
     for row in &t.rows {
         for cell in &row.cells {
             for (n, r) in t.recall_at.iter().zip(&cell.recall) {
@@ -275,9 +303,12 @@ pub fn table_two_csv(t: &TableTwo) -> String {
                     .ok()
                     .and_then(|v| v.as_str().map(str::to_owned))
                     .unwrap_or_default();
+                let (auc, full) = cell.pr.map_or((String::new(), String::new()), |p| {
+                    (p.auc.to_string(), p.recall_at_full_precision.to_string())
+                });
                 let _ = writeln!(
                     out,
-                    "{},{},{},{strategy},{n},{r}",
+                    "{},{},{},{strategy},{n},{r},{auc},{full}",
                     row.name,
                     role_name(row.kind),
                     row.test_queries
@@ -327,6 +358,7 @@ pub fn selection_csv(report: &Report) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::pr::PrSummary;
     use crate::strategies::{Cell, QueryTrace, Row};
     use vpr_labels::SplitCounts;
 
@@ -337,6 +369,10 @@ mod tests {
                 .map(|&strategy| Cell {
                     strategy,
                     recall: vec![r, 1.0, 1.0, 1.0],
+                    pr: Some(PrSummary {
+                        auc: 0.75,
+                        recall_at_full_precision: 0.25,
+                    }),
                 })
                 .collect()
         };
@@ -419,11 +455,12 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("best average pair (c1)"));
+        assert!(md.contains("| d | 0.750 / 0.250 | 0.750 / 0.250 |"), "{md}");
         assert!(md.contains("| d | combined | 10 | 12 | 6 | 2 | 2 | 5 | 2 | 2 |"));
         assert!(md.contains("| labels | 2.2 |") || md.contains("| labels | 2.3 |"));
         let csv = table_two_csv(&r.table_two);
         assert!(
-            csv.starts_with("row,kind,test_queries,strategy,n,recall\nd,combined,2,base,1,0.5\n")
+            csv.starts_with("row,kind,test_queries,strategy,n,recall,pr_auc,recall_at_full_precision\nd,combined,2,base,1,0.5,0.75,0.25\n")
         );
         assert_eq!(csv.lines().count(), 1 + 2 * 6 * 4);
         assert_eq!(

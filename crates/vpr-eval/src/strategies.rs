@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 use vpr_data::{DatasetRole, GroundTruth, Splits};
 use vpr_fusion::{argmax, fuse};
 
+use crate::pr::{PrSummary, pr_summary};
 use crate::{EvalError, rank_of_first_correct};
 
 /// The recall cut-offs of the report, as VPR-Bench and the paper give them.
@@ -196,6 +197,9 @@ pub struct Cell {
     pub strategy: Strategy,
     /// Recall@N for each N of [`RECALL_AT`].
     pub recall: Vec<f64>,
+    /// VPR-Bench's AUC of the precision–recall curve and recall at 100 % precision of the
+    /// top-1 retrievals; `None` when no query's top-1 is correct (the curve is undefined).
+    pub pr: Option<PrSummary>,
 }
 
 /// What a row of Table II covers.
@@ -384,8 +388,17 @@ fn cells(columns: &[Vec<Outcome>]) -> Vec<Cell> {
                 .iter()
                 .map(|&n| share(outcomes.iter().filter(|o| o.hit(n)).count(), outcomes.len()))
                 .collect(),
+            pr: pr_of(outcomes),
         })
         .collect()
+}
+
+/// The precision–recall summary of top-1 outcomes, `None` when it is undefined.
+fn pr_of(outcomes: &[Outcome]) -> Option<PrSummary> {
+    let scores: Vec<f32> = outcomes.iter().map(|o| o.top1_score).collect();
+    let correct: Vec<bool> = outcomes.iter().map(|o| o.hit(1)).collect();
+    let has_match: Vec<bool> = outcomes.iter().map(|o| o.rank.is_some()).collect();
+    pr_summary(&scores, &correct, &has_match).ok()
 }
 
 /// The mean of the dataset rows, cell by cell.
@@ -404,9 +417,24 @@ fn mean_row(rows: &[Row]) -> Row {
                 recall: (0..RECALL_AT.len())
                     .map(|i| rows.iter().map(|r| r.cells[s].recall[i]).sum::<f64>() / k)
                     .collect(),
+                pr: mean_pr(rows.iter().map(|r| r.cells[s].pr)),
             })
             .collect(),
     }
+}
+
+/// The mean of the rows' summaries, over the rows where it is defined.
+fn mean_pr(summaries: impl Iterator<Item = Option<PrSummary>>) -> Option<PrSummary> {
+    let defined: Vec<PrSummary> = summaries.flatten().collect();
+    let k = defined.len() as f64;
+    (k > 0.0).then(|| PrSummary {
+        auc: defined.iter().map(|p| p.auc).sum::<f64>() / k,
+        recall_at_full_precision: defined
+            .iter()
+            .map(|p| p.recall_at_full_precision)
+            .sum::<f64>()
+            / k,
+    })
 }
 
 #[cfg(test)]

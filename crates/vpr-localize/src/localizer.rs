@@ -151,12 +151,11 @@ impl<'a> Localizer<'a> {
 
     /// One technique's similarities of `image` to every reference.
     fn similarities(&self, t: &dyn Technique, name: &str, row: Vec<f32>) -> Result<Array1<f32>> {
-        let q = Array2::from_shape_vec((1, row.len()), row).map_err(|e| {
-            LocalizeError::Technique {
+        let q =
+            Array2::from_shape_vec((1, row.len()), row).map_err(|e| LocalizeError::Technique {
                 technique: name.to_owned(),
                 reason: e.to_string(),
-            }
-        })?;
+            })?;
         let s = t.similarity(q.view(), self.refs(name)?)?;
         Ok(s.row(0).to_owned())
     }
@@ -208,7 +207,8 @@ impl<'a> Localizer<'a> {
         let f = model.features(query_features.view(), feature_refs.row(top1))?;
         let chosen = model.choose(model.logits(f.view()).view());
         times.classify_ms = lap(&mut clock);
-        let (top, chosen_name) = self.pair_steps(image, base_sim, chosen, k, &mut times, &mut clock)?;
+        let (top, chosen_name) =
+            self.pair_steps(image, base_sim, chosen, k, &mut times, &mut clock)?;
         Ok(Localization {
             chosen: Some(chosen_name),
             top,

@@ -7,6 +7,7 @@ use anyhow::{Context as _, Result};
 use clap::Args;
 use serde::de::DeserializeOwned;
 use vpr_data::atomic::write_atomic;
+use vpr_eval::DatasetSpan;
 use vpr_eval::report::{self, Costs, Report, StageTime};
 
 use crate::context::Context;
@@ -58,5 +59,40 @@ pub fn run(ctx: &Context, args: ReportArgs) -> Result<()> {
         write_atomic(&path, |w| w.write_all(text.as_bytes()))?;
         ctx.say(format!("wrote {}", path.display()));
     }
+    figures(ctx, dir, &report)
+}
+
+/// Figs. 2–4 over every dataset's test split, in the experiment's order.
+fn figures(ctx: &Context, dir: &Path, report: &Report) -> Result<()> {
+    let traces = &report.table_two.traces;
+    let spans: Vec<DatasetSpan<'_>> = traces
+        .iter()
+        .filter(|t| !t.queries.is_empty())
+        .map(|t| DatasetSpan {
+            name: &t.dataset,
+            queries: t.queries.len(),
+        })
+        .collect();
+    let chosen: Vec<usize> = traces
+        .iter()
+        .flat_map(|t| t.chosen.iter().copied())
+        .collect();
+    let candidates: Vec<&str> = report.candidates.iter().map(String::as_str).collect();
+    let [(fig2, _), (fig3, _), (fig4, _)] = report::FIGURES;
+    let average = format!("best average pair ({})", report.table_two.best_average_pair);
+    let success = [
+        traces.iter().flat_map(|t| t.ours.iter().copied()).collect(),
+        traces
+            .iter()
+            .flat_map(|t| t.best_average_pair.iter().copied())
+            .collect(),
+    ];
+    vpr_eval::success_strips(&dir.join(fig2), &spans, &["ours", &average], &success)?;
+    vpr_eval::choice_per_query(&dir.join(fig3), &spans, &candidates, &chosen)?;
+    vpr_eval::selection_share(&dir.join(fig4), &spans, &candidates, &chosen)?;
+    ctx.say(format!(
+        "wrote {fig2}, {fig3} and {fig4} (.svg, .png) in {}",
+        dir.display()
+    ));
     Ok(())
 }
