@@ -252,7 +252,10 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
     ] {
         assert!(tmp.path().join("results").join(file).is_file(), "{file}");
     }
-    assert!(md.contains("## Precision–recall of the top-1 retrievals"), "{md}");
+    assert!(
+        md.contains("## Precision–recall of the top-1 retrievals"),
+        "{md}"
+    );
     let table2 = fs::read_to_string(tmp.path().join("results/table2.csv")).unwrap();
     assert_eq!(table2.lines().count(), 1 + 5 * 6 * 4);
 

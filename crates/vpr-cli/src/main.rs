@@ -68,6 +68,11 @@ enum Command {
     Evaluate(cmd::evaluate::EvaluateArgs),
     /// Render report.json as report.md, CSV tables and figures.
     Report(cmd::report::ReportArgs),
+    /// Reference databases for the online path.
+    #[command(subcommand)]
+    Index(cmd::index::IndexCommand),
+    /// Localise query images against a database: the base, the predicted complement, fused.
+    Localize(cmd::localize::LocalizeArgs),
 }
 
 fn main() -> ExitCode {
@@ -98,6 +103,8 @@ fn main() -> ExitCode {
         Command::Predict(a) => cmd::predict::run(&ctx, a),
         Command::Evaluate(a) => cmd::evaluate::run(&ctx, a),
         Command::Report(a) => cmd::report::run(&ctx, a),
+        Command::Index(c) => cmd::index::run(&ctx, c),
+        Command::Localize(a) => cmd::localize::run(&ctx, a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -30,6 +30,19 @@ pub enum Built {
     Precomputed { dataset: String, folder: String },
 }
 
+impl Built {
+    /// The technique itself, loading a network on first use; VPR-Bench imports have none.
+    pub fn technique(&self, name: &str) -> Result<&dyn Technique> {
+        match self {
+            Built::Native(t) => Ok(t.as_ref()),
+            Built::Onnx(t) => Ok(t.get()?),
+            Built::Precomputed { .. } => bail!(
+                "technique `{name}` is a VPR-Bench import: it holds scores of VPR-Bench's own queries and cannot describe images"
+            ),
+        }
+    }
+}
+
 /// An ONNX technique whose model is loaded (read, checked and given a session) only when it
 /// first has images to describe, so that a run that finds everything in the store never pays
 /// for it.

@@ -211,6 +211,19 @@ pub fn check_finite(path: &Path, matrix: &Array<f32, Ix2>) -> Result<()> {
     }
 }
 
+/// An array as the bytes of a `.npy` file.
+pub fn to_npy_bytes<A, S, D>(array: &ArrayBase<S, D>) -> Vec<u8>
+where
+    A: WritableElement,
+    S: Data<Elem = A>,
+    D: Dimension,
+{
+    let mut bytes = Vec::new();
+    // Writing to memory cannot fail on IO, and every WritableElement has a header.
+    let _ = array.write_npy(&mut bytes);
+    bytes
+}
+
 /// Writes an array as `.npy` atomically (temp file, fsync, rename).
 pub fn write_array<A, S, D>(path: &Path, array: &ArrayBase<S, D>) -> Result<()>
 where

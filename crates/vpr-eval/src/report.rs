@@ -74,6 +74,40 @@ pub struct StageTime {
     pub seconds: f64,
 }
 
+/// One strategy of an online run (`vpr localize --compare`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OnlineStrategy {
+    /// `ours`, `static-pair` or `brute-force`.
+    pub strategy: String,
+    /// Queries localised.
+    pub queries: usize,
+    /// Share whose top-1 is correct; `None` without ground truth.
+    pub recall_at_1: Option<f64>,
+    /// Median milliseconds per query.
+    pub p50_ms: f64,
+    /// 95th-percentile milliseconds per query.
+    pub p95_ms: f64,
+    /// Mean milliseconds per query.
+    pub mean_ms: f64,
+}
+
+/// What `online.json` holds: an online run over one dataset's queries.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Online {
+    /// The experiment.
+    pub experiment: String,
+    /// The reference dataset whose queries were localised.
+    pub dataset: String,
+    /// The candidate of the static pair compared.
+    pub static_pair: String,
+    /// Queries given.
+    pub queries: usize,
+    /// Queries that failed (undecodable images).
+    pub failed: usize,
+    /// Ours, then the static pair and brute force when compared.
+    pub strategies: Vec<OnlineStrategy>,
+}
+
 /// The figures the report links to, by file stem inside the results folder.
 pub const FIGURES: [(&str, &str); 3] = [
     (
@@ -154,9 +188,65 @@ fn pr_table(out: &mut String, t: &TableTwo) {
     }
 }
 
+/// The online run's rows: each strategy's Recall@1 and per-query time.
+fn online_table(out: &mut String, online: &Online) {
+    let _ = writeln!(out, "\n## Online path (`vpr localize --compare`)\n");
+    let _ = writeln!(
+        out,
+        "Every query of `{}` localised against its references, one strategy per pass: ours runs the base and the chosen technique; the static pair always fuses `{}`; brute force describes with every technique. Times are wall-clock per query on this machine, describing included.\n",
+        online.dataset, online.static_pair
+    );
+    let _ = writeln!(
+        out,
+        "| strategy | queries | Recall@1 | p50 ms | p95 ms | mean ms |"
+    );
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|");
+    for s in &online.strategies {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {:.2} | {:.2} | {:.2} |",
+            s.strategy,
+            s.queries,
+            s.recall_at_1
+                .map_or_else(|| "–".to_owned(), |r| format!("{r:.4}")),
+            s.p50_ms,
+            s.p95_ms,
+            s.mean_ms
+        );
+    }
+    let mean = |name: &str| {
+        online
+            .strategies
+            .iter()
+            .find(|s| s.strategy == name)
+            .map(|s| s.mean_ms)
+    };
+    if let (Some(ours), Some(brute)) = (mean("ours"), mean("brute-force"))
+        && ours > 0.0
+    {
+        let _ = writeln!(
+            out,
+            "\nBrute force costs {:.2}× ours per query (means).",
+            brute / ours
+        );
+    }
+    if online.failed > 0 {
+        let _ = writeln!(
+            out,
+            "\n{} of {} queries failed.",
+            online.failed, online.queries
+        );
+    }
+}
+
 /// The report as Markdown: the tables of `report`, then the measured costs and stage times
 /// when given.
-pub fn markdown(report: &Report, costs: Option<&Costs>, stages: &[StageTime]) -> String {
+pub fn markdown(
+    report: &Report,
+    costs: Option<&Costs>,
+    online: Option<&Online>,
+    stages: &[StageTime],
+) -> String {
     let mut out = String::new();
     let t = &report.table_two;
     let _ = writeln!(out, "# Experiment `{}`\n", report.experiment);
@@ -257,6 +347,10 @@ pub fn markdown(report: &Report, costs: Option<&Costs>, stages: &[StageTime]) ->
                 .collect();
             let _ = writeln!(out, "| {} | {} |", d.dataset, cells.join(" | "));
         }
+    }
+
+    if let Some(online) = online {
+        online_table(&mut out, online);
     }
 
     let _ = writeln!(out, "\n## Technique selection\n");
@@ -442,9 +536,35 @@ mod tests {
     #[test]
     fn markdown_and_csv_hold_the_cells() {
         let r = report();
+        let online = Online {
+            experiment: "x".into(),
+            dataset: "d".into(),
+            static_pair: "c1".into(),
+            queries: 2,
+            failed: 0,
+            strategies: vec![
+                OnlineStrategy {
+                    strategy: "ours".into(),
+                    queries: 2,
+                    recall_at_1: Some(0.5),
+                    p50_ms: 10.0,
+                    p95_ms: 12.0,
+                    mean_ms: 11.0,
+                },
+                OnlineStrategy {
+                    strategy: "brute-force".into(),
+                    queries: 2,
+                    recall_at_1: Some(0.5),
+                    p50_ms: 40.0,
+                    p95_ms: 50.0,
+                    mean_ms: 44.0,
+                },
+            ],
+        };
         let md = markdown(
             &r,
             None,
+            Some(&online),
             &[StageTime {
                 stage: "labels".into(),
                 seconds: 2.25,
@@ -455,6 +575,14 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("best average pair (c1)"));
+        assert!(
+            md.contains("| ours | 2 | 0.5000 | 10.00 | 12.00 | 11.00 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("Brute force costs 4.00× ours per query"),
+            "{md}"
+        );
         assert!(md.contains("| d | 0.750 / 0.250 | 0.750 / 0.250 |"), "{md}");
         assert!(md.contains("| d | combined | 10 | 12 | 6 | 2 | 2 | 5 | 2 | 2 |"));
         assert!(md.contains("| labels | 2.2 |") || md.contains("| labels | 2.3 |"));

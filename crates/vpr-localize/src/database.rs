@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use vpr_classifier::Classifier;
 use vpr_data::atomic::write_atomic;
-use vpr_data::npy::{read_matrix_f32, write_array};
+use vpr_data::npy::{read_matrix_f32, to_npy_bytes};
 
 use crate::{LocalizeError, Result};
 
@@ -59,6 +59,9 @@ pub struct Index {
     pub features: String,
     /// The candidates, in the classifier's column order.
     pub candidates: Vec<String>,
+    /// The candidate of the best static pair (the highest Recall@1 over the experiment's
+    /// combined training queries), for comparisons.
+    pub static_pair: String,
     /// Every technique's references: the base, the features technique and the candidates,
     /// each once.
     pub techniques: Vec<TechniqueRecord>,
@@ -82,6 +85,8 @@ pub struct Provenance {
     pub features: String,
     /// The candidates in column order.
     pub candidates: Vec<String>,
+    /// The candidate of the best static pair.
+    pub static_pair: String,
 }
 
 /// One technique's references to write.
@@ -141,6 +146,12 @@ impl Database {
             path: dir.to_owned(),
             reason,
         };
+        if !provenance.candidates.contains(&provenance.static_pair) {
+            return Err(bad(format!(
+                "the static pair `{}` is not a candidate",
+                provenance.static_pair
+            )));
+        }
         let mut needed = vec![&provenance.base, &provenance.features];
         needed.extend(&provenance.candidates);
         for name in needed {
@@ -157,25 +168,21 @@ impl Database {
                 refs[0].name
             )));
         }
-        std::fs::create_dir_all(dir).map_err(|e| bad(format!("cannot create: {e}")))?;
-        let mut techniques = Vec::new();
-        for r in refs {
-            let file = file_name(r.name);
-            let path = dir.join(&file);
-            write_array(&path, &r.descriptors)?;
-            let bytes = std::fs::read(&path).map_err(|e| LocalizeError::Database {
-                path: path.clone(),
-                reason: format!("cannot read back: {e}"),
-            })?;
-            techniques.push(TechniqueRecord {
+        let files: Vec<(String, Vec<u8>)> = refs
+            .iter()
+            .map(|r| (file_name(r.name), to_npy_bytes(&r.descriptors)))
+            .collect();
+        let techniques = refs
+            .iter()
+            .zip(&files)
+            .map(|(r, (file, bytes))| TechniqueRecord {
                 name: r.name.to_owned(),
                 fingerprint: r.fingerprint.clone(),
                 dim: r.descriptors.ncols(),
-                file,
-                sha256: sha256_hex(&bytes),
-            });
-        }
-        write_atomic(&dir.join(MODEL), |w| w.write_all(model))?;
+                file: file.clone(),
+                sha256: sha256_hex(bytes),
+            })
+            .collect();
         let index = Index {
             format: FORMAT,
             experiment: provenance.experiment,
@@ -185,9 +192,22 @@ impl Database {
             base: provenance.base,
             features: provenance.features,
             candidates: provenance.candidates,
+            static_pair: provenance.static_pair,
             techniques,
             model_sha256: sha256_hex(model),
         };
+        // An unchanged database is left as it is, so that what depends on it stays fresh.
+        if Self::open(dir).is_ok_and(|db| db.index == index) {
+            return Ok(index);
+        }
+        std::fs::create_dir_all(dir).map_err(|e| bad(format!("cannot create: {e}")))?;
+        // The index goes last and names every file's checksum: a database interrupted while
+        // being written is rejected by `open` rather than half-used.
+        let _ = std::fs::remove_file(dir.join(INDEX));
+        for (file, bytes) in &files {
+            write_atomic(&dir.join(file), |w| w.write_all(bytes))?;
+        }
+        write_atomic(&dir.join(MODEL), |w| w.write_all(model))?;
         let mut json = serde_json::to_vec_pretty(&index).map_err(|e| bad(e.to_string()))?;
         json.push(b'\n');
         write_atomic(&dir.join(INDEX), |w| w.write_all(&json))?;

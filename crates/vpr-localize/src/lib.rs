@@ -7,9 +7,11 @@
 
 pub mod database;
 pub mod localizer;
+pub mod summary;
 
 pub use database::{Database, Index, Provenance, References};
 pub use localizer::{Localization, Localizer, Match, StepTimes};
+pub use summary::{Summary, summarize};
 
 use std::path::PathBuf;
 

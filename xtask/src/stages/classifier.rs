@@ -4,15 +4,15 @@
 
 use anyhow::{Context as _, Result};
 
-use super::Context;
+use super::{Context, is_fresh};
 use crate::cmd;
 use crate::util::write_atomic;
 
-/// A `vpr` subcommand on this experiment, with VPR-Bench's folder for imported techniques.
+/// A `vpr` subcommand (words separated by spaces) on this experiment, with VPR-Bench's folder for imported techniques.
 fn experiment_command(ctx: &Context, subcommand: &str) -> std::process::Command {
     let mut command = ctx.vpr();
     command
-        .arg(subcommand)
+        .args(subcommand.split(' '))
         .args(["--experiment", &ctx.experiment])
         .arg("--vpr-bench-dir")
         .arg(&ctx.bench_dir);
@@ -47,6 +47,29 @@ pub fn evaluate(ctx: &Context) -> Result<()> {
             .arg("--out")
             .arg(&ctx.results),
     )
+}
+
+/// Stage `online`: a reference database of the experiment's first unseen dataset (else its
+/// last) in `results/<experiment>/db`, then every one of its queries through `vpr localize
+/// --compare`: per-query lines in `online.jsonl`, the summary in `online.json`. Skipped when
+/// the summary is newer than the database.
+pub fn online(ctx: &Context) -> Result<()> {
+    let db = ctx.results.join("db");
+    cmd::run(experiment_command(ctx, "index build").arg("--out").arg(&db))?;
+    let summary = ctx.results.join("online.json");
+    if is_fresh(&summary, &db.join("index.json"))? {
+        println!("  {} is up to date", summary.display());
+        return Ok(());
+    }
+    let output = cmd::output(
+        ctx.vpr()
+            .arg("localize")
+            .arg("--db")
+            .arg(&db)
+            .args(["--own-queries", "--compare", "--summary"])
+            .arg(&summary),
+    )?;
+    write_atomic(&ctx.results.join("online.jsonl"), &output.stdout)
 }
 
 /// Stage `report`: `report.md`, the CSV tables and the figures.

@@ -90,6 +90,7 @@ pub fn experiment(name: &str) -> Result<Vec<Stage>> {
             Stage::new("train", classifier::train),
             Stage::new("predict", classifier::predict),
             Stage::new("evaluate", classifier::evaluate),
+            Stage::new("online", classifier::online),
             Stage::new("report", classifier::report),
         ]),
         _ => bail!(
@@ -205,7 +206,9 @@ mod tests {
             .collect();
         assert_eq!(
             names,
-            ["data", "labels", "train", "predict", "evaluate", "report"]
+            [
+                "data", "labels", "train", "predict", "evaluate", "online", "report"
+            ]
         );
         let err = experiment("nope").err().unwrap();
         assert_eq!(

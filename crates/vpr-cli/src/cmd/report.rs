@@ -1,5 +1,5 @@
 //! `vpr report --results DIR`: renders `DIR/report.json` (with `costs.json` and, when
-//! `cargo xtask reproduce` wrote it, `stage-times.json`) as `report.md`, CSV tables and figures.
+//! `cargo xtask reproduce` wrote them, `online.json` and `stage-times.json`) as `report.md`, CSV tables and figures.
 
 use std::path::{Path, PathBuf};
 
@@ -8,7 +8,7 @@ use clap::Args;
 use serde::de::DeserializeOwned;
 use vpr_data::atomic::write_atomic;
 use vpr_eval::DatasetSpan;
-use vpr_eval::report::{self, Costs, Report, StageTime};
+use vpr_eval::report::{self, Costs, Online, Report, StageTime};
 
 use crate::context::Context;
 
@@ -44,11 +44,12 @@ pub fn run(ctx: &Context, args: ReportArgs) -> Result<()> {
         )
     })?;
     let costs: Option<Costs> = read_json(&dir.join("costs.json"))?;
+    let online: Option<Online> = read_json(&dir.join("online.json"))?;
     let stages: Vec<StageTime> = read_json(&dir.join("stage-times.json"))?.unwrap_or_default();
     let files = [
         (
             "report.md",
-            report::markdown(&report, costs.as_ref(), &stages),
+            report::markdown(&report, costs.as_ref(), online.as_ref(), &stages),
         ),
         ("table1.csv", report::table_one_csv(&report)),
         ("table2.csv", report::table_two_csv(&report.table_two)),
