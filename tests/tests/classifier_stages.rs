@@ -1,7 +1,8 @@
 //! End to end through the experiment stages on real data: `vpr labels`, `vpr train`,
 //! `vpr predict`, `vpr evaluate` and `vpr report` on a small experiment (HOG base, SAD and
 //! CoHOG candidates, two combined datasets and one unseen), then reported cells recomputed from
-//! the stored artifacts and the report checked to be byte-identical when made again.
+//! the stored artifacts and the report checked to be byte-identical when made again; last the
+//! online path (`vpr index build`, `vpr localize`) against the offline figures.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -279,5 +280,96 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
     assert!(
         fs::read(tmp.path().join("again/report.json")).unwrap() == report_bytes,
         "report.json differs between runs"
+    );
+
+    // The online path on the unseen dataset gives the offline figures exactly: it describes
+    // each query afresh with the same techniques and fuses the same rows.
+    run(&["index", "build", "--out", "db"]);
+    let db = tmp.path().join("db");
+    let localize = |extra: &[&str], stdin: &str| -> std::process::Output {
+        use std::io::Write as _;
+        let mut child = std::process::Command::new(vpr_tests::vpr_bin())
+            .args([
+                "--data-root",
+                data_root.to_str().unwrap(),
+                "--quiet",
+                "localize",
+                "--db",
+            ])
+            .arg(&db)
+            .args(extra)
+            .current_dir(tmp.path())
+            .env(
+                "VPR_MANIFESTS",
+                Path::new(env!("CARGO_MANIFEST_DIR")).join("../data-manifests"),
+            )
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        child
+            .stdin
+            .take()
+            .unwrap()
+            .write_all(stdin.as_bytes())
+            .unwrap();
+        child.wait_with_output().unwrap()
+    };
+    let out = localize(
+        &["--own-queries", "--compare", "--summary", "online.json"],
+        "",
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 210);
+    let online: serde_json::Value =
+        serde_json::from_slice(&fs::read(tmp.path().join("online.json")).unwrap()).unwrap();
+    for (i, strategy) in [(0, "ours"), (1, "best-average-pair"), (2, "all-fused")] {
+        let r = online["strategies"][i]["recall_at_1"].as_f64().unwrap();
+        assert!((r - cell(2, strategy, 0)).abs() < 1e-12, "{strategy}: {r}");
+    }
+
+    // Streamed paths: an undecodable one is reported on its line and the next still runs.
+    let queries = data_root.join("essex3in1-thumbs/query");
+    let bad = tmp.path().join("not-an-image.png");
+    fs::write(&bad, b"no image here").unwrap();
+    let stream = format!(
+        "{}\n{}\n",
+        bad.display(),
+        queries.join("0000003.png").display()
+    );
+    let out = localize(&["-"], &stream);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("1 of 2 queries failed"), "{stderr}");
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(
+        lines[0]["error"]
+            .as_str()
+            .unwrap()
+            .contains("not-an-image.png"),
+        "{}",
+        lines[0]
+    );
+    assert_eq!(lines[1]["top"].as_array().unwrap().len(), 5);
+    assert!(lines[1]["chosen"].is_string());
+
+    let out = localize(&["-"], "");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no queries"));
+    let out = localize(&["--experiment", "default", "--own-queries"], "");
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr)
+            .contains("was built for experiment `small`, not `default`"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
     );
 }
