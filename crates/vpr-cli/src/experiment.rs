@@ -88,6 +88,7 @@ pub fn load(
 }
 
 /// The difference sign an experiment asks for.
+#[cfg_attr(not(feature = "train"), allow(dead_code))]
 pub fn difference(experiment: &Experiment) -> Difference {
     match experiment.params.classifier.difference.as_str() {
         "ref-minus-query" => Difference::RefMinusQuery,
@@ -98,6 +99,7 @@ pub fn difference(experiment: &Experiment) -> Difference {
 /// The rows PCA is fitted on: the feature descriptors of the training split's queries and of
 /// the references in the same share of each combined dataset (the split is geographic, so those
 /// are the places the training queries see).
+#[cfg_attr(not(feature = "train"), allow(dead_code))]
 pub fn pca_rows(data: &[DatasetData]) -> Result<Array2<f32>> {
     let mut parts = Vec::new();
     for d in data.iter().filter(|d| d.role == DatasetRole::Combined) {

@@ -46,6 +46,9 @@ enum Command {
     /// Check and fetch datasets.
     #[command(subcommand)]
     Data(cmd::data::DataCommand),
+    /// Check that an experiment has everything it needs.
+    #[command(subcommand)]
+    Experiment(cmd::experiment::ExperimentCommand),
     /// Import other tools' outputs.
     #[command(subcommand)]
     Import(cmd::import::ImportCommand),
@@ -82,6 +85,7 @@ fn main() -> ExitCode {
     let ctx = Context::new(cli.data_root, cli.artifacts, cli.manifests, cli.quiet);
     let result = match cli.command {
         Command::Data(c) => cmd::data::run(&ctx, c),
+        Command::Experiment(c) => cmd::experiment::run(&ctx, c),
         Command::Import(c) => cmd::import::run(&ctx, c),
         Command::Recall(a) => cmd::recall::run(&ctx, a),
         Command::Fuse(a) => cmd::fuse::run(&ctx, a),

@@ -8,11 +8,11 @@ use ndarray::Array2;
 use serde::de::DeserializeOwned;
 use serde_json::json;
 use vpr_data::{
-    ArtifactKey, DataError, Dataset, TechniqueEntry, content_checksum, read_precomputed,
+    ArtifactKey, DataError, Dataset, NeededFile, TechniqueEntry, content_checksum, read_precomputed,
 };
 use vpr_descriptors::cohog::CoHogParams;
 use vpr_descriptors::hog::HogParams;
-use vpr_descriptors::onnx::{OnnxParams, OnnxTechnique};
+use vpr_descriptors::onnx::{OnnxParams, OnnxTechnique, resolve_model_path};
 use vpr_descriptors::sad::SadParams;
 use vpr_descriptors::{DescriptorError, Technique, describe_all};
 
@@ -64,7 +64,69 @@ fn params<T: DeserializeOwned>(entry: &TechniqueEntry, overrides: &toml::Table) 
         .with_context(|| format!("technique `{}`: invalid parameters", entry.name))
 }
 
+/// How to get a technique's model file when its entry does not say.
+const DEFAULT_MODEL_HOW: &str =
+    "put the onnx model there (see the technique's entry in data-manifests/)";
+
+/// How to get VPR-Bench's precomputed matrices.
+const PRECOMPUTED_HOW: &str = "set VPR_BENCH_DIR (or --vpr-bench-dir) to VPR-Bench's files \
+    (precomputed_matches/ as VPR-Bench ships them)";
+
+/// Where a `vpr-bench-precomputed` technique's matrix lies.
+fn precomputed_path(vpr_bench_dir: &Path, dataset: &str, folder: &str) -> std::path::PathBuf {
+    vpr_bench_dir
+        .join("precomputed_matches")
+        .join(dataset)
+        .join(folder)
+        .join("precomputed_data_corrected.npy")
+}
+
+/// The model file of an onnx entry, resolved (with `overrides`), and how to get it.
+fn onnx_model(entry: &TechniqueEntry, overrides: &toml::Table) -> Result<(OnnxParams, NeededFile)> {
+    let p: OnnxParams = params(entry, overrides)?;
+    let path =
+        resolve_model_path(&p.model).with_context(|| format!("technique `{}`", entry.name))?;
+    let how = entry
+        .obtain
+        .as_deref()
+        .unwrap_or(DEFAULT_MODEL_HOW)
+        .to_owned();
+    let file = NeededFile {
+        what: "model file".into(),
+        path,
+        how,
+    };
+    Ok((p, file))
+}
+
+/// The files a technique needs besides the images (without overrides): an onnx entry's model,
+/// a VPR-Bench import's matrix. `Err` when they cannot be located (the reason, for
+/// [`vpr_data::Missing::Unresolved`]).
+pub fn needed_files(
+    entry: &TechniqueEntry,
+    vpr_bench_dir: &Path,
+) -> std::result::Result<Vec<NeededFile>, String> {
+    match entry.kind.as_str() {
+        "onnx" => onnx_model(entry, &toml::Table::new())
+            .map(|(_, f)| vec![f])
+            .map_err(|e| format!("{e:#}")),
+        "vpr-bench-precomputed" => match build(entry, &toml::Table::new()) {
+            Ok(Built::Precomputed { dataset, folder }) => Ok(vec![NeededFile {
+                what: "precomputed matrix".into(),
+                path: precomputed_path(vpr_bench_dir, &dataset, &folder),
+                how: PRECOMPUTED_HOW.into(),
+            }]),
+            Ok(_) => Ok(Vec::new()),
+            Err(e) => Err(format!("{e:#}")),
+        },
+        _ => Ok(Vec::new()),
+    }
+}
+
 /// Builds the technique a manifest entry describes, with `overrides` on its parameters.
+///
+/// A model file that is absent fails here, naming the file, where it goes and how to get it
+/// (the entry's `obtain`); an unpinned model (no `sha256`) is loaded with a warning.
 pub fn build(entry: &TechniqueEntry, overrides: &toml::Table) -> Result<Built> {
     let native = |t: Box<dyn Technique>| Ok(Built::Native(t));
     match entry.kind.as_str() {
@@ -74,10 +136,27 @@ pub fn build(entry: &TechniqueEntry, overrides: &toml::Table) -> Result<Built> {
             params::<CoHogParams>(entry, overrides)?.validate()?,
         )),
         "onnx" => {
-            let p: OnnxParams = params(entry, overrides)?;
+            let (p, model) = onnx_model(entry, overrides)?;
+            if !model.path.is_file() {
+                bail!(
+                    "technique `{}`: {} {} is missing: {}",
+                    entry.name,
+                    model.what,
+                    model.path.display(),
+                    model.how
+                );
+            }
             let t = p
                 .validate()
                 .with_context(|| format!("technique `{}`", entry.name))?;
+            if !t.is_pinned() {
+                tracing::warn!(
+                    "technique `{}`: model {} is not pinned by a sha256 in its manifest entry; its sha256 {} keys the artifacts",
+                    entry.name,
+                    t.model_path().display(),
+                    t.model_sha256()
+                );
+            }
             Ok(Built::Onnx(Box::new(t)))
         }
         "vpr-bench-precomputed" => {
@@ -133,12 +212,8 @@ impl StageDataset {
 
     /// Opens a manifest dataset under the data root, saying how to fetch it when it is missing.
     pub fn open_entry(ctx: &Context, entry: &vpr_data::DatasetEntry) -> Result<Self> {
-        Self::open(&ctx.data_root.join(&entry.folder)).with_context(|| {
-            format!(
-                "dataset `{}` (run `vpr data fetch {}`)",
-                entry.name, entry.name
-            )
-        })
+        Self::open(&ctx.data_root.join(&entry.folder))
+            .with_context(|| format!("dataset `{}` ({})", entry.name, entry.how_to_get()))
     }
 }
 
@@ -204,11 +279,7 @@ pub fn similarity(
     vpr_bench_dir: &Path,
 ) -> Result<Array2<f32>> {
     if let Built::Precomputed { dataset, folder } = built {
-        let path = vpr_bench_dir
-            .join("precomputed_matches")
-            .join(dataset)
-            .join(folder)
-            .join("precomputed_data_corrected.npy");
+        let path = precomputed_path(vpr_bench_dir, dataset, folder);
         let source = vpr_data::dataset::file_sha256(&path)?;
         let key = ArtifactKey::new(
             sd.ds.name(),

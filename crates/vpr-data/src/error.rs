@@ -218,6 +218,19 @@ pub enum DataError {
         /// The checksum of the files on disk.
         actual: String,
     },
+    /// A user-supplied dataset is not under the data root, and no mirror or URL can supply it.
+    #[error(
+        "dataset `{dataset}` is not at {} and has no mirror or download here: {obtain}",
+        .path.display()
+    )]
+    NotSupplied {
+        /// The dataset's name.
+        dataset: String,
+        /// The folder it must be in.
+        path: PathBuf,
+        /// Where to get it.
+        obtain: String,
+    },
     /// A dataset could not be fetched.
     #[error("dataset `{dataset}`: {reason}")]
     Fetch {

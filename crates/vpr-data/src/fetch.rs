@@ -1,6 +1,10 @@
 //! Filling the data root: datasets come from a local mirror or, where the manifest names one,
 //! a URL; either way they are verified against the manifest's checksum before use.
 //!
+//! A user-supplied dataset (`source = "user"`) has no URL and usually no checksum: it is
+//! copied from the mirror when the mirror happens to hold it, otherwise [`fetch`] fails with
+//! [`DataError::NotSupplied`], which names the folder it must be in and where to get it.
+//!
 //! A fetched dataset is assembled in a temp folder under the data root and renamed into place
 //! only when complete and verified, so an interrupted fetch leaves nothing that looks usable.
 
@@ -18,24 +22,30 @@ use crate::{DataError, Result};
 pub enum FetchOutcome {
     /// It was already under the data root and verified.
     Present,
+    /// It was already under the data root; the manifest pins no checksum to verify it by.
+    PresentUnpinned,
     /// It was copied from the mirror.
     FromMirror(PathBuf),
     /// It was downloaded from this URL.
     Downloaded(String),
 }
 
-/// Verifies that the folder `dir` holds exactly the content `entry` records.
-pub fn verify(entry: &DatasetEntry, dir: &Path) -> Result<()> {
+/// Verifies that the folder `dir` holds exactly the content `entry` records; returns whether
+/// there was a checksum to verify (a user-supplied dataset may have none).
+pub fn verify(entry: &DatasetEntry, dir: &Path) -> Result<bool> {
+    let Some(expected) = &entry.checksum else {
+        return Ok(false);
+    };
     let actual = content_checksum(dir)?;
-    if actual != entry.checksum {
+    if actual != *expected {
         return Err(DataError::Checksum {
             dataset: entry.name.clone(),
             path: dir.to_owned(),
-            expected: entry.checksum.clone(),
+            expected: expected.clone(),
             actual,
         });
     }
-    Ok(())
+    Ok(true)
 }
 
 /// Makes `entry` present and verified under `data_root`.
@@ -50,8 +60,19 @@ pub fn fetch(
 ) -> Result<FetchOutcome> {
     let dest = data_root.join(&entry.folder);
     if dest.exists() {
-        verify(entry, &dest)?;
-        return Ok(FetchOutcome::Present);
+        return Ok(if verify(entry, &dest)? {
+            FetchOutcome::Present
+        } else {
+            FetchOutcome::PresentUnpinned
+        });
+    }
+    let in_mirror = mirror.is_some_and(|m| m.join(&entry.folder).is_dir());
+    if entry.is_user_supplied() && !in_mirror {
+        return Err(DataError::NotSupplied {
+            dataset: entry.name.clone(),
+            path: dest,
+            obtain: entry.how_to_get(),
+        });
     }
     fs::create_dir_all(data_root).map_err(|e| DataError::io(data_root, e))?;
     let staging = tempfile::Builder::new()

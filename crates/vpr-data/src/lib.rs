@@ -21,7 +21,10 @@ pub mod vpr_bench;
 pub use dataset::{Dataset, ImageStats, content_checksum};
 pub use error::{DataError, Result};
 pub use ground_truth::{BindReport, GroundTruth};
-pub use manifest::{DatasetEntry, Experiment, ExperimentParams, Manifests, TechniqueEntry};
+pub use manifest::{
+    DatasetEntry, DatasetSource, Experiment, ExperimentParams, Manifests, Missing, NeededFile,
+    TechniqueEntry,
+};
 pub use split::{DatasetRole, SplitParams, SplitSpec, Splits};
 pub use store::{ArtifactKey, ArtifactStore};
 pub use vpr_bench::{Precomputed, read_precomputed};

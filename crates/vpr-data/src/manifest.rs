@@ -1,9 +1,15 @@
 //! Manifests (TOML) in `data-manifests/`: datasets, techniques and experiments.
 //!
-//! `datasets.toml` holds `[[dataset]]` tables, `techniques.toml` holds `[[technique]]` tables,
-//! and `experiments/NAME.toml` holds one experiment each. Manifests are read unchecked
-//! ([`ExperimentParams`]) and validated once against the dataset and technique lists into an
-//! [`Experiment`] that later stages trust.
+//! `datasets.toml` (and `datasets-*.toml`) hold `[[dataset]]` tables, `techniques.toml` (and
+//! `techniques-*.toml`) hold `[[technique]]` tables, and `experiments/NAME.toml` holds one
+//! experiment each. Manifests are read unchecked ([`ExperimentParams`]) and validated once
+//! against the dataset and technique lists into an [`Experiment`] that later stages trust.
+//!
+//! A dataset is either pinned ([`DatasetSource::Pinned`]: its content checksum is in the
+//! manifest and it comes from the mirror or a URL) or supplied by the user
+//! ([`DatasetSource::User`]: no mirror, no pinned checksum; `obtain` says where to get it).
+//! Reading the manifests never looks at the data root or at model files: what an experiment
+//! needs but lacks is listed by [`Experiment::missing`].
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -14,7 +20,20 @@ use serde::{Deserialize, Serialize};
 use crate::split::{DatasetRole, SplitParams, SplitSpec};
 use crate::{DataError, Result};
 
-/// One dataset's entry in `datasets.toml`.
+/// Where a dataset's content comes from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DatasetSource {
+    /// The manifest pins the content by `checksum`; `vpr data fetch` copies it from the mirror
+    /// or downloads `url`, and it is used only when the checksum matches.
+    #[default]
+    Pinned,
+    /// The user obtains the dataset and puts it under the data root (`obtain` says where to get
+    /// it); there is no mirror and, unless `checksum` is given, no content checksum to verify.
+    User,
+}
+
+/// One dataset's entry in `datasets.toml` (or a `datasets-*.toml`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DatasetEntry {
@@ -30,16 +49,82 @@ pub struct DatasetEntry {
     pub licence: String,
     /// The condition change between queries and references.
     pub condition: String,
-    /// Number of query images.
-    pub n_queries: usize,
-    /// Number of reference images.
-    pub n_refs: usize,
+    /// Number of query images (required when pinned; checked when given).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n_queries: Option<usize>,
+    /// Number of reference images (required when pinned; checked when given).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n_refs: Option<usize>,
+    /// Where the content comes from (pinned by default).
+    #[serde(default, skip_serializing_if = "is_pinned")]
+    pub source: DatasetSource,
     /// sha256 over the sorted (relative path, file sha256) list; see
-    /// [`content_checksum`](crate::dataset::content_checksum).
-    pub checksum: String,
-    /// A zip archive of the dataset folder to download when no mirror has it.
+    /// [`content_checksum`](crate::dataset::content_checksum). Required when pinned; a
+    /// user-supplied dataset may have none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checksum: Option<String>,
+    /// How to get a user-supplied dataset (required with `source = "user"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obtain: Option<String>,
+    /// A zip archive of the dataset folder to download when no mirror has it (pinned only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub url: Option<String>,
+}
+
+fn is_pinned(source: &DatasetSource) -> bool {
+    *source == DatasetSource::Pinned
+}
+
+impl DatasetEntry {
+    /// Whether the user supplies it (no mirror, maybe no checksum).
+    pub fn is_user_supplied(&self) -> bool {
+        self.source == DatasetSource::User
+    }
+
+    /// What to do when the dataset is not under the data root, as a clause for messages.
+    pub fn how_to_get(&self) -> String {
+        match (&self.source, &self.obtain) {
+            (DatasetSource::User, Some(obtain)) => obtain.clone(),
+            _ => format!("run `vpr data fetch {}`", self.name),
+        }
+    }
+
+    /// Checks the entry's own consistency; `Err` holds the reason.
+    fn check(&self) -> std::result::Result<(), String> {
+        let name = &self.name;
+        if let Some(c) = &self.checksum
+            && !(c.len() == 64 && c.bytes().all(|b| b.is_ascii_hexdigit()))
+        {
+            return Err(format!("dataset `{name}`: checksum is not 64 hex digits"));
+        }
+        match self.source {
+            DatasetSource::Pinned => {
+                if self.checksum.is_none() {
+                    return Err(format!(
+                        "dataset `{name}`: no checksum (a dataset without one must say `source = \"user\"` and how to `obtain` it)"
+                    ));
+                }
+                if self.n_queries.is_none() || self.n_refs.is_none() {
+                    return Err(format!(
+                        "dataset `{name}`: a pinned dataset needs n_queries and n_refs"
+                    ));
+                }
+            }
+            DatasetSource::User => {
+                if self.obtain.as_deref().is_none_or(|o| o.trim().is_empty()) {
+                    return Err(format!(
+                        "dataset `{name}`: a user-supplied dataset needs `obtain` (where to get it)"
+                    ));
+                }
+                if self.url.is_some() {
+                    return Err(format!(
+                        "dataset `{name}`: a user-supplied dataset has no url (pin it with a checksum instead)"
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 /// One technique's entry in `techniques.toml`.
@@ -53,6 +138,9 @@ pub struct TechniqueEntry {
     /// What it is, in a sentence.
     #[serde(default)]
     pub description: String,
+    /// How to get the files it needs (a model) when they are absent; shown when they are.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obtain: Option<String>,
     /// The implementation's parameters, checked by the implementation.
     #[serde(default)]
     pub params: toml::Table,
@@ -155,6 +243,144 @@ pub struct Experiment {
     pub split: SplitSpec,
 }
 
+/// A file a technique needs: what it is, where it must be, and how to get it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NeededFile {
+    /// What the file is (`model file`, `precomputed matrix`).
+    pub what: String,
+    /// Where it must be.
+    pub path: PathBuf,
+    /// How to get it, as a clause (`export … and put it there`).
+    pub how: String,
+}
+
+/// Something an experiment needs that is not in place; its `Display` is one line naming it,
+/// where it goes and how to get it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Missing {
+    /// A dataset folder, or a part of it, is absent from the data root.
+    Dataset {
+        /// The dataset's name.
+        name: String,
+        /// The folder (or its part) that is absent.
+        path: PathBuf,
+        /// How to get it.
+        how: String,
+    },
+    /// A file a technique needs is absent.
+    File {
+        /// The technique's name.
+        technique: String,
+        /// The file.
+        file: NeededFile,
+    },
+    /// Where a technique's files are cannot be worked out (an unset variable, bad parameters).
+    Unresolved {
+        /// The technique's name.
+        technique: String,
+        /// Why.
+        reason: String,
+    },
+}
+
+impl std::fmt::Display for Missing {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Missing::Dataset { name, path, how } => {
+                write!(f, "dataset `{name}`: {} is missing: {how}", path.display())
+            }
+            Missing::File { technique, file } => write!(
+                f,
+                "technique `{technique}`: {} {} is missing: {}",
+                file.what,
+                file.path.display(),
+                file.how
+            ),
+            Missing::Unresolved { technique, reason } => {
+                write!(f, "technique `{technique}`: {reason}")
+            }
+        }
+    }
+}
+
+impl Experiment {
+    /// Every technique the experiment runs, each once: the base, the feature technique, then
+    /// the candidates.
+    pub fn techniques(&self) -> Vec<&TechniqueEntry> {
+        let mut out: Vec<&TechniqueEntry> = Vec::new();
+        let all = [&self.base, &self.features]
+            .into_iter()
+            .chain(self.candidates.iter());
+        for t in all {
+            if !out.iter().any(|o| o.name == t.name) {
+                out.push(t);
+            }
+        }
+        out
+    }
+
+    /// The datasets (or their query/, ref/ or ground truth) absent from `data_root`, in the
+    /// experiment's order. Only presence is checked; `vpr data check` verifies content.
+    pub fn missing_datasets(&self, data_root: &Path) -> Vec<Missing> {
+        let mut out = Vec::new();
+        for (entry, _) in &self.datasets {
+            let dir = data_root.join(&entry.folder);
+            let missing = |path: PathBuf, how: String| Missing::Dataset {
+                name: entry.name.clone(),
+                path,
+                how,
+            };
+            if !dir.is_dir() {
+                out.push(missing(dir, entry.how_to_get()));
+                continue;
+            }
+            let layout =
+                "a dataset folder holds query/, ref/ and ground_truth_new.npy (VPR-Bench's layout)";
+            for sub in ["query", "ref"] {
+                if !dir.join(sub).is_dir() {
+                    out.push(missing(dir.join(sub), layout.into()));
+                }
+            }
+            let gt = crate::dataset::GROUND_TRUTH_FILES;
+            if !gt.iter().any(|g| dir.join(g).is_file()) {
+                out.push(missing(
+                    dir.join(gt[0]),
+                    format!("{layout}, or ground_truth.csv"),
+                ));
+            }
+        }
+        out
+    }
+
+    /// Everything the experiment needs but lacks: absent datasets under `data_root`, then, per
+    /// technique, the files `needs` names that do not exist. `needs` says which files a
+    /// technique needs (`Err`: they cannot be located); the caller knows the implementations.
+    pub fn missing(
+        &self,
+        data_root: &Path,
+        needs: impl Fn(&TechniqueEntry) -> std::result::Result<Vec<NeededFile>, String>,
+    ) -> Vec<Missing> {
+        let mut out = self.missing_datasets(data_root);
+        for t in self.techniques() {
+            match needs(t) {
+                Ok(files) => {
+                    out.extend(files.into_iter().filter(|f| !f.path.is_file()).map(|file| {
+                        Missing::File {
+                            technique: t.name.clone(),
+                            file,
+                        }
+                    }))
+                }
+                Err(reason) => out.push(Missing::Unresolved {
+                    technique: t.name.clone(),
+                    reason,
+                }),
+            }
+        }
+        out
+    }
+}
+
 /// All manifests of a `data-manifests/` folder.
 #[derive(Debug, Clone)]
 pub struct Manifests {
@@ -203,39 +429,25 @@ fn check_unique<'a>(path: &Path, names: impl Iterator<Item = &'a str>) -> Result
 }
 
 impl Manifests {
-    /// Reads `datasets.toml` and `techniques.toml` from `dir`.
+    /// Reads `datasets.toml`, `datasets-*.toml`, `techniques.toml` and `techniques-*.toml` from
+    /// `dir` (the families in name order).
     pub fn read(dir: &Path) -> Result<Self> {
-        let datasets_path = dir.join("datasets.toml");
-        let techniques_path = dir.join("techniques.toml");
-        let datasets = read_toml::<DatasetsFile>(&datasets_path)?.dataset;
-        check_unique(&datasets_path, datasets.iter().map(|d| d.name.as_str()))?;
-        // Techniques may be split by family: techniques.toml, then techniques-*.toml by name.
-        let mut technique_files = vec![techniques_path.clone()];
-        let mut families: Vec<PathBuf> = fs::read_dir(dir)
-            .map_err(|e| DataError::io(dir, e))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| {
-                p.file_name()
-                    .and_then(|n| n.to_str())
-                    .is_some_and(|n| n.starts_with("techniques-") && n.ends_with(".toml"))
-            })
-            .collect();
-        families.sort();
-        technique_files.extend(families);
+        let mut datasets = Vec::new();
+        for path in &family_files(dir, "datasets")? {
+            let file = read_toml::<DatasetsFile>(path)?.dataset;
+            for d in &file {
+                d.check().map_err(|reason| DataError::Manifest {
+                    path: path.clone(),
+                    reason,
+                })?;
+            }
+            datasets.extend(file);
+            check_unique(path, datasets.iter().map(|d| d.name.as_str()))?;
+        }
         let mut techniques = Vec::new();
-        for path in &technique_files {
+        for path in &family_files(dir, "techniques")? {
             techniques.extend(read_toml::<TechniquesFile>(path)?.technique);
             check_unique(path, techniques.iter().map(|t| t.name.as_str()))?;
-        }
-        for d in &datasets {
-            let hex_ok =
-                d.checksum.len() == 64 && d.checksum.bytes().all(|b| b.is_ascii_hexdigit());
-            if !hex_ok {
-                return Err(DataError::Manifest {
-                    path: datasets_path.clone(),
-                    reason: format!("dataset `{}`: checksum is not 64 hex digits", d.name),
-                });
-            }
         }
         Ok(Manifests {
             dir: dir.to_owned(),
@@ -366,6 +578,218 @@ impl Manifests {
     }
 }
 
+/// `STEM.toml`, then `STEM-*.toml` in name order.
+fn family_files(dir: &Path, stem: &str) -> Result<Vec<PathBuf>> {
+    let mut families: Vec<PathBuf> = fs::read_dir(dir)
+        .map_err(|e| DataError::io(dir, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with(&format!("{stem}-")) && n.ends_with(".toml"))
+        })
+        .collect();
+    families.sort();
+    let mut files = vec![dir.join(format!("{stem}.toml"))];
+    files.extend(families);
+    Ok(files)
+}
+
 fn join<'a>(names: impl Iterator<Item = &'a str>) -> String {
     names.collect::<Vec<_>>().join(", ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn repo() -> Manifests {
+        Manifests::read(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data-manifests"))
+            .unwrap()
+    }
+
+    /// A manifests folder holding `datasets` as datasets.toml and no technique.
+    fn read_datasets(datasets: &str) -> Result<Manifests> {
+        let tmp = tempfile::tempdir().unwrap();
+        fs::write(tmp.path().join("datasets.toml"), datasets).unwrap();
+        fs::write(tmp.path().join("techniques.toml"), "").unwrap();
+        Manifests::read(tmp.path())
+    }
+
+    const USER: &str = "[[dataset]]\nname = 'u'\nfolder = 'U'\ndescription = ''\nprovenance = ''\nlicence = ''\ncondition = ''\n";
+
+    #[test]
+    fn checksum_is_optional_only_for_user_supplied_datasets() {
+        let m = read_datasets(&format!("{USER}source = 'user'\nobtain = 'ask Ann'\n")).unwrap();
+        let d = m.dataset("u").unwrap();
+        assert_eq!(
+            (d.source, d.checksum.as_deref(), d.n_queries),
+            (DatasetSource::User, None, None)
+        );
+        assert_eq!(d.how_to_get(), "ask Ann");
+
+        let msg = read_datasets(USER).unwrap_err().to_string();
+        assert!(
+            msg.ends_with("dataset `u`: no checksum (a dataset without one must say `source = \"user\"` and how to `obtain` it)"),
+            "{msg}"
+        );
+        let msg = read_datasets(&format!("{USER}source = 'user'\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.ends_with("dataset `u`: a user-supplied dataset needs `obtain` (where to get it)"),
+            "{msg}"
+        );
+        let pinned = format!("{USER}checksum = '{}'\n", "a".repeat(64));
+        let msg = read_datasets(&pinned).unwrap_err().to_string();
+        assert!(
+            msg.ends_with("dataset `u`: a pinned dataset needs n_queries and n_refs"),
+            "{msg}"
+        );
+        let m = read_datasets(&format!("{pinned}n_queries = 2\nn_refs = 3\n")).unwrap();
+        let d = m.dataset("u").unwrap();
+        assert_eq!((d.n_queries, d.n_refs), (Some(2), Some(3)));
+        assert_eq!(d.how_to_get(), "run `vpr data fetch u`");
+        // A user-supplied dataset may still be pinned; a bad checksum is an error either way.
+        let msg = read_datasets(&format!(
+            "{USER}source = 'user'\nobtain = 'x'\nchecksum = 'zz'\n"
+        ))
+        .unwrap_err()
+        .to_string();
+        assert!(
+            msg.ends_with("dataset `u`: checksum is not 64 hex digits"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn paper_datasets_parse_with_vpr_bench_counts() {
+        let m = repo();
+        let user: Vec<(&str, &str, Option<usize>, Option<usize>)> = m
+            .datasets()
+            .iter()
+            .filter(|d| d.is_user_supplied())
+            .map(|d| (d.name.as_str(), d.folder.as_str(), d.n_queries, d.n_refs))
+            .collect();
+        assert_eq!(
+            user,
+            [
+                (
+                    "gardens-point-walking",
+                    "GardensPointWalking",
+                    Some(200),
+                    Some(200)
+                ),
+                ("nordland", "Nordland", Some(2760), Some(27592)),
+                ("pittsburgh", "Pittsburgh", Some(1000), Some(23000)),
+                ("sfu-mountain", "sfu-mountain", None, None),
+                ("robotcar-night", "robotcar-night", None, None),
+                ("inria-holidays", "inria_holidays", Some(300), None),
+            ]
+        );
+        assert!(
+            m.datasets()
+                .iter()
+                .filter(|d| d.is_user_supplied())
+                .all(|d| {
+                    d.checksum.is_none()
+                        && d.url.is_none()
+                        && d.obtain.as_ref().is_some_and(|o| o.contains("put"))
+                })
+        );
+        // The pinned datasets keep their checksums.
+        assert_eq!(
+            m.dataset("corridor").unwrap().checksum.as_deref(),
+            Some("df66145997cf812cc0adc0a0e8f03cdf583ba2b6ec4d874ee77b17ab4cef8177")
+        );
+    }
+
+    #[test]
+    fn paper_experiment_resolves_to_its_techniques() {
+        let m = repo();
+        let e = m.experiment("paper").unwrap();
+        let names: Vec<&str> = e.techniques().iter().map(|t| t.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "netvlad",
+                "regionvlad-conv3",
+                "cohog",
+                "hog",
+                "alexnet-conv3",
+                "amosnet-conv5",
+                "hybridnet-conv5",
+                "calc",
+                "ap-gem-r101"
+            ]
+        );
+        assert_eq!(e.features.name, "netvlad");
+        let kinds: Vec<&str> = e.techniques().iter().map(|t| t.kind.as_str()).collect();
+        assert_eq!(kinds.iter().filter(|k| **k == "onnx").count(), 7);
+        for t in e.techniques().iter().filter(|t| t.kind == "onnx") {
+            assert!(!t.params.contains_key("sha256"), "{}", t.name);
+            let model = t.params["model"].as_str().unwrap();
+            assert!(
+                model.starts_with("${VPR_PAPER_MODELS:-models/paper}/"),
+                "{model}"
+            );
+            assert!(t.obtain.as_ref().unwrap().contains("VPR_PAPER_MODELS"));
+        }
+        let roles: Vec<(&str, DatasetRole)> = e
+            .datasets
+            .iter()
+            .map(|(d, r)| (d.name.as_str(), *r))
+            .collect();
+        use DatasetRole::{Combined, Unseen};
+        assert_eq!(
+            roles,
+            [
+                ("gardens-point-walking", Combined),
+                ("nordland", Combined),
+                ("pittsburgh", Combined),
+                ("sfu-mountain", Combined),
+                ("robotcar-night", Unseen),
+                ("inria-holidays", Unseen),
+            ]
+        );
+        assert_eq!(e.params.classifier, ClassifierParams::default());
+
+        // Nothing under an empty data root; one file per onnx technique, none exists.
+        let tmp = tempfile::tempdir().unwrap();
+        let missing = e.missing(tmp.path(), |t| {
+            Ok(if t.kind == "onnx" {
+                vec![NeededFile {
+                    what: "model file".into(),
+                    path: tmp.path().join(format!("{}.onnx", t.name)),
+                    how: "make it".into(),
+                }]
+            } else {
+                Vec::new()
+            })
+        });
+        assert_eq!(missing.len(), 6 + 7);
+        assert_eq!(
+            missing[1].to_string(),
+            format!(
+                "dataset `nordland`: {} is missing: {}",
+                tmp.path().join("Nordland").display(),
+                m.dataset("nordland").unwrap().obtain.as_deref().unwrap()
+            )
+        );
+        assert_eq!(
+            missing[6].to_string(),
+            format!(
+                "technique `netvlad`: model file {} is missing: make it",
+                tmp.path().join("netvlad.onnx").display()
+            )
+        );
+        // A present folder without its ground truth names the file that is absent.
+        fs::create_dir_all(tmp.path().join("Nordland/query")).unwrap();
+        fs::create_dir_all(tmp.path().join("Nordland/ref")).unwrap();
+        let missing = e.missing_datasets(tmp.path());
+        assert_eq!(missing.len(), 6);
+        assert!(
+            matches!(&missing[1], Missing::Dataset { path, .. } if path.ends_with("Nordland/ground_truth_new.npy"))
+        );
+    }
 }

@@ -28,9 +28,11 @@ fn entry(checksum: String, url: Option<String>) -> DatasetEntry {
         provenance: String::new(),
         licence: String::new(),
         condition: String::new(),
-        n_queries: 2,
-        n_refs: 2,
-        checksum,
+        n_queries: Some(2),
+        n_refs: Some(2),
+        source: Default::default(),
+        checksum: Some(checksum),
+        obtain: None,
         url,
     }
 }
@@ -103,7 +105,10 @@ fn copies_from_mirror_then_finds_it_present() {
     let root = tmp.path().join("data");
     let outcome = fetch(&e, &root, Some(&mirror)).unwrap();
     assert_eq!(outcome, FetchOutcome::FromMirror(mirror.join("mini")));
-    assert_eq!(content_checksum(&root.join("mini")).unwrap(), e.checksum);
+    assert_eq!(
+        Some(content_checksum(&root.join("mini")).unwrap()),
+        e.checksum
+    );
     assert_eq!(fetch(&e, &root, None).unwrap(), FetchOutcome::Present);
     assert_eq!(names(&root), ["mini"]);
 }
@@ -178,5 +183,42 @@ fn an_existing_folder_that_differs_is_never_overwritten() {
     assert_eq!(
         fs::read_to_string(root.join("mini/query/0.png")).unwrap(),
         "mine"
+    );
+}
+
+#[test]
+fn a_user_supplied_dataset_names_its_folder_and_where_to_get_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (root, mirror) = (tmp.path().join("data"), tmp.path().join("mirror"));
+    let e = DatasetEntry {
+        source: vpr_data::DatasetSource::User,
+        checksum: None,
+        obtain: Some("get it from the lab and put it there".into()),
+        n_queries: None,
+        n_refs: None,
+        ..entry(String::new(), None)
+    };
+    let err = fetch(&e, &root, Some(&mirror)).unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        format!(
+            "dataset `mini` is not at {} and has no mirror or download here: get it from the lab and put it there",
+            root.join("mini").display()
+        )
+    );
+    assert!(!root.join("mini").exists());
+    // A mirror that happens to hold it supplies it; there is no checksum to verify.
+    make_dataset(&mirror.join("mini"));
+    assert_eq!(
+        fetch(&e, &root, Some(&mirror)).unwrap(),
+        FetchOutcome::FromMirror(mirror.join("mini"))
+    );
+    assert_eq!(
+        fetch(&e, &root, None).unwrap(),
+        FetchOutcome::PresentUnpinned
+    );
+    assert_eq!(
+        content_checksum(&root.join("mini")).unwrap(),
+        content_checksum(&mirror.join("mini")).unwrap()
     );
 }

@@ -20,7 +20,13 @@ fn repository_manifests_are_valid() {
             "gardens-point-thumbs",
             "sped-thumbs",
             "essex3in1-thumbs",
-            "nordland-trimmed"
+            "nordland-trimmed",
+            "gardens-point-walking",
+            "nordland",
+            "pittsburgh",
+            "sfu-mountain",
+            "robotcar-night",
+            "inria-holidays"
         ]
     );
     let e = m.experiment("vpr-bench-spedtest").unwrap();

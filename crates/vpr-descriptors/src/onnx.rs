@@ -3,7 +3,7 @@
 //! its descriptor.
 //!
 //! Loading the model is the one piece of file IO a technique does: [`OnnxParams::validate`]
-//! reads the model file, checks its sha256, adds the requested intermediate tensor as a graph
+//! reads the model file, checks its sha256 (when the parameters pin one), adds the requested intermediate tensor as a graph
 //! output (see [`proto`]) and creates the session. Images still come from the caller.
 //!
 //! The model path in the parameters is resolved as follows: `${VAR}` is replaced by the
@@ -11,6 +11,12 @@
 //! by `default`; a path still relative after that is taken relative to the toolkit's cache
 //! ([`runtime::cache_dir`], where `cargo xtask setup` puts models). The manifest entries use
 //! `${VPR_OPENNSFW_MODEL:-models/open-nsfw.onnx}`.
+//!
+//! A model the project cannot pin (one the user exports, e.g. the paper's networks) has no
+//! `sha256`: it is loaded unchecked, and the sha256 found ([`OnnxTechnique::model_sha256`])
+//! takes the parameter's place in the [fingerprint](Technique::fingerprint), so artifacts of
+//! different exports never mix. Callers should say that the model is unpinned
+//! ([`OnnxTechnique::is_pinned`]).
 //!
 //! Describing is batched: [`OnnxTechnique::describe_batch`] pre-processes a batch in parallel
 //! (rayon) and runs it as one tensor; [`OnnxTechnique::describe_all`] also loads the next
@@ -124,8 +130,10 @@ fn eight() -> usize {
 pub struct OnnxParams {
     /// The model file (see the module docs for how it is resolved).
     pub model: String,
-    /// The model file's sha256, lower-case hex; checked at load.
-    pub sha256: String,
+    /// The model file's sha256, lower-case hex; checked at load. Absent for a model the
+    /// project cannot pin (see the module docs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sha256: Option<String>,
     /// Name of the image input tensor.
     pub input: String,
     /// Axis order of the input tensor.
@@ -183,6 +191,8 @@ pub struct OnnxParams {
 pub struct OnnxTechnique {
     params: OnnxParams,
     path: PathBuf,
+    /// The sha256 of the model file as loaded.
+    model_sha256: String,
     session: Mutex<Session>,
     /// The model's batch size when its input fixes one.
     fixed_batch: Option<usize>,
@@ -263,7 +273,9 @@ impl OnnxParams {
     }
 
     fn check(&self) -> Result<()> {
-        if self.sha256.len() != 64 || !self.sha256.bytes().all(|b| b.is_ascii_hexdigit()) {
+        if let Some(sha) = &self.sha256
+            && (sha.len() != 64 || !sha.bytes().all(|b| b.is_ascii_hexdigit()))
+        {
             return Err(param("sha256", "must be 64 hex digits"));
         }
         if self.width == 0 || self.height == 0 {
@@ -339,10 +351,12 @@ impl OnnxTechnique {
         };
         let bytes = std::fs::read(&path).map_err(|e| model_err(format!("cannot read: {e}")))?;
         let found = sha256_hex(&bytes);
-        if !found.eq_ignore_ascii_case(&params.sha256) {
+        if let Some(expected) = &params.sha256
+            && !found.eq_ignore_ascii_case(expected)
+        {
             return Err(DescriptorError::OnnxChecksum {
                 path,
-                expected: params.sha256.to_ascii_lowercase(),
+                expected: expected.to_ascii_lowercase(),
                 found,
             });
         }
@@ -435,6 +449,7 @@ impl OnnxTechnique {
         let mut technique = OnnxTechnique {
             params,
             path,
+            model_sha256: found,
             session: Mutex::new(session),
             fixed_batch,
             sample_shape: Vec::new(),
@@ -480,6 +495,16 @@ impl OnnxTechnique {
     /// The resolved model file.
     pub fn model_path(&self) -> &Path {
         &self.path
+    }
+
+    /// The sha256 of the model file as loaded (lower-case hex).
+    pub fn model_sha256(&self) -> &str {
+        &self.model_sha256
+    }
+
+    /// Whether the parameters pin the model's sha256 (else it was loaded unchecked).
+    pub fn is_pinned(&self) -> bool {
+        self.params.sha256.is_some()
     }
 
     /// One image's output tensor shape, before pooling.
@@ -768,9 +793,13 @@ impl Technique for OnnxTechnique {
 
     fn fingerprint(&self) -> Value {
         // The model is identified by its checksum, not by where it lies; batch size and thread
-        // count only change rounding in the last bits, so they stay out of artifact keys.
+        // count only change rounding in the last bits, so they stay out of artifact keys. An
+        // unpinned model is identified by the sha256 it was found to have.
         let mut params = serde_json::to_value(&self.params).unwrap_or(Value::Null);
         if let Some(map) = params.as_object_mut() {
+            if self.params.sha256.is_none() {
+                map.insert("sha256".into(), Value::String(self.model_sha256.clone()));
+            }
             map.remove("model");
             map.remove("batch_size");
             map.remove("intra_threads");

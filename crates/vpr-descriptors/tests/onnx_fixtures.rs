@@ -40,7 +40,7 @@ fn runtime_present() -> bool {
 fn params(model: &str, sha256: &str, layout: Layout, width: u32, height: u32) -> OnnxParams {
     OnnxParams {
         model: fixture(model).display().to_string(),
-        sha256: sha256.into(),
+        sha256: Some(sha256.into()),
         input: "x".into(),
         layout,
         width,
@@ -381,7 +381,7 @@ fn missing_corrupt_and_wrong_checksum_models_are_clear_errors() {
     );
 
     let err = OnnxParams {
-        sha256: "0".repeat(64),
+        sha256: Some("0".repeat(64)),
         ..conv()
     }
     .validate()
@@ -409,7 +409,7 @@ fn missing_corrupt_and_wrong_checksum_models_are_clear_errors() {
         let sha = sha256_hex(&bytes);
         let result = OnnxParams {
             model: path.display().to_string(),
-            sha256: sha,
+            sha256: Some(sha),
             ..conv()
         }
         .validate();
@@ -426,7 +426,7 @@ fn missing_corrupt_and_wrong_checksum_models_are_clear_errors() {
 fn bad_parameters_are_param_errors() {
     let cases = [
         OnnxParams {
-            sha256: "abc".into(),
+            sha256: Some("abc".into()),
             ..conv()
         },
         OnnxParams { width: 0, ..conv() },
@@ -535,4 +535,31 @@ fn child_loads_a_bad_runtime_library() {
     assert!(matches!(err, DescriptorError::OnnxRuntime { .. }), "{err}");
     assert!(err.to_string().contains("cargo xtask setup"), "{err}");
     println!("child saw: {err}");
+}
+
+#[test]
+fn an_unpinned_model_loads_and_its_found_sha256_keys_the_fingerprint() {
+    if !runtime_present() {
+        return;
+    }
+    let pinned = conv().validate().unwrap();
+    let unpinned = OnnxParams {
+        sha256: None,
+        ..conv()
+    }
+    .validate()
+    .unwrap();
+    assert!(pinned.is_pinned() && !unpinned.is_pinned());
+    assert_eq!(unpinned.model_sha256(), CONV_NCHW);
+    // The same model gives the same fingerprint pinned or not: the sha256 found stands in.
+    assert_eq!(unpinned.fingerprint(), pinned.fingerprint());
+    assert_eq!(
+        unpinned.fingerprint()["params"]["sha256"].as_str(),
+        Some(CONV_NCHW)
+    );
+    let img = ramp();
+    assert_eq!(
+        unpinned.describe(&img).unwrap(),
+        pinned.describe(&img).unwrap()
+    );
 }

@@ -23,14 +23,15 @@ pub enum DataCommand {
 #[derive(Debug, Args)]
 pub struct CheckArgs {
     /// Dataset names from the manifest, dataset folders, or ground-truth files (.npy, .csv);
-    /// none: every dataset in the manifest.
+    /// none: every pinned dataset in the manifest (user-supplied ones only by name).
     targets: Vec<String>,
 }
 
 /// Arguments of `vpr data fetch`.
 #[derive(Debug, Args)]
 pub struct FetchArgs {
-    /// Dataset names from the manifest; none: every dataset in the manifest.
+    /// Dataset names from the manifest; none: every pinned dataset in the manifest
+    /// (user-supplied ones only by name).
     names: Vec<String>,
     /// A folder of datasets in VPR-Bench's layout to copy from.
     #[arg(long, env = "VPR_DATA_MIRROR")]
@@ -45,10 +46,27 @@ pub fn run(ctx: &Context, command: DataCommand) -> Result<()> {
     }
 }
 
+/// The pinned datasets, after saying which user-supplied ones are left out.
+fn pinned_datasets<'a>(ctx: &Context, manifests: &'a vpr_data::Manifests) -> Vec<&'a DatasetEntry> {
+    let (user, pinned): (Vec<&DatasetEntry>, Vec<&DatasetEntry>) = manifests
+        .datasets()
+        .iter()
+        .partition(|d| d.is_user_supplied());
+    if !user.is_empty() {
+        let names: Vec<&str> = user.iter().map(|d| d.name.as_str()).collect();
+        ctx.say(format!(
+            "not included: {} user-supplied datasets ({}); name them, or run `vpr experiment check --experiment NAME`",
+            names.len(),
+            names.join(", ")
+        ));
+    }
+    pinned
+}
+
 fn check(ctx: &Context, args: CheckArgs) -> Result<()> {
     let targets = if args.targets.is_empty() {
-        ctx.manifests()?
-            .datasets()
+        let manifests = ctx.manifests()?;
+        pinned_datasets(ctx, &manifests)
             .iter()
             .map(|d| d.name.clone())
             .collect()
@@ -93,6 +111,14 @@ fn check_one(ctx: &Context, target: &str) -> Result<String> {
     })?;
     let dir = ctx.data_root.join(&entry.folder);
     if !dir.is_dir() {
+        if entry.is_user_supplied() {
+            bail!(
+                "dataset `{}` is not at {}: {}",
+                entry.name,
+                dir.display(),
+                entry.how_to_get()
+            );
+        }
         bail!(
             "dataset `{}` is not at {} (run `vpr data fetch {}`)",
             entry.name,
@@ -104,21 +130,24 @@ fn check_one(ctx: &Context, target: &str) -> Result<String> {
 }
 
 fn check_dataset(ctx: &Context, dir: &Path, entry: Option<&DatasetEntry>) -> Result<String> {
-    if let Some(entry) = entry {
-        verify(entry, dir)?;
-    }
+    let verified = match entry {
+        Some(entry) => Some(verify(entry, dir)?),
+        None => None,
+    };
     let ds = Dataset::open(dir)?;
-    if let Some(e) = entry
-        && (ds.n_queries(), ds.n_refs()) != (e.n_queries, e.n_refs)
-    {
-        bail!(
-            "{}: {} queries and {} references, but the manifest records {} and {}",
-            dir.display(),
-            ds.n_queries(),
-            ds.n_refs(),
-            e.n_queries,
-            e.n_refs
-        );
+    if let Some(e) = entry {
+        let count = |found: usize, recorded: Option<usize>| recorded.is_none_or(|r| r == found);
+        if !count(ds.n_queries(), e.n_queries) || !count(ds.n_refs(), e.n_refs) {
+            let shown = |n: Option<usize>| n.map_or("any".to_owned(), |n| n.to_string());
+            bail!(
+                "{}: {} queries and {} references, but the manifest records {} and {}",
+                dir.display(),
+                ds.n_queries(),
+                ds.n_refs(),
+                shown(e.n_queries),
+                shown(e.n_refs)
+            );
+        }
     }
     let bar = progress::bar((ds.n_queries() + ds.n_refs()) as u64, ds.name(), ctx.quiet);
     let stats = ds.verify_images(&|| bar.inc(1))?;
@@ -146,14 +175,18 @@ fn check_dataset(ctx: &Context, dir: &Path, entry: Option<&DatasetEntry>) -> Res
         ds.n_queries(),
         ds.n_refs(),
         ds.ground_truth().n_without_match(),
-        if entry.is_some() { ", checksum ok" } else { "" }
+        match verified {
+            Some(true) => ", checksum ok",
+            Some(false) => ", no pinned checksum (user-supplied)",
+            None => "",
+        }
     ))
 }
 
 fn fetch_all(ctx: &Context, args: FetchArgs) -> Result<()> {
     let manifests = ctx.manifests()?;
     let entries: Vec<&DatasetEntry> = if args.names.is_empty() {
-        manifests.datasets().iter().collect()
+        pinned_datasets(ctx, &manifests)
     } else {
         args.names
             .iter()
@@ -164,6 +197,12 @@ fn fetch_all(ctx: &Context, args: FetchArgs) -> Result<()> {
         let outcome = fetch(entry, &ctx.data_root, args.mirror.as_deref())?;
         let how = match outcome {
             FetchOutcome::Present => "present and verified".to_owned(),
+            FetchOutcome::PresentUnpinned => {
+                "present (user-supplied, no pinned checksum to verify)".to_owned()
+            }
+            FetchOutcome::FromMirror(p) if entry.checksum.is_none() => {
+                format!("copied from {} (no pinned checksum to verify)", p.display())
+            }
             FetchOutcome::FromMirror(p) => format!("copied from {} and verified", p.display()),
             FetchOutcome::Downloaded(url) => format!("downloaded from {url} and verified"),
         };

@@ -1,6 +1,7 @@
 //! The subcommands, one module each.
 
 pub mod data;
+pub mod experiment;
 pub mod fuse;
 pub mod import;
 pub mod labels;
