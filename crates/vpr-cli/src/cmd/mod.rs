@@ -2,6 +2,7 @@
 
 pub mod data;
 pub mod evaluate;
+pub mod experiment;
 pub mod fuse;
 pub mod import;
 pub mod index;
