@@ -19,6 +19,17 @@ fn experiment_command(ctx: &Context, subcommand: &str) -> std::process::Command 
     command
 }
 
+/// Stage `check`: `vpr experiment check`, which lists everything the experiment lacks (and
+/// stops the run) before any work starts.
+pub fn check(ctx: &Context) -> Result<()> {
+    cmd::run(&mut experiment_command(ctx, "experiment check"))
+}
+
+/// Stage `similarity`: every technique's descriptors and matrices on every dataset.
+pub fn similarity(ctx: &Context) -> Result<()> {
+    cmd::run(&mut experiment_command(ctx, "experiment similarity"))
+}
+
 /// Stage `labels`: similarity matrices of the base and every candidate, and the labels.
 pub fn labels(ctx: &Context) -> Result<()> {
     cmd::run(&mut experiment_command(ctx, "labels"))

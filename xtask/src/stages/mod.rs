@@ -69,23 +69,27 @@ impl Stage {
 }
 
 /// The known experiments.
-pub const EXPERIMENTS: &[&str] = &["default", "vpr-bench-spedtest"];
+pub const EXPERIMENTS: &[&str] = &["default", "paper", "vpr-bench-spedtest"];
 
 /// The stages of the experiment `name`, in order.
 pub fn experiment(name: &str) -> Result<Vec<Stage>> {
     match name {
         "vpr-bench-spedtest" => Ok(vec![
             Stage::new("data", vpr_bench::data),
+            Stage::new("check", classifier::check),
             Stage::new("import", vpr_bench::import),
             Stage::new("recall", vpr_bench::recall),
+            Stage::new("similarity", classifier::similarity),
             Stage::new("labels", classifier::labels),
             Stage::new("train", classifier::train),
             Stage::new("predict", classifier::predict),
             Stage::new("evaluate", classifier::evaluate),
             Stage::new("report", classifier::report),
         ]),
-        "default" => Ok(vec![
+        "default" | "paper" => Ok(vec![
             Stage::new("data", vpr_bench::data),
+            Stage::new("check", classifier::check),
+            Stage::new("similarity", classifier::similarity),
             Stage::new("labels", classifier::labels),
             Stage::new("train", classifier::train),
             Stage::new("predict", classifier::predict),
@@ -196,7 +200,16 @@ mod tests {
         assert_eq!(
             names,
             [
-                "data", "import", "recall", "labels", "train", "predict", "evaluate", "report"
+                "data",
+                "check",
+                "import",
+                "recall",
+                "similarity",
+                "labels",
+                "train",
+                "predict",
+                "evaluate",
+                "report"
             ]
         );
         let names: Vec<_> = experiment("default")
@@ -207,13 +220,21 @@ mod tests {
         assert_eq!(
             names,
             [
-                "data", "labels", "train", "predict", "evaluate", "online", "report"
+                "data",
+                "check",
+                "similarity",
+                "labels",
+                "train",
+                "predict",
+                "evaluate",
+                "online",
+                "report"
             ]
         );
         let err = experiment("nope").err().unwrap();
         assert_eq!(
             format!("{err:#}"),
-            "unknown experiment nope (known: default, vpr-bench-spedtest)"
+            "unknown experiment nope (known: default, paper, vpr-bench-spedtest)"
         );
     }
 

@@ -1,19 +1,25 @@
 //! `vpr experiment check`: the preflight of an experiment, listing everything it needs but
 //! lacks (dataset folders, model files, VPR-Bench matrices), each with where it goes and how
-//! to get it, before any stage runs.
+//! to get it, before any stage runs. `vpr experiment similarity`: every technique's
+//! descriptors and similarity matrix on every dataset, computed once into the store.
+
+use std::time::Instant;
 
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand};
 
 use crate::context::Context;
 use crate::experiment::ExperimentArgs;
-use crate::pipeline;
+use crate::pipeline::{self, Side, StageDataset};
 
 /// Experiment commands.
 #[derive(Debug, Subcommand)]
 pub enum ExperimentCommand {
     /// List everything an experiment needs but lacks (exit 1), or print `ready` (exit 0).
     Check(CheckArgs),
+    /// Describe every dataset with every technique of the experiment and compute their
+    /// similarity matrices (what the store already holds is not computed again).
+    Similarity(CheckArgs),
 }
 
 /// Arguments of `vpr experiment check`.
@@ -27,7 +33,37 @@ pub struct CheckArgs {
 pub fn run(ctx: &Context, command: ExperimentCommand) -> Result<()> {
     match command {
         ExperimentCommand::Check(args) => check(ctx, args),
+        ExperimentCommand::Similarity(args) => similarity(ctx, args),
     }
+}
+
+/// Every technique's matrix on every dataset, and the features technique's descriptors.
+fn similarity(ctx: &Context, args: CheckArgs) -> Result<()> {
+    let experiment = args.exp.read(ctx)?;
+    let bench = &args.exp.vpr_bench_dir;
+    let mut techniques = vec![&experiment.base];
+    techniques.extend(&experiment.candidates);
+    for (entry, _) in &experiment.datasets {
+        let sd = StageDataset::open_entry(ctx, entry)?;
+        for t in &techniques {
+            let built = pipeline::build(t, &toml::Table::new())?;
+            let start = Instant::now();
+            let m = pipeline::similarity(ctx, &sd, &t.name, &built, bench)?;
+            println!(
+                "{} {}: {}x{} similarity matrix ({:.1}s)",
+                entry.name,
+                t.name,
+                m.nrows(),
+                m.ncols(),
+                start.elapsed().as_secs_f64()
+            );
+        }
+        let features = pipeline::build(&experiment.features, &toml::Table::new())?;
+        for side in [Side::Query, Side::Ref] {
+            pipeline::descriptors(ctx, &sd, &experiment.features.name, &features, side)?;
+        }
+    }
+    Ok(())
 }
 
 /// Prints each missing item on stdout (`missing: …`), then fails; or prints `ready`.
