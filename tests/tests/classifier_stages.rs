@@ -68,6 +68,53 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
         run_vpr(&args, tmp.path()).stdout
     };
 
+    // The preflight finds everything, then the similarity stage is killed part-way and run
+    // again: it continues from what the store kept, and what it ends with equals a clean run.
+    let ready = String::from_utf8(run(&["experiment", "check"])).unwrap();
+    assert_eq!(ready.trim(), "ready");
+    let args = with(&["experiment", "similarity"]);
+    let mut child = std::process::Command::new(vpr_tests::vpr_bin())
+        .args(&args)
+        .current_dir(tmp.path())
+        .env(
+            "VPR_MANIFESTS",
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../data-manifests"),
+        )
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    run(&["experiment", "similarity"]);
+    let resumed = fs::read(artifact(
+        &tmp.path().join("artifacts/gardens-point-thumbs/cohog-128"),
+        "similarity",
+        "npy",
+    ))
+    .unwrap();
+    let clean = tmp.path().join("clean.npy");
+    run_vpr(
+        &[
+            "--quiet",
+            "--artifacts",
+            "clean-artifacts",
+            "similarity",
+            "--dataset",
+            data_root.join("gardens-point-thumbs").to_str().unwrap(),
+            "--technique",
+            "cohog-128",
+            "--out",
+            clean.to_str().unwrap(),
+        ],
+        tmp.path(),
+    );
+    assert!(
+        fs::read(&clean).unwrap() == resumed,
+        "the resumed matrix differs from a clean one"
+    );
+
     let labels = run(&["labels", "--json"]);
     let labels: serde_json::Value = serde_json::from_slice(&labels).unwrap();
     let curated_train: u64 = labels

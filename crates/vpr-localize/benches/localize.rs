@@ -30,14 +30,7 @@ fn bench(c: &mut Criterion) {
         .map(|p| vpr_data::dataset::load_image(p).unwrap())
         .collect();
     let query = vpr_data::dataset::load_image(&ds.queries()[40]).unwrap();
-    let base: Box<dyn Technique> = Box::new(
-        HogParams {
-            size: 128,
-            ..HogParams::default()
-        }
-        .validate()
-        .unwrap(),
-    );
+    let base: Box<dyn Technique> = Box::new(HogParams { size: 128 }.validate().unwrap());
     let sad: Box<dyn Technique> = Box::new(SadParams::default().validate().unwrap());
     let cohog: Box<dyn Technique> = Box::new(
         CoHogParams {
