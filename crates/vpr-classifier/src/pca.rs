@@ -7,6 +7,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
+use vpr_descriptors::matching::dot_products;
+
 use crate::{ClassifierError, Result};
 
 /// Oversampling beyond the requested components, and power iterations: the usual choices that
@@ -102,8 +104,14 @@ impl Pca {
 
     /// Projects one row (mean removed).
     pub fn transform(&self, x: ArrayView1<'_, f32>) -> Array1<f32> {
-        let centred = &x - &self.mean;
-        self.components.dot(&centred)
+        self.project(&x - &self.mean)
+    }
+
+    /// `components · v` as a 1×k by k×d GEMM, whose runtime-dispatched SIMD kernel is several
+    /// times faster than a plain matrix–vector loop built for the baseline CPU.
+    fn project(&self, v: Array1<f32>) -> Array1<f32> {
+        let row = v.insert_axis(ndarray::Axis(0));
+        dot_products(row.view(), self.components.view()).remove_axis(ndarray::Axis(0))
     }
 
     /// Projects a difference of two rows: the mean cancels, so this is `components · (a − b)`.
@@ -112,7 +120,7 @@ impl Pca {
         a: ArrayView1<'_, f32>,
         b: ArrayView1<'_, f32>,
     ) -> Array1<f32> {
-        self.components.dot(&(&a - &b))
+        self.project(&a - &b)
     }
 }
 

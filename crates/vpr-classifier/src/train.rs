@@ -208,20 +208,26 @@ pub fn train(
     };
     for epoch in 1..=params.max_epochs {
         let order = Tensor::randperm(n, (Kind::Int64, Device::Cpu));
-        let (mut total, mut batches) = (0.0, 0);
+        // Shuffled once per epoch, so that each batch is a view (`narrow`) rather than two
+        // gathers; the batches are the same as gathering each one by its slice of `order`.
+        let (xs, ys) = (x.index_select(0, &order), y.index_select(0, &order));
+        let mut total = Tensor::zeros([], (Kind::Double, Device::Cpu));
+        let mut batches = 0;
         for start in (0..n).step_by(params.batch_size) {
-            let idx = order.narrow(0, start, (params.batch_size as i64).min(n - start));
-            let logits = net.forward_t(&x.index_select(0, &idx), true);
+            let len = (params.batch_size as i64).min(n - start);
+            let logits = net.forward_t(&xs.narrow(0, start, len), true);
             let loss = logits.binary_cross_entropy_with_logits::<Tensor>(
-                &y.index_select(0, &idx),
+                &ys.narrow(0, start, len),
                 None,
                 None,
                 Reduction::Mean,
             );
             opt.backward_step(&loss);
-            total += loss.double_value(&[]);
+            // Summed as a tensor: reading each batch's loss back costs more than the sum.
+            total += loss.detach().to_kind(Kind::Double);
             batches += 1;
         }
+        let total = total.double_value(&[]);
         let val_loss = tch::no_grad(|| {
             net.forward_t(&vx, false)
                 .binary_cross_entropy_with_logits::<Tensor>(&vy, None, None, Reduction::Mean)
