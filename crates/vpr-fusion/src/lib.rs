@@ -5,7 +5,7 @@
 //! tell references apart for a query adds nothing to the fused score. NaN or infinite scores are
 //! an error naming the technique and the query.
 
-use ndarray::{Array1, Array2, ArrayView1, ArrayView2, ArrayViewMut1, Axis, Zip};
+use ndarray::{Array1, Array2, ArrayView1, ArrayView2, ArrayViewMut1, Axis};
 use rayon::prelude::*;
 
 /// What can go wrong while fusing.
@@ -78,6 +78,7 @@ fn check_shapes(matrices: &[ArrayView2<'_, f32>]) -> Result<(usize, usize), Fusi
 
 /// Minimum and maximum of a row, or `None` if it holds a NaN or an infinity. Eight lanes at a
 /// time, so the compiler vectorises it; `v * 0.0` is NaN exactly for non-finite `v`.
+#[inline(always)]
 fn min_max_finite(row: &[f32]) -> Option<(f32, f32)> {
     let mut lo = [f32::INFINITY; 8];
     let mut hi = [f32::NEG_INFINITY; 8];
@@ -111,9 +112,51 @@ fn min_max_finite(row: &[f32]) -> Option<(f32, f32)> {
 /// whose row holds a non-finite score.
 pub fn fuse_row_into(
     rows: &[ArrayView1<'_, f32>],
-    mut out: ArrayViewMut1<'_, f32>,
+    out: ArrayViewMut1<'_, f32>,
 ) -> Result<(), usize> {
+    dispatch_fuse_row(rows, out, false).map(|_| ())
+}
+
+/// [`fuse_row_into`], then the argmax of `out` when `argmax_too` (else 0), compiled for AVX2
+/// when the CPU has it: the project builds for the baseline x86-64, whose 4-lane SSE makes
+/// these loops compute-bound well below memory bandwidth.
+fn dispatch_fuse_row(
+    rows: &[ArrayView1<'_, f32>],
+    out: ArrayViewMut1<'_, f32>,
+    argmax_too: bool,
+) -> Result<usize, usize> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, the only requirement of the function.
+        #[allow(unsafe_code)]
+        return unsafe { fuse_row_avx2(rows, out, argmax_too) };
+    }
+    fuse_row_generic(rows, out, argmax_too)
+}
+
+/// [`fuse_row_generic`] compiled with AVX2 enabled.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn fuse_row_avx2(
+    rows: &[ArrayView1<'_, f32>],
+    out: ArrayViewMut1<'_, f32>,
+    argmax_too: bool,
+) -> Result<usize, usize> {
+    fuse_row_generic(rows, out, argmax_too)
+}
+
+#[inline(always)]
+fn fuse_row_generic(
+    rows: &[ArrayView1<'_, f32>],
+    mut out: ArrayViewMut1<'_, f32>,
+    argmax_too: bool,
+) -> Result<usize, usize> {
     out.fill(0.0);
+    let mut owned = None;
+    let acc: &mut [f32] = match out.as_slice_mut() {
+        Some(slice) => slice,
+        None => owned.insert(vec![0.0f32; out.len()]),
+    };
     for (t, row) in rows.iter().enumerate() {
         let contiguous = row.as_slice().map(std::borrow::Cow::Borrowed);
         let values = contiguous.unwrap_or_else(|| std::borrow::Cow::Owned(row.to_vec()));
@@ -121,12 +164,16 @@ pub fn fuse_row_into(
         let range = hi - lo;
         if range > 0.0 && range.is_finite() {
             let inv = 1.0 / range;
-            Zip::from(&mut out)
-                .and(row)
-                .for_each(|o, &s| *o += (s - lo) * inv);
+            for (o, &s) in acc.iter_mut().zip(values.iter()) {
+                *o += (s - lo) * inv;
+            }
         }
     }
-    Ok(())
+    let best = if argmax_too { argmax_slice(acc) } else { 0 };
+    if let Some(acc) = owned {
+        out.assign(&ArrayView1::from(&acc[..]));
+    }
+    Ok(best)
 }
 
 /// The error for the first non-finite score of `technique`'s row `query`.
@@ -174,8 +221,7 @@ pub fn fused_argmax(matrices: &[ArrayView2<'_, f32>]) -> Result<Vec<usize>, Fusi
             || Array1::<f32>::zeros(cols),
             |buf, q| {
                 let rows: Vec<ArrayView1<'_, f32>> = matrices.iter().map(|m| m.row(q)).collect();
-                fuse_row_into(&rows, buf.view_mut())?;
-                Ok(argmax(buf.view()).unwrap_or(0))
+                dispatch_fuse_row(&rows, buf.view_mut(), true)
             },
         )
         .collect();
@@ -306,6 +352,12 @@ pub fn argmax(scores: ArrayView1<'_, f32>) -> Option<usize> {
         || std::borrow::Cow::Owned(scores.to_vec()),
         std::borrow::Cow::Borrowed,
     );
+    Some(argmax_slice(&values))
+}
+
+/// [`argmax`] of a slice (0 when empty).
+#[inline(always)]
+fn argmax_slice(values: &[f32]) -> usize {
     // The maximum eight lanes at a time, then the first position holding it: two passes over a
     // row in cache, both vectorised, instead of one branchy pass.
     let mut lanes = [f32::NEG_INFINITY; 8];
@@ -320,7 +372,7 @@ pub fn argmax(scores: ArrayView1<'_, f32>) -> Option<usize> {
         .iter()
         .chain(&lanes)
         .fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m });
-    Some(values.iter().position(|&v| v == max).unwrap_or(0))
+    values.iter().position(|&v| v == max).unwrap_or(0)
 }
 
 /// The indices of the `k` highest scores, best first, ties going to the lower index.
