@@ -73,6 +73,28 @@ mod tests {
     use ndarray::array;
 
     #[test]
+    fn one_thread_and_two_give_the_same_bits() {
+        // Large enough that the GEMM splits across threads; reports must not depend on
+        // RAYON_NUM_THREADS.
+        let mut state = 7u32;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (state >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        };
+        let a = Array2::from_shape_simple_fn((300, 512), &mut next);
+        let b = Array2::from_shape_simple_fn((400, 512), &mut next);
+        let on = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| dot_products(a.view(), b.view()))
+        };
+        let (one, two) = (on(1), on(2));
+        assert!(one.iter().zip(&two).all(|(x, y)| x.to_bits() == y.to_bits()));
+    }
+
+    #[test]
     fn dot_products_match_the_plain_product() {
         let a = array![[1.0f32, 2.0, 3.0], [0.0, -1.0, 0.5]];
         let b = array![
