@@ -91,7 +91,11 @@ mod tests {
                 .install(|| dot_products(a.view(), b.view()))
         };
         let (one, two) = (on(1), on(2));
-        assert!(one.iter().zip(&two).all(|(x, y)| x.to_bits() == y.to_bits()));
+        assert!(
+            one.iter()
+                .zip(&two)
+                .all(|(x, y)| x.to_bits() == y.to_bits())
+        );
     }
 
     #[test]
