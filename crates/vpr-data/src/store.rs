@@ -49,8 +49,9 @@ impl ArtifactKey {
     }
 }
 
-/// Keeps path components to safe characters, so a name cannot climb out of the store.
-fn sanitize(name: &str) -> String {
+/// A name kept to safe path characters (ASCII letters, digits, `-`, `_`, `.`; anything else
+/// becomes `_`, and a name of only dots becomes `_`), so it cannot climb out of a folder.
+pub fn sanitize(name: &str) -> String {
     let s: String = name
         .chars()
         .map(|c| {

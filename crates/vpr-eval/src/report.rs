@@ -275,21 +275,7 @@ pub fn markdown(
     );
     let _ = writeln!(out, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|");
     for d in &report.datasets {
-        let (a, c) = (d.table_one.all, d.table_one.curated);
-        let _ = writeln!(
-            out,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
-            d.name,
-            role_name(RowKind::Dataset(d.role)),
-            d.n_queries,
-            d.n_refs,
-            a.train,
-            a.val,
-            a.test,
-            c.train,
-            c.val,
-            c.test
-        );
+        let _ = writeln!(out, "| {} |", table_one_cells(d).join(" | "));
     }
 
     for (i, n) in t.recall_at.iter().enumerate() {
@@ -413,27 +399,30 @@ pub fn table_two_csv(t: &TableTwo) -> String {
     out
 }
 
+/// One dataset's Table I cells: name, role, queries, refs, then all and curated counts.
+fn table_one_cells(d: &DatasetInfo) -> [String; 10] {
+    let (a, c) = (d.table_one.all, d.table_one.curated);
+    [
+        d.name.clone(),
+        role_name(RowKind::Dataset(d.role)).to_owned(),
+        d.n_queries.to_string(),
+        d.n_refs.to_string(),
+        a.train.to_string(),
+        a.val.to_string(),
+        a.test.to_string(),
+        c.train.to_string(),
+        c.val.to_string(),
+        c.test.to_string(),
+    ]
+}
+
 /// Table I as CSV.
 pub fn table_one_csv(report: &Report) -> String {
     let mut out = String::from(
         "dataset,role,queries,refs,train,val,test,curated_train,curated_val,curated_test\n",
     );
     for d in &report.datasets {
-        let (a, c) = (d.table_one.all, d.table_one.curated);
-        let _ = writeln!(
-            out,
-            "{},{},{},{},{},{},{},{},{},{}",
-            d.name,
-            role_name(RowKind::Dataset(d.role)),
-            d.n_queries,
-            d.n_refs,
-            a.train,
-            a.val,
-            a.test,
-            c.train,
-            c.val,
-            c.test
-        );
+        let _ = writeln!(out, "{}", table_one_cells(d).join(","));
     }
     out
 }

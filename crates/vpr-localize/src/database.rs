@@ -117,19 +117,9 @@ fn sha256_hex(bytes: &[u8]) -> String {
     hex::encode(Sha256::digest(bytes))
 }
 
-/// A file name safe for a technique name.
+/// The references file of a technique.
 fn file_name(name: &str) -> String {
-    let safe: String = name
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
-    format!("refs-{safe}.npy")
+    format!("refs-{}.npy", vpr_data::store::sanitize(name))
 }
 
 impl Database {

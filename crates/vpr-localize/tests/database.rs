@@ -37,6 +37,18 @@ fn describe(t: &dyn Technique, images: &[DynamicImage]) -> Array2<f32> {
     ndarray::stack(Axis(0), &rows.iter().map(|r| r.view()).collect::<Vec<_>>()).unwrap()
 }
 
+fn provenance() -> Provenance {
+    Provenance {
+        experiment: "synthetic".into(),
+        dataset: "bars".into(),
+        dataset_checksum: "0".into(),
+        base: "base".into(),
+        features: "base".into(),
+        candidates: vec!["candidate".into()],
+        static_pair: "candidate".into(),
+    }
+}
+
 struct Fixture {
     dir: tempfile::TempDir,
     base: Sad,
@@ -84,21 +96,7 @@ fn fixture() -> Fixture {
             descriptors: described[1].view(),
         },
     ];
-    Database::write(
-        dir.path(),
-        Provenance {
-            experiment: "synthetic".into(),
-            dataset: "bars".into(),
-            dataset_checksum: "0".into(),
-            base: "base".into(),
-            features: "base".into(),
-            candidates: vec!["candidate".into()],
-            static_pair: "candidate".into(),
-        },
-        &records,
-        &model,
-    )
-    .unwrap();
+    Database::write(dir.path(), provenance(), &records, &model).unwrap();
     Fixture {
         dir,
         base,
@@ -162,16 +160,7 @@ fn an_unchanged_database_is_not_rewritten() {
         },
     ];
     let model = std::fs::read(f.dir.path().join("model.safetensors")).unwrap();
-    let provenance = Provenance {
-        experiment: "synthetic".into(),
-        dataset: "bars".into(),
-        dataset_checksum: "0".into(),
-        base: "base".into(),
-        features: "base".into(),
-        candidates: vec!["candidate".into()],
-        static_pair: "candidate".into(),
-    };
-    Database::write(f.dir.path(), provenance, &records, &model).unwrap();
+    Database::write(f.dir.path(), provenance(), &records, &model).unwrap();
     assert_eq!(
         std::fs::metadata(&index).unwrap().modified().unwrap(),
         before

@@ -14,7 +14,7 @@ use serde::Serialize;
 use serde_json::json;
 use vpr_data::GroundTruth;
 use vpr_descriptors::Technique;
-use vpr_eval::report::{Online, OnlineStrategy};
+use vpr_eval::report::Online;
 use vpr_localize::{Database, Localization, Localizer, Summary, summarize};
 
 use crate::cmd::evaluate::write_json;
@@ -242,17 +242,7 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
             static_pair: db.index.static_pair.clone(),
             queries: n,
             failed,
-            strategies: summaries
-                .iter()
-                .map(|s| OnlineStrategy {
-                    strategy: s.strategy.clone(),
-                    queries: s.queries,
-                    recall_at_1: s.recall_at_1,
-                    p50_ms: s.p50_ms,
-                    p95_ms: s.p95_ms,
-                    mean_ms: s.mean_ms,
-                })
-                .collect(),
+            strategies: summaries,
         };
         write_json(ctx, path, &summary)?;
     }
