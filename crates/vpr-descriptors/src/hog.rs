@@ -249,6 +249,7 @@ fn taps(src: usize, dst: usize, clamp_fraction: bool) -> Vec<Tap> {
 }
 
 /// `cv2.resize(plane, (size, size))` of one 8-bit plane, bit-exact.
+#[inline(always)]
 fn resize_plane(src: &[u8], width: usize, xtaps: &[Tap], ytaps: &[Tap], out: &mut [u8]) {
     let size = xtaps.len();
     let height = src.len() / width;
@@ -281,6 +282,7 @@ fn resize_plane(src: &[u8], width: usize, xtaps: &[Tap], ytaps: &[Tap], out: &mu
 
 impl Planes {
     /// The planes resized to `size`×`size` as `cv2.resize` does (a copy when already so).
+    #[inline(always)]
     fn resized(self, size: usize) -> Planes {
         if self.width == size && self.height == size {
             return self;
@@ -352,6 +354,7 @@ fn bin_votes(dx: f32, dy: f32) -> (usize, f32, f32) {
 }
 
 /// L2-Hys as `HOGCache::normalizeBlockHistogram`.
+#[inline(always)]
 fn normalise_l2hys(hist: &mut [f32; BINS]) {
     let sum: f32 = hist.iter().map(|v| v * v).sum();
     let scale = 1.0 / (sum.sqrt() + BINS as f32 * 0.1);
@@ -427,12 +430,33 @@ impl Hog {
         Ok(())
     }
 
+    /// Resizes and describes, compiled for AVX2 when the CPU has it: the project builds for the
+    /// baseline x86-64, whose 4-lane SSE leaves the gradient and voting loops compute-bound.
+    /// Rust never fuses or reorders float operations, so both paths give the same bits.
     fn describe_planes(&self, planes: Planes, out: &mut [f32]) {
-        let size = self.params.size as usize;
-        let planes = planes.resized(size);
-        let refs: Vec<&[u8]> = planes.planes.iter().map(|p| &p[..]).collect();
-        hog_kernel(&refs, size, &self.weights, out);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, the only requirement of the function.
+            #[allow(unsafe_code)]
+            return unsafe { describe_planes_avx2(self, planes, out) };
+        }
+        describe_planes_generic(self, planes, out);
     }
+}
+
+/// [`describe_planes_generic`] compiled with AVX2 enabled.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn describe_planes_avx2(hog: &Hog, planes: Planes, out: &mut [f32]) {
+    describe_planes_generic(hog, planes, out);
+}
+
+#[inline(always)]
+fn describe_planes_generic(hog: &Hog, planes: Planes, out: &mut [f32]) {
+    let size = hog.params.size as usize;
+    let planes = planes.resized(size);
+    let refs: Vec<&[u8]> = planes.planes.iter().map(|p| &p[..]).collect();
+    hog_kernel(&refs, size, &hog.weights, out);
 }
 
 /// Per-row scratch of the kernel.
@@ -447,6 +471,7 @@ struct RowBuffers {
 
 /// The gradient of row `y` of `size`-wide planes into `b.dx`, `b.dy`: per pixel the channel
 /// of largest magnitude, ties to the lowest.
+#[inline(always)]
 fn row_gradient(planes: &[&[u8]], size: usize, y: usize, b: &mut RowBuffers) {
     // BORDER_REFLECT_101: row -1 is row 1 and row `size` is row `size-2`, so the derivative
     // across the top and bottom rows is zero (likewise the first and last columns).
@@ -505,6 +530,7 @@ fn row_gradient(planes: &[&[u8]], size: usize, y: usize, b: &mut RowBuffers) {
 }
 
 /// HOG of `size`×`size` planes (BGR or one gray plane) into `out`, in OpenCV's order.
+#[inline(always)]
 fn hog_kernel(
     planes: &[&[u8]],
     size: usize,
