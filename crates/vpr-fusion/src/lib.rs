@@ -221,7 +221,11 @@ pub fn fused_argmax(matrices: &[ArrayView2<'_, f32>]) -> Result<Vec<usize>, Fusi
             || Array1::<f32>::zeros(cols),
             |buf, q| {
                 let rows: Vec<ArrayView1<'_, f32>> = matrices.iter().map(|m| m.row(q)).collect();
-                dispatch_fuse_row(&rows, buf.view_mut(), true)
+                let slices: Option<Vec<&[f32]>> = rows.iter().map(|r| r.to_slice()).collect();
+                match slices {
+                    Some(slices) if cols <= u32::MAX as usize => dispatch_fused_argmax(&slices),
+                    _ => dispatch_fuse_row(&rows, buf.view_mut(), true),
+                }
             },
         )
         .collect();
@@ -229,6 +233,76 @@ pub fn fused_argmax(matrices: &[ArrayView2<'_, f32>]) -> Result<Vec<usize>, Fusi
         .enumerate()
         .map(|(q, b)| b.map_err(|t| non_finite(matrices, t, q)))
         .collect()
+}
+
+/// The argmax of the fused row of contiguous `rows` without writing the row: the min–max of
+/// each, then one pass summing the normalised scores eight references at a time while keeping
+/// each lane's best (ties to the lower index); compiled for AVX2 when the CPU has it. The
+/// sums are formed in the same order as [`fuse_row_into`]'s, so the winner is the same.
+fn dispatch_fused_argmax(rows: &[&[f32]]) -> Result<usize, usize> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, the only requirement of the function.
+        #[allow(unsafe_code)]
+        return unsafe { fused_argmax_avx2(rows) };
+    }
+    fused_argmax_generic(rows)
+}
+
+/// [`fused_argmax_generic`] compiled with AVX2 enabled.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn fused_argmax_avx2(rows: &[&[f32]]) -> Result<usize, usize> {
+    fused_argmax_generic(rows)
+}
+
+#[inline(always)]
+fn fused_argmax_generic(rows: &[&[f32]]) -> Result<usize, usize> {
+    let n = rows.first().map_or(0, |r| r.len());
+    // A constant row normalises to zeros and adds nothing, as in `fuse_row_into`.
+    let mut terms: Vec<(&[f32], f32, f32)> = Vec::with_capacity(rows.len());
+    for (t, row) in rows.iter().enumerate() {
+        let (lo, hi) = min_max_finite(row).ok_or(t)?;
+        let range = hi - lo;
+        if range > 0.0 && range.is_finite() {
+            terms.push((row, lo, 1.0 / range));
+        }
+    }
+    let mut best_v = [f32::NEG_INFINITY; 8];
+    let mut best_i = [0u32; 8];
+    let full = n / 8 * 8;
+    for base in (0..full).step_by(8) {
+        let mut v = [0.0f32; 8];
+        for &(row, lo, inv) in &terms {
+            let r = &row[base..base + 8];
+            for i in 0..8 {
+                v[i] += (r[i] - lo) * inv;
+            }
+        }
+        for i in 0..8 {
+            let better = v[i] > best_v[i];
+            best_v[i] = if better { v[i] } else { best_v[i] };
+            best_i[i] = if better { (base + i) as u32 } else { best_i[i] };
+        }
+    }
+    let (mut value, mut index) = (f32::NEG_INFINITY, usize::MAX);
+    for i in 0..8 {
+        let at = best_i[i] as usize;
+        if best_v[i] > value || (best_v[i] == value && at < index) {
+            (value, index) = (best_v[i], at);
+        }
+    }
+    // The tail lies after every lane's references, so only a strictly higher score wins.
+    for j in full..n {
+        let mut v = 0.0f32;
+        for &(row, lo, inv) in &terms {
+            v += (row[j] - lo) * inv;
+        }
+        if v > value {
+            (value, index) = (v, j);
+        }
+    }
+    Ok(if index == usize::MAX { 0 } else { index })
 }
 
 /// A source of similarity rows that can be read a block of queries at a time, so fusing many

@@ -21,11 +21,15 @@ fn reference(matrices: &[Array2<f32>]) -> Array2<f64> {
     out
 }
 
-/// 1–4 techniques of the same random shape; scores drawn from a few values so ties and
-/// constant rows happen.
-fn techniques() -> impl Strategy<Value = Vec<Array2<f32>>> {
-    (1usize..12, 1usize..12, 1usize..5).prop_flat_map(|(rows, cols, n)| {
-        let value = prop_oneof![Just(0.0f32), Just(1.0), -100.0f32..100.0];
+/// `n` techniques' matrices of one random `rows × cols` shape; scores drawn from a few values
+/// so ties and constant rows happen.
+fn matrices(
+    rows: std::ops::Range<usize>,
+    cols: std::ops::Range<usize>,
+    n: std::ops::Range<usize>,
+) -> impl Strategy<Value = Vec<Array2<f32>>> {
+    (rows, cols, n).prop_flat_map(|(rows, cols, n)| {
+        let value = prop_oneof![Just(0.0f32), Just(1.0), Just(0.5), -100.0f32..100.0];
         proptest::collection::vec(proptest::collection::vec(value, rows * cols), n).prop_map(
             move |ms| {
                 ms.into_iter()
@@ -34,6 +38,16 @@ fn techniques() -> impl Strategy<Value = Vec<Array2<f32>>> {
             },
         )
     })
+}
+
+/// 1–4 techniques of up to 11 × 11.
+fn techniques() -> impl Strategy<Value = Vec<Array2<f32>>> {
+    matrices(1..12, 1..12, 1..5)
+}
+
+/// Rows of 8 to 40 references, so the eight-lane kernel runs several full chunks and a tail.
+fn wide() -> impl Strategy<Value = Vec<Array2<f32>>> {
+    matrices(1..4, 8..41, 1..4)
 }
 
 fn views(ms: &[Array2<f32>]) -> Vec<ArrayView2<'_, f32>> {
@@ -130,7 +144,7 @@ proptest! {
 
 proptest! {
     #[test]
-    fn fused_argmax_is_the_argmax_of_the_fused_matrix(ms in techniques()) {
+    fn fused_argmax_is_the_argmax_of_the_fused_matrix(ms in prop_oneof![techniques(), wide()]) {
         let whole = fuse(&views(&ms)).unwrap();
         let best = vpr_fusion::fused_argmax(&views(&ms)).unwrap();
         let expected: Vec<usize> = whole.outer_iter().map(|r| argmax(r).unwrap()).collect();
