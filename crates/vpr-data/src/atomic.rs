@@ -1,4 +1,9 @@
 //! Crash-safe file writes: a temp file in the target's folder, fsync, then rename into place.
+//!
+//! A writer holds an exclusive lock on its temp file (`.tmp-*.part`) from creation to rename.
+//! A process killed mid-write leaves its temp file behind unlocked; the next write into the same
+//! folder removes every temp file nobody holds a lock on, so a killed run leaves no debris once
+//! it is rerun, and a concurrent writer's temp file is never touched.
 
 use std::fs;
 use std::io::{self, BufWriter, Write};
@@ -6,21 +11,30 @@ use std::path::Path;
 
 use crate::{DataError, Result};
 
+/// The prefix of temp files (`.tmp-XXXXXX.part`).
+pub const TEMP_PREFIX: &str = ".tmp-";
+/// The suffix of temp files.
+pub const TEMP_SUFFIX: &str = ".part";
+
+/// Whether a file name is one of [`write_atomic`]'s temp files.
+pub fn is_temp_name(name: &str) -> bool {
+    name.starts_with(TEMP_PREFIX) && name.ends_with(TEMP_SUFFIX)
+}
+
 /// Writes `path` atomically: readers see either the old file or the whole new one, never a part.
 ///
 /// The content goes to a temp file beside `path`, is flushed and fsynced, and is renamed over
-/// `path`; if `write` fails, the temp file is removed and `path` is untouched.
+/// `path`; if `write` fails, the temp file is removed and `path` is untouched. The file gets the
+/// usual permissions (0666 modulo the umask, so 0644 under the common umask 022), not the
+/// owner-only 0600 of a temp file. Temp files that killed processes left in the folder are
+/// removed afterwards.
 pub fn write_atomic(
     path: &Path,
     write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
 ) -> Result<()> {
     let dir = parent_dir(path);
-    fs::create_dir_all(dir).map_err(|e| DataError::io(dir, e))?;
-    let tmp = tempfile::Builder::new()
-        .prefix(".tmp-")
-        .suffix(".part")
-        .tempfile_in(dir)
-        .map_err(|e| DataError::io(dir, e))?;
+    fs::create_dir_all(dir).map_err(|e| folder_error(dir, e))?;
+    let tmp = locked_temp_file(dir)?;
     {
         let mut out = BufWriter::new(tmp.as_file());
         write(&mut out).map_err(|e| DataError::io(path, e))?;
@@ -32,7 +46,85 @@ pub fn write_atomic(
     tmp.persist(path)
         .map_err(|e| DataError::io(path, e.error))?;
     sync_dir(dir);
+    remove_stale_temp_files(dir);
     Ok(())
+}
+
+/// A folder that cannot be written is reported as such, naming it.
+fn folder_error(dir: &Path, e: io::Error) -> DataError {
+    match e.kind() {
+        io::ErrorKind::PermissionDenied | io::ErrorKind::ReadOnlyFilesystem => {
+            DataError::ReadOnly {
+                path: dir.to_owned(),
+                reason: e.to_string(),
+            }
+        }
+        _ => DataError::io(dir, e),
+    }
+}
+
+/// A new temp file in `dir`, exclusively locked, still at its path.
+///
+/// Between creating the file and locking it, a cleaner in another process may lock and remove
+/// it (it looked abandoned); the file is then checked to still be the one at its path, and made
+/// again if not.
+fn locked_temp_file(dir: &Path) -> Result<tempfile::NamedTempFile> {
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(TEMP_PREFIX).suffix(TEMP_SUFFIX);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(fs::Permissions::from_mode(0o666));
+    }
+    let mut last = None;
+    for _ in 0..8 {
+        let tmp = builder.tempfile_in(dir).map_err(|e| folder_error(dir, e))?;
+        tmp.as_file()
+            .lock()
+            .map_err(|e| DataError::io(tmp.path(), e))?;
+        if still_at_its_path(&tmp) {
+            return Ok(tmp);
+        }
+        last = Some(tmp.path().to_owned());
+    }
+    Err(DataError::io(
+        last.unwrap_or_else(|| dir.to_owned()),
+        io::Error::other("temp files keep disappearing"),
+    ))
+}
+
+#[cfg(unix)]
+fn still_at_its_path(tmp: &tempfile::NamedTempFile) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (fs::metadata(tmp.path()), tmp.as_file().metadata()) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
+}
+
+#[cfg(not(unix))]
+fn still_at_its_path(tmp: &tempfile::NamedTempFile) -> bool {
+    tmp.path().exists()
+}
+
+/// Removes the temp files in `dir` that no process holds a lock on (left by a killed writer);
+/// best effort.
+pub fn remove_stale_temp_files(dir: &Path) {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        if !name.to_str().is_some_and(is_temp_name) {
+            continue;
+        }
+        let path = entry.path();
+        if let Ok(f) = fs::File::open(&path)
+            && f.try_lock().is_ok()
+        {
+            let _ = fs::remove_file(&path);
+        }
+    }
 }
 
 /// The folder a file lives in (`.` for a bare file name).
@@ -72,5 +164,38 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names, vec![std::ffi::OsString::from("a.txt")]);
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn files_get_the_usual_permissions_not_0600() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.txt");
+        write_atomic(&path, |w| w.write_all(b"x")).unwrap();
+        let mode = fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+        // Whatever the umask takes away, the file is created from 0666, not 0600.
+        let probe = dir.path().join("probe");
+        fs::write(&probe, b"").unwrap();
+        let plain = fs::metadata(&probe).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, plain, "{mode:o} vs {plain:o}");
+        assert_eq!(mode & 0o600, 0o600);
+    }
+
+    #[test]
+    fn abandoned_temp_files_are_removed_and_held_ones_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let abandoned = dir.path().join(".tmp-abc123.part");
+        fs::write(&abandoned, b"half").unwrap();
+        let held = dir.path().join(".tmp-held01.part");
+        fs::write(&held, b"busy").unwrap();
+        let holder = fs::File::open(&held).unwrap();
+        holder.lock().unwrap();
+        write_atomic(&dir.path().join("a.txt"), |w| w.write_all(b"x")).unwrap();
+        assert!(!abandoned.exists());
+        assert!(held.exists(), "a temp file another writer holds is kept");
+        drop(holder);
+        write_atomic(&dir.path().join("b.txt"), |w| w.write_all(b"y")).unwrap();
+        assert!(!held.exists());
     }
 }

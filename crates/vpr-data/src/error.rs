@@ -245,6 +245,14 @@ pub enum DataError {
         /// What is wrong.
         reason: String,
     },
+    /// A folder the toolkit must write into cannot be written (permissions, read-only mount).
+    #[error("{path}: folder is read-only, cannot write into it: {reason}")]
+    ReadOnly {
+        /// The folder.
+        path: PathBuf,
+        /// Why, as the operating system or the check put it.
+        reason: String,
+    },
     /// A stored artifact is corrupt or does not match its record.
     #[error("{path}: corrupt artifact: {reason}")]
     CorruptArtifact {

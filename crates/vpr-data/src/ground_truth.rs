@@ -71,7 +71,13 @@ impl GroundTruth {
 
     /// Reads VPR-Bench's `ground_truth_new.npy`.
     pub fn read_vpr_bench(path: &Path) -> Result<Self> {
-        let file = NpyFile::open(path)?;
+        let bytes = fs::read(path).map_err(|e| DataError::io(path, e))?;
+        Self::vpr_bench_from_bytes(path, bytes)
+    }
+
+    /// [`GroundTruth::read_vpr_bench`] on the file's bytes; `path` names the file in errors.
+    pub fn vpr_bench_from_bytes(path: &Path, bytes: Vec<u8>) -> Result<Self> {
+        let file = NpyFile::parse(path, bytes)?;
         if file.dtype != DType::Object {
             return Err(DataError::UnexpectedContent {
                 path: path.to_owned(),
@@ -89,7 +95,7 @@ impl GroundTruth {
         let PickledData::Objects(items) = &array.data else {
             return Err(unexpected("a numeric array".into()));
         };
-        if array.shape.len() != 2 || array.shape[1] != 2 || items.len() != array.len() {
+        if array.shape.len() != 2 || array.shape[1] != 2 || Some(items.len()) != array.len() {
             return Err(unexpected(format!("shape {:?}", array.shape)));
         }
         let mut pairs = Vec::with_capacity(array.shape[0]);
@@ -111,6 +117,11 @@ impl GroundTruth {
     /// Reads the project's CSV format (see the module documentation).
     pub fn read_csv(path: &Path) -> Result<Self> {
         let text = fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+        Self::csv_from_str(path, &text)
+    }
+
+    /// [`GroundTruth::read_csv`] on the file's text; `path` names the file in errors.
+    pub fn csv_from_str(path: &Path, text: &str) -> Result<Self> {
         let mut pairs = Vec::new();
         for (i, line) in text.lines().enumerate() {
             let line = line.trim();

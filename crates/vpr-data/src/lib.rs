@@ -26,5 +26,5 @@ pub use manifest::{
     TechniqueEntry,
 };
 pub use split::{DatasetRole, SplitParams, SplitSpec, Splits};
-pub use store::{ArtifactKey, ArtifactStore};
-pub use vpr_bench::{Precomputed, read_precomputed};
+pub use store::{ArtifactKey, ArtifactRecord, ArtifactStore};
+pub use vpr_bench::{Precomputed, precomputed_from_bytes, read_precomputed};

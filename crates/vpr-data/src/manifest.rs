@@ -406,12 +406,47 @@ struct TechniquesFile {
 /// Reads and parses one TOML file.
 fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let text = fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
-    toml::from_str(&text).map_err(|e| DataError::Manifest {
+    parse_toml(path, &text)
+}
+
+/// Parses TOML text; `path` names the file in errors.
+fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T> {
+    toml::from_str(text).map_err(|e| DataError::Manifest {
         path: path.to_owned(),
         reason: e.message().to_owned()
             + &e.span()
                 .map_or(String::new(), |s| format!(" (at byte {})", s.start)),
     })
+}
+
+/// Parses a `datasets.toml`-style file's text (`[[dataset]]` tables), checking each entry;
+/// `path` names the file in errors.
+pub fn parse_datasets(path: &Path, text: &str) -> Result<Vec<DatasetEntry>> {
+    let file = parse_toml::<DatasetsFile>(path, text)?.dataset;
+    for d in &file {
+        d.check().map_err(|reason| DataError::Manifest {
+            path: path.to_owned(),
+            reason,
+        })?;
+    }
+    check_unique(path, file.iter().map(|d| d.name.as_str()))?;
+    Ok(file)
+}
+
+/// Parses a `techniques.toml`-style file's text (`[[technique]]` tables); `path` names the
+/// file in errors.
+pub fn parse_techniques(path: &Path, text: &str) -> Result<Vec<TechniqueEntry>> {
+    let file = parse_toml::<TechniquesFile>(path, text)?.technique;
+    check_unique(path, file.iter().map(|t| t.name.as_str()))?;
+    Ok(file)
+}
+
+impl ExperimentParams {
+    /// Parses an experiment manifest's text, unchecked (see [`Manifests::validate`]); `path`
+    /// names the file in errors.
+    pub fn from_toml(path: &Path, text: &str) -> Result<Self> {
+        parse_toml(path, text)
+    }
 }
 
 /// Errors if two entries share a name.
@@ -434,21 +469,32 @@ impl Manifests {
     pub fn read(dir: &Path) -> Result<Self> {
         let mut datasets = Vec::new();
         for path in &family_files(dir, "datasets")? {
-            let file = read_toml::<DatasetsFile>(path)?.dataset;
-            for d in &file {
-                d.check().map_err(|reason| DataError::Manifest {
-                    path: path.clone(),
-                    reason,
-                })?;
-            }
-            datasets.extend(file);
+            let text = fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+            datasets.extend(parse_datasets(path, &text)?);
             check_unique(path, datasets.iter().map(|d| d.name.as_str()))?;
         }
         let mut techniques = Vec::new();
         for path in &family_files(dir, "techniques")? {
-            techniques.extend(read_toml::<TechniquesFile>(path)?.technique);
+            let text = fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+            techniques.extend(parse_techniques(path, &text)?);
             check_unique(path, techniques.iter().map(|t| t.name.as_str()))?;
         }
+        Ok(Manifests {
+            dir: dir.to_owned(),
+            datasets,
+            techniques,
+        })
+    }
+
+    /// Manifests from entries already parsed (see [`parse_datasets`], [`parse_techniques`]),
+    /// as if read from `dir`; names must be unique.
+    pub fn from_entries(
+        dir: &Path,
+        datasets: Vec<DatasetEntry>,
+        techniques: Vec<TechniqueEntry>,
+    ) -> Result<Self> {
+        check_unique(dir, datasets.iter().map(|d| d.name.as_str()))?;
+        check_unique(dir, techniques.iter().map(|t| t.name.as_str()))?;
         Ok(Manifests {
             dir: dir.to_owned(),
             datasets,

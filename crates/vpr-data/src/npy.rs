@@ -79,10 +79,10 @@ pub(crate) struct NpyFile {
 }
 
 impl NpyFile {
-    /// Reads and validates a `.npy` file: magic, header, dtype, C order, and that the data
-    /// section is exactly as long as the header claims (object arrays excepted).
-    pub(crate) fn open(path: &Path) -> Result<Self> {
-        let bytes = fs::read(path).map_err(|e| DataError::io(path, e))?;
+    /// Validates a `.npy` file's bytes: magic, header, dtype, C order, and that the data
+    /// section is exactly as long as the header claims (object arrays excepted); `path` names
+    /// the file in errors.
+    pub(crate) fn parse(path: &Path, bytes: Vec<u8>) -> Result<Self> {
         let npy_err = |reason: String| DataError::Npy {
             path: path.to_owned(),
             reason,
@@ -142,7 +142,17 @@ where
     A: ReadableElement,
     D: Dimension,
 {
-    let file = NpyFile::open(path)?;
+    let bytes = fs::read(path).map_err(|e| DataError::io(path, e))?;
+    read_array_from_bytes(path, bytes)
+}
+
+/// [`read_array`] on the bytes of a `.npy` file; `path` names the file in errors.
+pub fn read_array_from_bytes<A, D>(path: &Path, bytes: Vec<u8>) -> Result<Array<A, D>>
+where
+    A: ReadableElement,
+    D: Dimension,
+{
+    let file = NpyFile::parse(path, bytes)?;
     if file.dtype == DType::Object {
         return Err(DataError::DType {
             path: path.to_owned(),
@@ -161,7 +171,13 @@ where
 /// This is how similarity matrices and descriptors are read: users' matrices may be float64 or
 /// integer, but everything downstream computes in f32.
 pub fn read_matrix_f32(path: &Path) -> Result<Array<f32, Ix2>> {
-    let file = NpyFile::open(path)?;
+    let bytes = fs::read(path).map_err(|e| DataError::io(path, e))?;
+    read_matrix_f32_from_bytes(path, bytes)
+}
+
+/// [`read_matrix_f32`] on the bytes of a `.npy` file; `path` names the file in errors.
+pub fn read_matrix_f32_from_bytes(path: &Path, bytes: Vec<u8>) -> Result<Array<f32, Ix2>> {
+    let file = NpyFile::parse(path, bytes)?;
     if file.shape.len() != 2 {
         return Err(DataError::Shape {
             path: path.to_owned(),

@@ -124,9 +124,9 @@ pub(crate) fn as_array(value: &Value) -> Option<PickledArray> {
 }
 
 impl PickledArray {
-    /// Number of elements the shape calls for.
-    pub fn len(&self) -> usize {
-        self.shape.iter().product()
+    /// Number of elements the shape calls for; `None` when the product overflows.
+    pub fn len(&self) -> Option<usize> {
+        self.shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d))
     }
 
     /// Decodes a numeric array as `f64` values.
@@ -145,7 +145,7 @@ impl PickledArray {
         let PickledData::Bytes(bytes) = &self.data else {
             return Err(unexpected("an object array".into()));
         };
-        let n = self.len();
+        let n = self.len().unwrap_or(0);
         if n == 0 || bytes.len() % n != 0 {
             return Err(unexpected(format!(
                 "{} bytes for shape {:?}",

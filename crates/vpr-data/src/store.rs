@@ -15,8 +15,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::atomic::write_atomic;
-use crate::dataset::file_sha256;
-use crate::npy::{read_array, write_array};
+use crate::npy::{read_array_from_bytes, to_npy_bytes};
 use crate::{DataError, Result};
 
 /// What identifies one artifact.
@@ -68,15 +67,53 @@ fn sanitize(name: &str) -> String {
     }
 }
 
-/// The record kept beside each artifact.
+/// The record kept beside each artifact (`….json`): its key and its content's sha256 and length.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-struct Record {
-    key: ArtifactKey,
-    sha256: String,
-    bytes: u64,
+#[serde(deny_unknown_fields)]
+pub struct ArtifactRecord {
+    /// The artifact's key.
+    pub key: ArtifactKey,
+    /// sha256 of the data file (hex).
+    pub sha256: String,
+    /// Length of the data file in bytes.
+    pub bytes: u64,
 }
 
+impl ArtifactRecord {
+    /// The record of `data` stored under `key`.
+    pub fn of(key: &ArtifactKey, data: &[u8]) -> Self {
+        ArtifactRecord {
+            key: key.clone(),
+            sha256: hex::encode(Sha256::digest(data)),
+            bytes: data.len() as u64,
+        }
+    }
+
+    /// Parses a record file's bytes; `path` names it in errors.
+    pub fn from_json(path: &Path, json: &[u8]) -> Result<Self> {
+        serde_json::from_slice(json).map_err(|e| DataError::CorruptArtifact {
+            path: path.to_owned(),
+            reason: format!("unreadable record: {e}"),
+        })
+    }
+
+    /// Whether this record names `key` and describes exactly `data`.
+    pub fn matches(&self, key: &ArtifactKey, data: &[u8]) -> bool {
+        self.key == *key
+            && self.bytes == data.len() as u64
+            && self.sha256 == hex::encode(Sha256::digest(data))
+    }
+}
+
+/// The lock file of each store folder: shared while an artifact is read, exclusive while one
+/// is written, so a reader never sees a data file and a record from different writers.
+const LOCK_FILE: &str = ".lock";
+
 /// A folder of artifacts.
+///
+/// Several processes may use one store at once: writes into a folder take an exclusive lock on
+/// its `.lock` file and reads a shared one, every file is replaced by rename, and a read checks
+/// the bytes it got against the record, so each sees a whole artifact or none.
 #[derive(Debug, Clone)]
 pub struct ArtifactStore {
     root: PathBuf,
@@ -107,38 +144,106 @@ impl ArtifactStore {
         PathBuf::from(p)
     }
 
-    /// Whether a valid artifact exists: its record parses, names this key, and its content's
-    /// length and sha256 match.
-    fn validate(&self, key: &ArtifactKey, data: &Path) -> Result<bool> {
-        let record_path = Self::record_path(data);
-        let Ok(text) = fs::read(&record_path) else {
-            return Ok(false);
+    /// Locks the folder of `data`: shared to read, exclusive to write. A folder whose lock file
+    /// cannot be made (a read-only store) is read without a lock, since nobody writes there.
+    fn lock(&self, data: &Path, exclusive: bool) -> Result<Option<fs::File>> {
+        let dir = crate::atomic::parent_dir(data);
+        let lock_path = dir.join(LOCK_FILE);
+        let file = if exclusive {
+            fs::create_dir_all(dir).map_err(|e| self.write_error(dir, e))?;
+            fs::OpenOptions::new()
+                .create(true)
+                .truncate(false)
+                .write(true)
+                .open(&lock_path)
+                .map_err(|e| self.write_error(dir, e))?
+        } else {
+            // A store marked read-only gets no lock files, even from a superuser.
+            let made = match self.check_writable() {
+                Ok(()) => fs::OpenOptions::new()
+                    .create(true)
+                    .truncate(false)
+                    .write(true)
+                    .open(&lock_path),
+                Err(_) => fs::File::open(&lock_path),
+            };
+            match made.or_else(|_| fs::File::open(&lock_path)) {
+                Ok(f) => f,
+                Err(_) => return Ok(None),
+            }
         };
-        let Ok(record) = serde_json::from_slice::<Record>(&text) else {
-            tracing::warn!(path = %record_path.display(), "unreadable artifact record; recomputing");
-            return Ok(false);
+        let locked = if exclusive {
+            file.lock()
+        } else {
+            file.lock_shared()
         };
-        let Ok(meta) = fs::metadata(data) else {
-            return Ok(false);
-        };
-        if record.key != *key || record.bytes != meta.len() || record.sha256 != file_sha256(data)? {
-            tracing::warn!(path = %data.display(), "artifact does not match its record; recomputing");
-            return Ok(false);
-        }
-        Ok(true)
+        locked.map_err(|e| DataError::io(&lock_path, e))?;
+        Ok(Some(file))
     }
 
-    /// Writes the record of a freshly written data file, atomically.
-    fn seal(&self, key: &ArtifactKey, data: &Path) -> Result<()> {
-        let meta = fs::metadata(data).map_err(|e| DataError::io(data, e))?;
-        let record = Record {
-            key: key.clone(),
-            sha256: file_sha256(data)?,
-            bytes: meta.len(),
+    /// An error writing into `dir`, as a read-only store when it is one.
+    fn write_error(&self, dir: &Path, e: std::io::Error) -> DataError {
+        match e.kind() {
+            std::io::ErrorKind::PermissionDenied | std::io::ErrorKind::ReadOnlyFilesystem => {
+                DataError::ReadOnly {
+                    path: self.root.clone(),
+                    reason: format!("artifact store: cannot write {}: {e}", dir.display()),
+                }
+            }
+            _ => DataError::io(dir, e),
+        }
+    }
+
+    /// Errors when the store's folder exists but nobody may write into it (no write permission
+    /// bits): checked before every write so that even a superuser, whom permissions do not stop,
+    /// leaves a store marked read-only alone.
+    fn check_writable(&self) -> Result<()> {
+        match fs::metadata(&self.root) {
+            Ok(meta) if meta.permissions().readonly() => Err(DataError::ReadOnly {
+                path: self.root.clone(),
+                reason: "artifact store has no write permission".into(),
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    /// The bytes stored at `data` if its record parses, names `key` and matches those very
+    /// bytes; read under the folder's shared lock.
+    fn read_valid(&self, key: &ArtifactKey, data: &Path) -> Result<Option<Vec<u8>>> {
+        let _lock = self.lock(data, false)?;
+        let record_path = Self::record_path(data);
+        let Ok(json) = fs::read(&record_path) else {
+            return Ok(None);
         };
-        let json = serde_json::to_vec_pretty(&record).map_err(|e| DataError::CorruptArtifact {
-            path: data.to_owned(),
-            reason: e.to_string(),
+        let record = match ArtifactRecord::from_json(&record_path, &json) {
+            Ok(r) => r,
+            Err(e) => {
+                tracing::warn!(error = %e, "recomputing");
+                return Ok(None);
+            }
+        };
+        let bytes = match fs::read(data) {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(DataError::io(data, e)),
+        };
+        if !record.matches(key, &bytes) {
+            tracing::warn!(path = %data.display(), "artifact does not match its record; recomputing");
+            return Ok(None);
+        }
+        Ok(Some(bytes))
+    }
+
+    /// Writes `bytes` at `data` and then its record, under the folder's exclusive lock.
+    fn write_sealed(&self, key: &ArtifactKey, data: &Path, bytes: &[u8]) -> Result<()> {
+        self.check_writable()?;
+        let _lock = self.lock(data, true)?;
+        write_atomic(data, |w| w.write_all(bytes))?;
+        let json = serde_json::to_vec_pretty(&ArtifactRecord::of(key, bytes)).map_err(|e| {
+            DataError::CorruptArtifact {
+                path: data.to_owned(),
+                reason: e.to_string(),
+            }
         })?;
         write_atomic(&Self::record_path(data), |w| w.write_all(&json))
     }
@@ -150,10 +255,10 @@ impl ArtifactStore {
         D: Dimension,
     {
         let path = self.path(key, "npy");
-        if !self.validate(key, &path)? {
+        let Some(bytes) = self.read_valid(key, &path)? else {
             return Ok(None);
-        }
-        match read_array(&path) {
+        };
+        match read_array_from_bytes(&path, bytes) {
             Ok(a) => Ok(Some(a)),
             Err(e) => {
                 tracing::warn!(error = %e, "stored artifact unreadable; recomputing");
@@ -169,8 +274,7 @@ impl ArtifactStore {
         D: Dimension,
     {
         let path = self.path(key, "npy");
-        write_array(&path, array)?;
-        self.seal(key, &path)?;
+        self.write_sealed(key, &path, &to_npy_bytes(array))?;
         Ok(path)
     }
 
@@ -196,21 +300,73 @@ impl ArtifactStore {
 
     /// Loads the raw bytes stored for `key` with extension `ext`, if valid.
     pub fn load_bytes(&self, key: &ArtifactKey, ext: &str) -> Result<Option<Vec<u8>>> {
-        let path = self.path(key, ext);
-        if !self.validate(key, &path)? {
-            return Ok(None);
-        }
-        fs::read(&path)
-            .map(Some)
-            .map_err(|e| DataError::io(&path, e))
+        self.read_valid(key, &self.path(key, ext))
     }
 
     /// Stores raw bytes (a model, a JSON table) under `key` with extension `ext`.
     pub fn save_bytes(&self, key: &ArtifactKey, ext: &str, bytes: &[u8]) -> Result<PathBuf> {
         let path = self.path(key, ext);
-        write_atomic(&path, |w| w.write_all(bytes))?;
-        self.seal(key, &path)?;
+        self.write_sealed(key, &path, bytes)?;
         Ok(path)
+    }
+
+    /// Every problem in the store, one line each: temp files, data files without a valid
+    /// record that matches them, records without data. Empty for a store in good order.
+    pub fn audit(&self) -> Result<Vec<String>> {
+        let mut problems = Vec::new();
+        if !self.root.exists() {
+            return Ok(problems);
+        }
+        for entry in walkdir::WalkDir::new(&self.root).sort_by_file_name() {
+            let entry = entry.map_err(|e| {
+                let path = e.path().unwrap_or(&self.root).to_owned();
+                DataError::io(path, std::io::Error::other(e.to_string()))
+            })?;
+            if !entry.file_type().is_file() {
+                continue;
+            }
+            let path = entry.path();
+            let name = entry.file_name().to_string_lossy();
+            if crate::atomic::is_temp_name(&name) {
+                problems.push(format!("{}: temp file left behind", path.display()));
+                continue;
+            }
+            if name == LOCK_FILE {
+                continue;
+            }
+            if let Some(data_name) = name.strip_suffix(".json")
+                && Path::new(data_name).extension().is_some()
+            {
+                if !path.with_file_name(data_name).is_file() {
+                    problems.push(format!("{}: record without its data file", path.display()));
+                }
+                continue;
+            }
+            let record_path = Self::record_path(path);
+            let problem = match fs::read(&record_path) {
+                Err(_) => Some("no record".to_owned()),
+                Ok(json) => match ArtifactRecord::from_json(&record_path, &json) {
+                    Err(e) => Some(e.to_string()),
+                    Ok(record) => {
+                        let ext = path
+                            .extension()
+                            .map_or(String::new(), |e| e.to_string_lossy().into_owned());
+                        let bytes = fs::read(path).map_err(|e| DataError::io(path, e))?;
+                        if self.path(&record.key, &ext) != path {
+                            Some("record names another key".into())
+                        } else if !record.matches(&record.key, &bytes) {
+                            Some("content does not match its record".into())
+                        } else {
+                            None
+                        }
+                    }
+                },
+            };
+            if let Some(p) = problem {
+                problems.push(format!("{}: {p}", path.display()));
+            }
+        }
+        Ok(problems)
     }
 }
 
@@ -282,5 +438,86 @@ mod tests {
         });
         assert!(r.is_err());
         assert!(!store.path(&key(3), "npy").exists());
+    }
+}
+
+#[cfg(test)]
+mod reliability_tests {
+    use super::*;
+    use ndarray::{Array2, array};
+
+    #[test]
+    fn audit_finds_temp_files_orphans_and_mismatches() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = ArtifactStore::new(dir.path());
+        let key = ArtifactKey::new("d", "t", "similarity", &1);
+        let path = store.save_array(&key, &array![[1.0f32, 2.0]]).unwrap();
+        store.save_bytes(&key, "json", b"{}").unwrap();
+        assert_eq!(store.audit().unwrap(), Vec::<String>::new());
+        let folder = path.parent().unwrap();
+        fs::write(folder.join(".tmp-x1y2z3.part"), b"half").unwrap();
+        fs::write(folder.join("labels-0123456789abcdef.npy"), b"orphan").unwrap();
+        let mut bytes = fs::read(&path).unwrap();
+        *bytes.last_mut().unwrap() ^= 1;
+        fs::write(&path, bytes).unwrap();
+        let problems = store.audit().unwrap();
+        assert_eq!(
+            problems,
+            [
+                format!(
+                    "{}: temp file left behind",
+                    folder.join(".tmp-x1y2z3.part").display()
+                ),
+                format!(
+                    "{}: no record",
+                    folder.join("labels-0123456789abcdef.npy").display()
+                ),
+                format!("{}: content does not match its record", path.display()),
+            ]
+        );
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn read_only_store_is_an_error_naming_it_and_still_readable() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("artifacts");
+        let store = ArtifactStore::new(&root);
+        let key = ArtifactKey::new("d", "t", "k", &1);
+        store.save_array(&key, &array![[3.0f32]]).unwrap();
+        fs::set_permissions(&root, fs::Permissions::from_mode(0o555)).unwrap();
+        let other = ArtifactKey::new("d", "t", "k", &2);
+        let msg = store
+            .save_array(&other, &array![[1.0f32]])
+            .unwrap_err()
+            .to_string();
+        fs::set_permissions(&root, fs::Permissions::from_mode(0o755)).unwrap();
+        assert_eq!(
+            msg,
+            format!(
+                "{}: folder is read-only, cannot write into it: artifact store has no write permission",
+                root.display()
+            )
+        );
+        let a: Array2<f32> = store.load_array(&key).unwrap().unwrap();
+        assert_eq!(a, array![[3.0f32]]);
+    }
+
+    #[test]
+    fn records_parse_and_match_only_their_bytes() {
+        let key = ArtifactKey::new("d", "t", "k", &1);
+        let record = ArtifactRecord::of(&key, b"abc");
+        let json = serde_json::to_vec(&record).unwrap();
+        let back = ArtifactRecord::from_json(Path::new("r.json"), &json).unwrap();
+        assert!(back.matches(&key, b"abc"));
+        assert!(!back.matches(&key, b"abd"));
+        let msg = ArtifactRecord::from_json(Path::new("r.json"), b"{\"key\": 1}")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.starts_with("r.json: corrupt artifact: unreadable record"),
+            "{msg}"
+        );
     }
 }

@@ -33,7 +33,13 @@ pub struct Precomputed {
 
 /// Reads a `precomputed_data_corrected.npy` file.
 pub fn read_precomputed(path: &Path) -> Result<Precomputed> {
-    let file = NpyFile::open(path)?;
+    let bytes = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
+    precomputed_from_bytes(path, bytes)
+}
+
+/// [`read_precomputed`] on the file's bytes; `path` names the file in errors.
+pub fn precomputed_from_bytes(path: &Path, bytes: Vec<u8>) -> Result<Precomputed> {
+    let file = NpyFile::parse(path, bytes)?;
     let expected = "VPR-Bench precomputed matches (an object array of 6 items)";
     let unexpected = |found: String| DataError::UnexpectedContent {
         path: path.to_owned(),
