@@ -247,9 +247,13 @@ impl Classifier {
             format: u32,
             config: ModelConfig,
         }
-        let header: Header =
-            serde_json::from_str(meta.get(METADATA_KEY).map_or("", String::as_str))
-                .map_err(|e| bad(format!("metadata `{METADATA_KEY}`: {e}")))?;
+        let Some(json) = meta.get(METADATA_KEY) else {
+            return Err(bad(format!(
+                "no `{METADATA_KEY}` metadata (not a model saved by vpr)"
+            )));
+        };
+        let header: Header = serde_json::from_str(json)
+            .map_err(|e| bad(format!("metadata `{METADATA_KEY}`: {e}")))?;
         if header.format != FORMAT {
             return Err(bad(format!("format {}, expected {FORMAT}", header.format)));
         }

@@ -170,9 +170,9 @@ pub fn load_image(path: &Path) -> Result<DynamicImage> {
         .map_err(|e| DataError::io(path, e))?
         .with_guessed_format()
         .map_err(|e| DataError::io(path, e))?;
-    reader.decode().map_err(|source| DataError::Image {
+    reader.decode().map_err(|error| DataError::Image {
         path: path.to_owned(),
-        source,
+        error,
     })
 }
 

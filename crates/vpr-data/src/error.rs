@@ -62,13 +62,13 @@ pub enum DataError {
         index: u64,
     },
     /// An image could not be decoded.
-    #[error("{path}: cannot decode image")]
+    #[error("{path}: cannot decode image: {error}")]
     Image {
         /// The image file.
         path: PathBuf,
-        /// The decoder's error.
-        #[source]
-        source: image::ImageError,
+        /// The decoder's error, shown in the message (not as a source: its own `source()`
+        /// repeats the same text, which an error chain would print twice).
+        error: image::ImageError,
     },
     /// A `.npy` file is malformed.
     #[error("{path}: not a valid .npy file: {reason}")]

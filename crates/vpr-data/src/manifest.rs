@@ -575,19 +575,25 @@ impl Manifests {
         }
         check_unique(&path, params.candidates.iter().map(String::as_str))?;
         check_unique(&path, params.datasets.iter().map(|d| d.name.as_str()))?;
+        // An unknown dataset or technique is an error in this experiment file: name it.
+        let in_file = |e: DataError| match e {
+            DataError::Unknown { .. } => invalid(e.to_string()),
+            other => other,
+        };
         let datasets = params
             .datasets
             .iter()
-            .map(|d| Ok((self.dataset(&d.name)?.clone(), d.role)))
+            .map(|d| Ok((self.dataset(&d.name).map_err(in_file)?.clone(), d.role)))
             .collect::<Result<Vec<_>>>()?;
-        let base = self.technique(&params.base)?.clone();
+        let base = self.technique(&params.base).map_err(in_file)?.clone();
         let candidates = params
             .candidates
             .iter()
-            .map(|c| Ok(self.technique(c)?.clone()))
+            .map(|c| Ok(self.technique(c).map_err(in_file)?.clone()))
             .collect::<Result<Vec<_>>>()?;
         let features = self
-            .technique(params.features.as_deref().unwrap_or(&params.base))?
+            .technique(params.features.as_deref().unwrap_or(&params.base))
+            .map_err(in_file)?
             .clone();
         let c = &params.classifier;
         if c.pca_dims == 0 || c.batch_size == 0 || c.max_epochs == 0 {

@@ -85,7 +85,7 @@ fn broken_manifests_name_the_file_and_the_problem() {
     fs::write(&exp, "name = 'x'\ndatasets = [{ name = 'tokyo', role = 'unseen' }]\nbase = 'a'\ncandidates = ['b']\n").unwrap();
     let msg = m.experiment("x").unwrap_err().to_string();
     assert!(
-        msg.starts_with("unknown dataset `tokyo` (known: corridor, "),
+        msg.contains(": invalid manifest: unknown dataset `tokyo` (known: corridor, "),
         "{msg}"
     );
     fs::write(&exp, "name = 'x'\ndatasets = [{ name = 'corridor', role = 'sideways' }]\nbase = 'a'\ncandidates = ['b']\n").unwrap();

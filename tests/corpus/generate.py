@@ -1,0 +1,211 @@
+#!/usr/bin/env python3
+"""Writes the bad-input corpus (needs numpy): small broken datasets, ground truth, matrices, models and
+manifests, one case each, beside this script. The files are committed; rerun after changing a
+case (python3 tests/corpus/generate.py). cases.toml lists each case, the command and the exact
+error it must give; tests/tests/bad_input_corpus.rs runs them through `vpr`."""
+import hashlib, io, json, pathlib, shutil, struct, zlib
+
+import numpy as np
+
+HERE = pathlib.Path(__file__).resolve().parent
+for sub in ["datasets", "ground-truth", "matrices", "models", "manifests"]:
+    shutil.rmtree(HERE / sub, ignore_errors=True)
+    (HERE / sub).mkdir()
+
+
+def png(path, value, w=8, h=6):
+    """A tiny grey PNG without any imaging library."""
+    raw = b"".join(b"\0" + bytes([value]) * w for _ in range(h))
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+                     + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+
+
+def npy(descr, shape, body, fortran=False):
+    header = "{'descr': %r, 'fortran_order': %s, 'shape': %s, }" % (descr, fortran, repr(tuple(shape)))
+    while (10 + len(header) + 1) % 64:
+        header += " "
+    header += "\n"
+    return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header.encode() + body
+
+
+def f4(values):
+    return b"".join(struct.pack("<f", v) for v in values)
+
+
+GOOD_CSV = "query,refs\n0,0\n1,1\n2,2 1\n"
+
+
+def dataset(name, queries=3, refs=3, gt=GOOD_CSV, gt_name="ground_truth.csv"):
+    d = HERE / "datasets" / name
+    for sub, n in [("query", queries), ("ref", refs)]:
+        (d / sub).mkdir(parents=True, exist_ok=True)
+        for i in range(n):
+            png(d / sub / f"{i:07}.png", 40 * i)
+    if gt is not None:
+        (d / gt_name).write_bytes(gt.encode() if isinstance(gt, str) else gt)
+    return d
+
+
+# A valid dataset the matrix cases are checked against.
+dataset("good")
+
+# Datasets.
+d = dataset("missing-ref"); shutil.rmtree(d / "ref")
+d = dataset("empty-query"); shutil.rmtree(d / "query"); (d / "query").mkdir()
+(d / "query" / ".keep").write_text("")  # git keeps no empty folder; hidden files are skipped
+d = dataset("not-an-image"); (d / "query" / "notes.txt").write_text("hello")
+d = dataset("corrupt-png"); (d / "ref" / "0000001.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
+d = dataset("empty-jpg"); (d / "ref" / "0000003.jpg").write_bytes(b"")
+d = dataset("no-index"); (d / "query" / "0000002.png").rename(d / "query" / "last.png")
+d = dataset("duplicate-index"); shutil.copy(d / "query" / "0000001.png", d / "query" / "1.png")
+dataset("no-ground-truth", gt=None)
+
+# Ground truth in the project's CSV format, checked with its dataset.
+dataset("gt-not-integer", gt="query,refs\n0,0\n1,x\n2,2\n")
+dataset("gt-no-comma", gt="query,refs\n0,0\n1 1\n2,2\n")
+dataset("gt-twice", gt="query,refs\n0,0\n0,1\n2,2\n")
+dataset("gt-query-out-of-range", gt="query,refs\n0,0\n9,1\n2,2\n")
+dataset("gt-negative-ref", gt="query,refs\n0,0\n1,-5\n2,2\n")
+dataset("gt-ref-out-of-range", gt="query,refs\n0,0\n1,7\n2,2\n")
+dataset("gt-too-few-rows", gt="query,refs\n0,0\n1,1\n")
+
+# VPR-Bench ground-truth files (.npy holding a pickled object array), checked alone.
+gt = HERE / "ground-truth"
+(gt / "numeric.npy").write_bytes(npy("<f4", (3, 2), f4([0] * 6)))
+(gt / "bad-pickle.npy").write_bytes(npy("|O", (3, 2), b"\x80\x02this is no pickle"))
+(gt / "text.npy").write_text("query,refs\n0,0\n")
+(gt / "truncated-header.npy").write_bytes(npy("|O", (3, 2), b"")[:40])
+
+
+def object_array(shape, items):
+    """An object array as numpy saves it (a pickle after the header)."""
+    a = np.empty(len(items), dtype=object)
+    for i, v in enumerate(items):
+        a[i] = v
+    buf = io.BytesIO()
+    np.save(buf, a.reshape(shape), allow_pickle=True)
+    return buf.getvalue()
+
+
+(gt / "wrong-shape.npy").write_bytes(object_array((3, 3), [0, [0], 1] * 3))
+(gt / "query-is-text.npy").write_bytes(object_array((2, 2), ["zero", [0], 1, [1]]))
+(gt / "refs-are-text.npy").write_bytes(object_array((2, 2), [0, "all", 1, [1]]))
+(gt / "query-twice.npy").write_bytes(object_array((2, 2), [0, [0], 0, [1]]))
+
+# Similarity matrices, read by `vpr recall --dataset datasets/good`.
+m = HERE / "matrices"
+full = npy("<f4", (3, 3), f4([0.5] * 9))
+(m / "truncated.npy").write_bytes(full[:-5])
+(m / "text.npy").write_text("a,b\n1,2\n")
+(m / "wrong-shape.npy").write_bytes(npy("<f4", (2, 3), f4([0.5] * 6)))
+(m / "nan.npy").write_bytes(npy("<f4", (3, 3), f4([0.5, 0.1, float("nan")] + [0.0] * 6)))
+(m / "one-dimensional.npy").write_bytes(npy("<f4", (9,), f4([0.5] * 9)))
+(m / "huge-header.npy").write_bytes(npy("<f4", (1000000, 1000000), f4([0.0] * 4)))
+(m / "complex.npy").write_bytes(npy("<c8", (3, 3), b"\0" * 72))
+(m / "big-endian.npy").write_bytes(npy(">f4", (3, 3), b"\0" * 36))
+(m / "fortran.npy").write_bytes(npy("<f4", (3, 3), f4([0.5] * 9), fortran=True))
+(m / "object.npy").write_bytes(object_array((3, 3), [0.5] * 9))
+(m / "two-by-two.npy").write_bytes(npy("<f4", (2, 2), f4([0, 1, 1, 0])))
+(m / "two-by-three.npy").write_bytes(npy("<f4", (2, 3), f4([0] * 6)))
+(m / "infinite.npy").write_bytes(npy("<f4", (2, 2), f4([0, float("inf"), 1, 0])))
+(m / "precomputed-five-items.npy").write_bytes(object_array((5,), [0, 1, 2, 3, 4]))
+
+# Models, inside otherwise valid databases of `vpr localize --db`.
+def safetensors(tensors, meta):
+    header, data = {"__metadata__": meta}, b""
+    for name, (shape, values) in tensors.items():
+        b = f4(values)
+        header[name] = {"dtype": "F32", "shape": list(shape), "data_offsets": [len(data), len(data) + len(b)]}
+        data += b
+    h = json.dumps(header).encode()
+    return struct.pack("<Q", len(h)) + h + data
+
+
+CONFIG = {"base": "sad", "candidates": ["hog"], "none_class": False, "hidden": [2], "dropout": 0.1,
+          "difference": "query-minus-ref"}
+TENSORS = {
+    "pca.mean": ((4,), [0] * 4), "pca.components": ((2, 4), [1, 0, 0, 0, 0, 1, 0, 0]), "pca.variances": ((2,), [1, 1]),
+    "layers.0.weight": ((2, 2), [1, 0, 0, 1]), "layers.0.bias": ((2,), [0, 0]),
+    "layers.1.weight": ((1, 2), [1, 1]), "layers.1.bias": ((1,), [0]),
+}
+
+
+def meta(fmt=1, config=CONFIG):
+    return {"vpr-classifier": json.dumps({"format": fmt, "config": config})}
+
+
+def database(name, model):
+    d = HERE / "models" / name
+    d.mkdir(parents=True)
+    refs = npy("<f4", (3, 4), f4([0.0] * 12))
+    techniques = []
+    for t in ["sad", "hog"]:
+        (d / f"{t}.npy").write_bytes(refs)
+        techniques.append({"name": t, "fingerprint": {"technique": t}, "dim": 4, "file": f"{t}.npy",
+                           "sha256": hashlib.sha256(refs).hexdigest()})
+    (d / "model.safetensors").write_bytes(model)
+    index = {"format": 1, "experiment": "corpus", "dataset": "good", "dataset_checksum": "0" * 64, "n_refs": 3,
+             "base": "sad", "features": "sad", "candidates": ["hog"], "static_pair": "hog",
+             "techniques": techniques, "model_sha256": hashlib.sha256(model).hexdigest()}
+    (d / "index.json").write_text(json.dumps(index, indent=2) + "\n")
+
+
+good_model = safetensors(TENSORS, meta())
+database("not-safetensors", b"not a model at all")
+database("truncated-model", good_model[: len(good_model) // 2])
+database("model-format-2", safetensors(TENSORS, meta(fmt=2)))
+database("model-missing-tensor", safetensors({k: v for k, v in TENSORS.items() if k != "layers.1.bias"}, meta()))
+database("model-misfit-layers", safetensors({**TENSORS, "layers.1.weight": ((1, 3), [1, 1, 1])}, meta()))
+database("model-no-metadata", safetensors(TENSORS, {}))
+
+# Manifests: folders with datasets.toml, techniques.toml and experiments/.
+DATASET = """[[dataset]]
+name = "good"
+folder = "good"
+description = "three frames"
+provenance = "generated"
+licence = "CC0"
+condition = "none"
+source = "user"
+obtain = "generate it"
+"""
+TECHNIQUES = """[[technique]]
+name = "sad"
+kind = "sad"
+
+[[technique]]
+name = "hog"
+kind = "hog"
+"""
+EXPERIMENT = """name = "corpus"
+datasets = [{ name = "good", role = "combined" }]
+base = "sad"
+candidates = ["hog"]
+"""
+
+
+def manifests(name, datasets=DATASET, techniques=TECHNIQUES, experiment=EXPERIMENT):
+    d = HERE / "manifests" / name
+    (d / "experiments").mkdir(parents=True)
+    (d / "datasets.toml").write_text(datasets)
+    (d / "techniques.toml").write_text(techniques)
+    (d / "experiments" / "corpus.toml").write_text(experiment)
+
+
+manifests("not-toml", datasets=DATASET + "name = \n")
+manifests("unknown-field", datasets=DATASET + 'colour = "blue"\n')
+manifests("dataset-twice", datasets=DATASET + "\n" + DATASET)
+manifests("no-checksum", datasets=DATASET.replace('source = "user"\nobtain = "generate it"\n', ""))
+manifests("bad-checksum", datasets=DATASET + 'checksum = "abc"\n')
+manifests("technique-twice", techniques=TECHNIQUES + '\n[[technique]]\nname = "sad"\nkind = "sad"\n')
+manifests("unknown-technique", experiment=EXPERIMENT.replace('["hog"]', '["hog", "nope"]'))
+manifests("base-is-candidate", experiment=EXPERIMENT.replace('["hog"]', '["hog", "sad"]'))
+manifests("no-datasets", experiment=EXPERIMENT.replace('[{ name = "good", role = "combined" }]', "[]"))
+manifests("bad-dropout", experiment=EXPERIMENT + "[classifier]\ndropout = 1.5\n")
+manifests("bad-role", experiment=EXPERIMENT.replace('"combined"', '"training"'))
+manifests("bad-difference", experiment=EXPERIMENT + '[classifier]\ndifference = "sideways"\n')
+manifests("unknown-dataset", experiment=EXPERIMENT.replace('name = "good"', 'name = "elsewhere"'))
+print("corpus written to", HERE)
