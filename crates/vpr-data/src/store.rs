@@ -334,13 +334,18 @@ impl ArtifactStore {
             if name == LOCK_FILE {
                 continue;
             }
+            // `X.npy.json` is the record of `X.npy`, but `X.log.json` may be a data file of
+            // its own (extension `log.json`, record `X.log.json.json`).
             if let Some(data_name) = name.strip_suffix(".json")
                 && Path::new(data_name).extension().is_some()
             {
-                if !path.with_file_name(data_name).is_file() {
-                    problems.push(format!("{}: record without its data file", path.display()));
+                if path.with_file_name(data_name).is_file() {
+                    continue; // a record; checked with its data file
                 }
-                continue;
+                if !Self::record_path(path).is_file() {
+                    problems.push(format!("{}: record without its data file", path.display()));
+                    continue;
+                }
             }
             let record_path = Self::record_path(path);
             let problem = match fs::read(&record_path) {
@@ -348,11 +353,11 @@ impl ArtifactStore {
                 Ok(json) => match ArtifactRecord::from_json(&record_path, &json) {
                     Err(e) => Some(e.to_string()),
                     Ok(record) => {
-                        let ext = path
-                            .extension()
-                            .map_or(String::new(), |e| e.to_string_lossy().into_owned());
+                        // The extension is what follows the key's own name (`log.json`).
+                        let stem = format!("{}-{}.", record.key.kind, record.key.fingerprint);
+                        let ext = name.strip_prefix(&stem).unwrap_or_default();
                         let bytes = fs::read(path).map_err(|e| DataError::io(path, e))?;
-                        if self.path(&record.key, &ext) != path {
+                        if ext.is_empty() || self.path(&record.key, ext) != path {
                             Some("record names another key".into())
                         } else if !record.matches(&record.key, &bytes) {
                             Some("content does not match its record".into())
@@ -453,6 +458,8 @@ mod reliability_tests {
         let key = ArtifactKey::new("d", "t", "similarity", &1);
         let path = store.save_array(&key, &array![[1.0f32, 2.0]]).unwrap();
         store.save_bytes(&key, "json", b"{}").unwrap();
+        // A data file whose extension itself ends in `.json` is not taken for a record.
+        store.save_bytes(&key, "log.json", b"[]").unwrap();
         assert_eq!(store.audit().unwrap(), Vec::<String>::new());
         let folder = path.parent().unwrap();
         fs::write(folder.join(".tmp-x1y2z3.part"), b"half").unwrap();
