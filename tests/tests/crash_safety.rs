@@ -183,7 +183,10 @@ fn killed_twenty_times_and_rerun_gives_the_uninterrupted_report() {
     let start = Instant::now();
     s.run(&clean_store, &clean_results, None);
     let warm = start.elapsed();
-    assert!(warm < cold, "a warm run ({warm:?}) is not faster than a cold one ({cold:?})");
+    assert!(
+        warm < cold,
+        "a warm run ({warm:?}) is not faster than a cold one ({cold:?})"
+    );
 
     let store = tmp.path().join("store");
     let results = tmp.path().join("results");
