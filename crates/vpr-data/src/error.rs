@@ -62,13 +62,13 @@ pub enum DataError {
         index: u64,
     },
     /// An image could not be decoded.
-    #[error("{path}: cannot decode image")]
+    #[error("{path}: cannot decode image: {error}")]
     Image {
         /// The image file.
         path: PathBuf,
-        /// The decoder's error.
-        #[source]
-        source: image::ImageError,
+        /// The decoder's error, shown in the message (not as a source: its own `source()`
+        /// repeats the same text, which an error chain would print twice).
+        error: image::ImageError,
     },
     /// A `.npy` file is malformed.
     #[error("{path}: not a valid .npy file: {reason}")]
@@ -243,6 +243,14 @@ pub enum DataError {
     #[error("invalid split: {reason}")]
     Split {
         /// What is wrong.
+        reason: String,
+    },
+    /// A folder the toolkit must write into cannot be written (permissions, read-only mount).
+    #[error("{path}: folder is read-only, cannot write into it: {reason}")]
+    ReadOnly {
+        /// The folder.
+        path: PathBuf,
+        /// Why, as the operating system or the check put it.
         reason: String,
     },
     /// A stored artifact is corrupt or does not match its record.
