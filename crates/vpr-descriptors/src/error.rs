@@ -93,6 +93,14 @@ pub enum DescriptorError {
         /// ONNX Runtime's message.
         reason: String,
     },
+    /// Learned state (a vocabulary, a PCA) that cannot be learned or used.
+    #[error("{what}: {reason}")]
+    Training {
+        /// What was being learned or used (`k-means`, `vocabulary`, `pca-whitening`…).
+        what: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
     /// The ONNX Runtime library cannot be found or loaded.
     #[error("onnx runtime: {reason}")]
     OnnxRuntime {

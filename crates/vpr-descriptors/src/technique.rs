@@ -41,6 +41,34 @@ pub trait Technique: Send + Sync {
     }
 }
 
+/// A shared technique is the technique (so one loaded with large learned state can be handed
+/// out many times).
+impl<T: Technique + ?Sized> Technique for std::sync::Arc<T> {
+    fn kind(&self) -> &'static str {
+        (**self).kind()
+    }
+
+    fn dim(&self) -> usize {
+        (**self).dim()
+    }
+
+    fn fingerprint(&self) -> Value {
+        (**self).fingerprint()
+    }
+
+    fn describe_into(&self, image: &DynamicImage, out: ArrayViewMut1<'_, f32>) -> Result<()> {
+        (**self).describe_into(image, out)
+    }
+
+    fn similarity(
+        &self,
+        queries: ArrayView2<'_, f32>,
+        refs: ArrayView2<'_, f32>,
+    ) -> Result<Array2<f32>> {
+        (**self).similarity(queries, refs)
+    }
+}
+
 /// Describes `n` images in parallel into an `n × dim` matrix; `load(i)` decodes image `i` (the
 /// caller's IO) and `tick` is called once per image, for progress.
 pub fn describe_all<E>(
