@@ -27,7 +27,7 @@ pub struct Model {
 /// Loads the trained model of `exp` on these datasets, checking it was trained for the
 /// experiment's techniques.
 pub fn model(ctx: &Context, exp: &Experiment, data: &[DatasetData], name: &str) -> Result<Model> {
-    let key = experiment::model_key(exp, data)?;
+    let key = experiment::model_key(ctx, exp, data)?;
     let path = ctx.store.path(&key, "safetensors");
     let Some(bytes) = ctx.store.load_bytes(&key, "safetensors")? else {
         bail!(
@@ -127,7 +127,12 @@ pub fn matrices(
     vpr_bench_dir: &Path,
 ) -> Result<(Array2<f32>, Vec<Array2<f32>>)> {
     let matrix = |t: &vpr_data::TechniqueEntry| -> Result<Array2<f32>> {
-        let built = pipeline::build(t, &toml::Table::new())?;
+        let built = pipeline::build(
+            ctx,
+            t,
+            &toml::Table::new(),
+            &pipeline::Training::Experiment(exp),
+        )?;
         pipeline::similarity(ctx, sd, &t.name, &built, vpr_bench_dir)
     };
     let base = matrix(&exp.base)?;

@@ -58,8 +58,9 @@ pub fn load(
     experiment: &Experiment,
     vpr_bench_dir: &Path,
 ) -> Result<Vec<DatasetData>> {
-    let features = pipeline::build(&experiment.features, &toml::Table::new())?;
-    let base = pipeline::build(&experiment.base, &toml::Table::new())?;
+    let training = pipeline::Training::Experiment(experiment);
+    let features = pipeline::build(ctx, &experiment.features, &toml::Table::new(), &training)?;
+    let base = pipeline::build(ctx, &experiment.base, &toml::Table::new(), &training)?;
     experiment
         .datasets
         .iter()
@@ -120,7 +121,11 @@ pub fn pca_rows(data: &[DatasetData]) -> Result<Array2<f32>> {
 
 /// The artifact key of an experiment's model: it depends on the experiment's settings, on what
 /// every technique computes (which decides labels and features) and on every dataset's content.
-pub fn model_key(experiment: &Experiment, data: &[DatasetData]) -> Result<ArtifactKey> {
+pub fn model_key(
+    ctx: &Context,
+    experiment: &Experiment,
+    data: &[DatasetData],
+) -> Result<ArtifactKey> {
     let checksums: Vec<&str> = data.iter().map(|d| d.sd.checksum.as_str()).collect();
     let mut techniques = vec![&experiment.base, &experiment.features];
     techniques.extend(&experiment.candidates);
@@ -128,8 +133,10 @@ pub fn model_key(experiment: &Experiment, data: &[DatasetData]) -> Result<Artifa
         .iter()
         .map(|t| {
             Ok(pipeline::fingerprint(&pipeline::build(
+                ctx,
                 t,
                 &toml::Table::new(),
+                &pipeline::Training::Experiment(experiment),
             )?))
         })
         .collect::<Result<Vec<_>>>()?;

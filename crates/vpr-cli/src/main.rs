@@ -5,6 +5,7 @@ mod context;
 mod cost;
 mod evaluation;
 mod experiment;
+mod learned;
 mod pipeline;
 mod progress;
 

@@ -12,12 +12,14 @@ use vpr_data::{
     ArtifactKey, DataError, Dataset, NeededFile, TechniqueEntry, content_checksum, read_precomputed,
 };
 use vpr_descriptors::cohog::CoHogParams;
+use vpr_descriptors::densevlad::DenseVladParams;
 use vpr_descriptors::hog::HogParams;
 use vpr_descriptors::onnx::{OnnxParams, OnnxTechnique, resolve_model_path};
 use vpr_descriptors::sad::SadParams;
 use vpr_descriptors::{DescriptorError, Technique, describe_all};
 
 use crate::context::Context;
+pub use crate::learned::Training;
 use crate::progress;
 
 /// A technique ready to run.
@@ -158,7 +160,7 @@ pub fn needed_files(
         "onnx" => onnx_model(entry, &toml::Table::new())
             .map(|(_, f)| vec![f])
             .map_err(|e| format!("{e:#}")),
-        "vpr-bench-precomputed" => match build(entry, &toml::Table::new()) {
+        "vpr-bench-precomputed" => match precomputed(entry) {
             Ok(Built::Precomputed { dataset, folder }) => Ok(vec![NeededFile {
                 what: "precomputed matrix".into(),
                 path: precomputed_path(vpr_bench_dir, &dataset, &folder),
@@ -171,13 +173,53 @@ pub fn needed_files(
     }
 }
 
-/// Builds the technique a manifest entry describes, with `overrides` on its parameters.
+/// A `vpr-bench-precomputed` entry's dataset and folder.
+fn precomputed(entry: &TechniqueEntry) -> Result<Built> {
+    let get = |k: &str| {
+        entry
+            .params
+            .get(k)
+            .and_then(|v| v.as_str())
+            .map(str::to_owned)
+            .with_context(|| {
+                format!(
+                    "technique `{}`: parameter `{k}` (a string) is missing",
+                    entry.name
+                )
+            })
+    };
+    Ok(Built::Precomputed {
+        dataset: get("dataset")?,
+        folder: get("folder")?,
+    })
+}
+
+/// Builds the technique a manifest entry describes, with `overrides` on its parameters; a
+/// technique with learned state (`densevlad`) learns it from `training` or loads it from the
+/// store (see [`crate::learned`]).
 ///
 /// A model file that is absent fails here, naming the file, where it goes and how to get it
 /// (the entry's `obtain`); an unpinned model (no `sha256`) is loaded with a warning.
-pub fn build(entry: &TechniqueEntry, overrides: &toml::Table) -> Result<Built> {
+pub fn build(
+    ctx: &Context,
+    entry: &TechniqueEntry,
+    overrides: &toml::Table,
+    training: &Training<'_>,
+) -> Result<Built> {
     let native = |t: Box<dyn Technique>| Ok(Built::Native(t));
     match entry.kind.as_str() {
+        "densevlad" => {
+            let spec = params::<DenseVladParams>(entry, overrides)?
+                .validate()
+                .with_context(|| format!("technique `{}`", entry.name))?;
+            // Overridden parameters learn state of their own (the name keys the artifacts).
+            native(Box::new(crate::learned::densevlad(
+                ctx,
+                &entry.name,
+                spec,
+                training,
+            )?))
+        }
         "sad" => native(Box::new(params::<SadParams>(entry, overrides)?.validate()?)),
         "hog" => native(Box::new(params::<HogParams>(entry, overrides)?.validate()?)),
         "cohog" => native(Box::new(
@@ -218,27 +260,9 @@ pub fn build(entry: &TechniqueEntry, overrides: &toml::Table) -> Result<Built> {
                 loaded: OnceLock::new(),
             })))
         }
-        "vpr-bench-precomputed" => {
-            let get = |k: &str| {
-                entry
-                    .params
-                    .get(k)
-                    .and_then(|v| v.as_str())
-                    .map(str::to_owned)
-                    .with_context(|| {
-                        format!(
-                            "technique `{}`: parameter `{k}` (a string) is missing",
-                            entry.name
-                        )
-                    })
-            };
-            Ok(Built::Precomputed {
-                dataset: get("dataset")?,
-                folder: get("folder")?,
-            })
-        }
+        "vpr-bench-precomputed" => precomputed(entry),
         other => bail!(
-            "technique `{}`: unknown kind `{other}` (known: sad, hog, cohog, onnx, vpr-bench-precomputed)",
+            "technique `{}`: unknown kind `{other}` (known: sad, hog, cohog, densevlad, onnx, vpr-bench-precomputed)",
             entry.name
         ),
     }

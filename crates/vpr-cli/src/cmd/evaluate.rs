@@ -39,7 +39,14 @@ pub fn run(ctx: &Context, args: EvaluateArgs) -> Result<()> {
     techniques.extend(&exp.candidates);
     let built = techniques
         .iter()
-        .map(|t| pipeline::build(t, &toml::Table::new()))
+        .map(|t| {
+            pipeline::build(
+                ctx,
+                t,
+                &toml::Table::new(),
+                &pipeline::Training::Experiment(&exp),
+            )
+        })
         .collect::<Result<Vec<_>>>()?;
     let position = |name: &str| candidates.iter().position(|c| c == name).unwrap_or(0);
     let average = position(&table.best_average_pair);

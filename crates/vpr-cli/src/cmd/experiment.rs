@@ -43,10 +43,11 @@ fn similarity(ctx: &Context, args: CheckArgs) -> Result<()> {
     let bench = &args.exp.vpr_bench_dir;
     let mut techniques = vec![&experiment.base];
     techniques.extend(&experiment.candidates);
+    let training = pipeline::Training::Experiment(&experiment);
     for (entry, _) in &experiment.datasets {
         let sd = StageDataset::open_entry(ctx, entry)?;
         for t in &techniques {
-            let built = pipeline::build(t, &toml::Table::new())?;
+            let built = pipeline::build(ctx, t, &toml::Table::new(), &training)?;
             let start = Instant::now();
             let m = pipeline::similarity(ctx, &sd, &t.name, &built, bench)?;
             println!(
@@ -58,7 +59,7 @@ fn similarity(ctx: &Context, args: CheckArgs) -> Result<()> {
                 start.elapsed().as_secs_f64()
             );
         }
-        let features = pipeline::build(&experiment.features, &toml::Table::new())?;
+        let features = pipeline::build(ctx, &experiment.features, &toml::Table::new(), &training)?;
         for side in [Side::Query, Side::Ref] {
             pipeline::descriptors(ctx, &sd, &experiment.features.name, &features, side)?;
         }

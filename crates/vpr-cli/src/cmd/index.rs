@@ -84,7 +84,12 @@ fn build(ctx: &Context, args: BuildArgs) -> Result<()> {
     techniques.extend(&exp.candidates);
     let mut described = Vec::new();
     for t in techniques {
-        let built = pipeline::build(t, &toml::Table::new())?;
+        let built = pipeline::build(
+            ctx,
+            t,
+            &toml::Table::new(),
+            &pipeline::Training::Experiment(&exp),
+        )?;
         if matches!(built, pipeline::Built::Precomputed { .. }) {
             bail!(
                 "technique `{}` is a VPR-Bench import (scores of VPR-Bench's queries only): the online path needs techniques that describe images",

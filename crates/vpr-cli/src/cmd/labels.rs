@@ -80,11 +80,16 @@ pub(crate) fn dataset_labels(
     sd: &StageDataset,
 ) -> Result<Labels> {
     let ds = &sd.ds;
-    let base = similarity(ctx, vpr_bench_dir, &experiment.base, sd)?;
+    let base = similarity(ctx, vpr_bench_dir, experiment, &experiment.base, sd)?;
     let candidates = experiment
         .candidates
         .iter()
-        .map(|t| Ok((t.name.as_str(), similarity(ctx, vpr_bench_dir, t, sd)?)))
+        .map(|t| {
+            Ok((
+                t.name.as_str(),
+                similarity(ctx, vpr_bench_dir, experiment, t, sd)?,
+            ))
+        })
         .collect::<Result<Vec<_>>>()?;
     let views: Vec<_> = candidates.iter().map(|(n, m)| (*n, m.view())).collect();
     let labels = label(
@@ -109,10 +114,16 @@ pub(crate) fn dataset_labels(
 fn similarity(
     ctx: &Context,
     vpr_bench_dir: &Path,
+    experiment: &Experiment,
     technique: &TechniqueEntry,
     sd: &StageDataset,
 ) -> Result<Array2<f32>> {
-    let built = pipeline::build(technique, &toml::Table::new())?;
+    let built = pipeline::build(
+        ctx,
+        technique,
+        &toml::Table::new(),
+        &pipeline::Training::Experiment(experiment),
+    )?;
     pipeline::similarity(ctx, sd, &technique.name, &built, vpr_bench_dir)
 }
 

@@ -93,6 +93,31 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
     }
     let db = Database::open(&args.db)?;
     let manifests = ctx.manifests()?;
+    // Learned techniques find in the store (or learn) what the database's experiment learned;
+    // the experiment is read only when one of them needs it.
+    let learned = db.index.techniques.iter().any(|t| {
+        manifests
+            .technique(&t.name)
+            .is_ok_and(|e| e.kind == "densevlad")
+    });
+    let experiment = if learned {
+        Some(
+            manifests
+                .experiment(&db.index.experiment)
+                .with_context(|| {
+                    format!(
+                        "database {} has learned techniques: their experiment is needed",
+                        args.db.display()
+                    )
+                })?,
+        )
+    } else {
+        None
+    };
+    let training = match &experiment {
+        Some(e) => pipeline::Training::Experiment(e),
+        None => pipeline::Training::None,
+    };
     let mut built: BTreeMap<String, Built> = BTreeMap::new();
     for t in &db.index.techniques {
         let entry = manifests.technique(&t.name).with_context(|| {
@@ -102,7 +127,10 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
                 t.name
             )
         })?;
-        built.insert(t.name.clone(), pipeline::build(entry, &toml::Table::new())?);
+        built.insert(
+            t.name.clone(),
+            pipeline::build(ctx, entry, &toml::Table::new(), &training)?,
+        );
     }
     let mut techniques: BTreeMap<&str, &dyn Technique> = BTreeMap::new();
     for (name, b) in &built {

@@ -35,8 +35,9 @@ pub fn run(ctx: &Context, args: SimilarityArgs) -> Result<()> {
     let manifests = ctx.manifests()?;
     let entry = manifests.technique(&args.technique)?;
     let overrides = pipeline::parse_overrides(&args.sets)?;
-    let built = pipeline::build(entry, &overrides)?;
     let sd = StageDataset::open(&args.dataset)?;
+    // Outside an experiment a learned technique learns from the dataset's references.
+    let built = pipeline::build(ctx, entry, &overrides, &pipeline::Training::Dataset(&sd))?;
     // Overridden parameters change the fingerprint, so they get artifacts of their own.
     let m = pipeline::similarity(ctx, &sd, &entry.name, &built, &args.vpr_bench_dir)?;
     npy::write_array(&args.out, &m)?;

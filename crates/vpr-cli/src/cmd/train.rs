@@ -70,7 +70,7 @@ fn split_rows(
 pub fn run(ctx: &Context, args: TrainArgs) -> Result<()> {
     let exp = args.exp.read(ctx)?;
     let data = experiment::load(ctx, &exp, &args.exp.vpr_bench_dir)?;
-    let key = experiment::model_key(&exp, &data)?;
+    let key = experiment::model_key(ctx, &exp, &data)?;
     if !args.force && args.sweep.is_none() && ctx.store.load_bytes(&key, "safetensors")?.is_some() {
         println!(
             "model up to date: {} (--force trains again)",
