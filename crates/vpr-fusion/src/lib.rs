@@ -5,7 +5,7 @@
 //! tell references apart for a query adds nothing to the fused score. NaN or infinite scores are
 //! an error naming the technique and the query.
 
-use ndarray::{Array1, Array2, ArrayView1, ArrayView2, ArrayViewMut1, Axis};
+use ndarray::{Array1, Array2, ArrayView1, ArrayView2, ArrayViewMut1, Axis, Zip};
 use rayon::prelude::*;
 
 /// What can go wrong while fusing.
@@ -78,7 +78,6 @@ fn check_shapes(matrices: &[ArrayView2<'_, f32>]) -> Result<(usize, usize), Fusi
 
 /// Minimum and maximum of a row, or `None` if it holds a NaN or an infinity. Eight lanes at a
 /// time, so the compiler vectorises it; `v * 0.0` is NaN exactly for non-finite `v`.
-#[inline(always)]
 fn min_max_finite(row: &[f32]) -> Option<(f32, f32)> {
     let mut lo = [f32::INFINITY; 8];
     let mut hi = [f32::NEG_INFINITY; 8];
@@ -112,51 +111,9 @@ fn min_max_finite(row: &[f32]) -> Option<(f32, f32)> {
 /// whose row holds a non-finite score.
 pub fn fuse_row_into(
     rows: &[ArrayView1<'_, f32>],
-    out: ArrayViewMut1<'_, f32>,
-) -> Result<(), usize> {
-    dispatch_fuse_row(rows, out, false).map(|_| ())
-}
-
-/// [`fuse_row_into`], then the argmax of `out` when `argmax_too` (else 0), compiled for AVX2
-/// when the CPU has it: the project builds for the baseline x86-64, whose 4-lane SSE makes
-/// these loops compute-bound well below memory bandwidth.
-fn dispatch_fuse_row(
-    rows: &[ArrayView1<'_, f32>],
-    out: ArrayViewMut1<'_, f32>,
-    argmax_too: bool,
-) -> Result<usize, usize> {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, the only requirement of the function.
-        #[allow(unsafe_code)]
-        return unsafe { fuse_row_avx2(rows, out, argmax_too) };
-    }
-    fuse_row_generic(rows, out, argmax_too)
-}
-
-/// [`fuse_row_generic`] compiled with AVX2 enabled.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn fuse_row_avx2(
-    rows: &[ArrayView1<'_, f32>],
-    out: ArrayViewMut1<'_, f32>,
-    argmax_too: bool,
-) -> Result<usize, usize> {
-    fuse_row_generic(rows, out, argmax_too)
-}
-
-#[inline(always)]
-fn fuse_row_generic(
-    rows: &[ArrayView1<'_, f32>],
     mut out: ArrayViewMut1<'_, f32>,
-    argmax_too: bool,
-) -> Result<usize, usize> {
+) -> Result<(), usize> {
     out.fill(0.0);
-    let mut owned = None;
-    let acc: &mut [f32] = match out.as_slice_mut() {
-        Some(slice) => slice,
-        None => owned.insert(vec![0.0f32; out.len()]),
-    };
     for (t, row) in rows.iter().enumerate() {
         let contiguous = row.as_slice().map(std::borrow::Cow::Borrowed);
         let values = contiguous.unwrap_or_else(|| std::borrow::Cow::Owned(row.to_vec()));
@@ -164,16 +121,12 @@ fn fuse_row_generic(
         let range = hi - lo;
         if range > 0.0 && range.is_finite() {
             let inv = 1.0 / range;
-            for (o, &s) in acc.iter_mut().zip(values.iter()) {
-                *o += (s - lo) * inv;
-            }
+            Zip::from(&mut out)
+                .and(row)
+                .for_each(|o, &s| *o += (s - lo) * inv);
         }
     }
-    let best = if argmax_too { argmax_slice(acc) } else { 0 };
-    if let Some(acc) = owned {
-        out.assign(&ArrayView1::from(&acc[..]));
-    }
-    Ok(best)
+    Ok(())
 }
 
 /// The error for the first non-finite score of `technique`'s row `query`.
@@ -221,11 +174,8 @@ pub fn fused_argmax(matrices: &[ArrayView2<'_, f32>]) -> Result<Vec<usize>, Fusi
             || Array1::<f32>::zeros(cols),
             |buf, q| {
                 let rows: Vec<ArrayView1<'_, f32>> = matrices.iter().map(|m| m.row(q)).collect();
-                let slices: Option<Vec<&[f32]>> = rows.iter().map(|r| r.to_slice()).collect();
-                match slices {
-                    Some(slices) if cols <= u32::MAX as usize => dispatch_fused_argmax(&slices),
-                    _ => dispatch_fuse_row(&rows, buf.view_mut(), true),
-                }
+                fuse_row_into(&rows, buf.view_mut())?;
+                Ok(argmax(buf.view()).unwrap_or(0))
             },
         )
         .collect();
@@ -233,76 +183,6 @@ pub fn fused_argmax(matrices: &[ArrayView2<'_, f32>]) -> Result<Vec<usize>, Fusi
         .enumerate()
         .map(|(q, b)| b.map_err(|t| non_finite(matrices, t, q)))
         .collect()
-}
-
-/// The argmax of the fused row of contiguous `rows` without writing the row: the min–max of
-/// each, then one pass summing the normalised scores eight references at a time while keeping
-/// each lane's best (ties to the lower index); compiled for AVX2 when the CPU has it. The
-/// sums are formed in the same order as [`fuse_row_into`]'s, so the winner is the same.
-fn dispatch_fused_argmax(rows: &[&[f32]]) -> Result<usize, usize> {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, the only requirement of the function.
-        #[allow(unsafe_code)]
-        return unsafe { fused_argmax_avx2(rows) };
-    }
-    fused_argmax_generic(rows)
-}
-
-/// [`fused_argmax_generic`] compiled with AVX2 enabled.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn fused_argmax_avx2(rows: &[&[f32]]) -> Result<usize, usize> {
-    fused_argmax_generic(rows)
-}
-
-#[inline(always)]
-fn fused_argmax_generic(rows: &[&[f32]]) -> Result<usize, usize> {
-    let n = rows.first().map_or(0, |r| r.len());
-    // A constant row normalises to zeros and adds nothing, as in `fuse_row_into`.
-    let mut terms: Vec<(&[f32], f32, f32)> = Vec::with_capacity(rows.len());
-    for (t, row) in rows.iter().enumerate() {
-        let (lo, hi) = min_max_finite(row).ok_or(t)?;
-        let range = hi - lo;
-        if range > 0.0 && range.is_finite() {
-            terms.push((row, lo, 1.0 / range));
-        }
-    }
-    let mut best_v = [f32::NEG_INFINITY; 8];
-    let mut best_i = [0u32; 8];
-    let full = n / 8 * 8;
-    for base in (0..full).step_by(8) {
-        let mut v = [0.0f32; 8];
-        for &(row, lo, inv) in &terms {
-            let r = &row[base..base + 8];
-            for i in 0..8 {
-                v[i] += (r[i] - lo) * inv;
-            }
-        }
-        for i in 0..8 {
-            let better = v[i] > best_v[i];
-            best_v[i] = if better { v[i] } else { best_v[i] };
-            best_i[i] = if better { (base + i) as u32 } else { best_i[i] };
-        }
-    }
-    let (mut value, mut index) = (f32::NEG_INFINITY, usize::MAX);
-    for i in 0..8 {
-        let at = best_i[i] as usize;
-        if best_v[i] > value || (best_v[i] == value && at < index) {
-            (value, index) = (best_v[i], at);
-        }
-    }
-    // The tail lies after every lane's references, so only a strictly higher score wins.
-    for j in full..n {
-        let mut v = 0.0f32;
-        for &(row, lo, inv) in &terms {
-            v += (row[j] - lo) * inv;
-        }
-        if v > value {
-            (value, index) = (v, j);
-        }
-    }
-    Ok(if index == usize::MAX { 0 } else { index })
 }
 
 /// A source of similarity rows that can be read a block of queries at a time, so fusing many
@@ -426,12 +306,6 @@ pub fn argmax(scores: ArrayView1<'_, f32>) -> Option<usize> {
         || std::borrow::Cow::Owned(scores.to_vec()),
         std::borrow::Cow::Borrowed,
     );
-    Some(argmax_slice(&values))
-}
-
-/// [`argmax`] of a slice (0 when empty).
-#[inline(always)]
-fn argmax_slice(values: &[f32]) -> usize {
     // The maximum eight lanes at a time, then the first position holding it: two passes over a
     // row in cache, both vectorised, instead of one branchy pass.
     let mut lanes = [f32::NEG_INFINITY; 8];
@@ -446,7 +320,7 @@ fn argmax_slice(values: &[f32]) -> usize {
         .iter()
         .chain(&lanes)
         .fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m });
-    values.iter().position(|&v| v == max).unwrap_or(0)
+    Some(values.iter().position(|&v| v == max).unwrap_or(0))
 }
 
 /// The indices of the `k` highest scores, best first, ties going to the lower index.
