@@ -47,6 +47,17 @@ fn bench(c: &mut Criterion) {
     group.bench_function(BenchmarkId::new("predict", "4096->128->32->9"), |b| {
         b.iter(|| classifier.predict(q, r).unwrap())
     });
+    // The default experiment's base (open_nsfw's ResNet stage 2) describes with 512 values.
+    let small = Classifier::new(
+        classifier.config.clone(),
+        Pca::fit(random(2000, 512, 8).view(), 128, 0).unwrap(),
+        classifier.layers.clone(),
+    )
+    .unwrap();
+    let x512 = random(2, 512, 9);
+    group.bench_function(BenchmarkId::new("predict", "512->128->32->9"), |b| {
+        b.iter(|| small.predict(x512.row(0), x512.row(1)).unwrap())
+    });
     let features = classifier.features(q, r).unwrap();
     group.bench_function(BenchmarkId::new("mlp", "128->32->9"), |b| {
         b.iter(|| classifier.choose(classifier.logits(features.view()).view()))
