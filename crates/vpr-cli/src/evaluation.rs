@@ -22,6 +22,8 @@ pub struct Model {
     pub path: PathBuf,
     /// Its artifact key; predictions are keyed by its fingerprint.
     pub key: ArtifactKey,
+    /// The stored file's bytes, as checked by the store (what a database copies).
+    pub bytes: Vec<u8>,
 }
 
 /// Loads the trained model of `exp` on these datasets, checking it was trained for the
@@ -42,6 +44,7 @@ pub fn model(ctx: &Context, exp: &Experiment, data: &[DatasetData], name: &str) 
         classifier,
         path,
         key,
+        bytes,
     })
 }
 

@@ -192,13 +192,11 @@ mod tests {
 
     #[test]
     fn known_and_unknown_experiments() {
-        let names: Vec<_> = experiment("vpr-bench-spedtest")
-            .unwrap()
-            .iter()
-            .map(|s| s.name)
-            .collect();
+        let names = |name: &str| -> Vec<&str> {
+            experiment(name).unwrap().iter().map(|s| s.name).collect()
+        };
         assert_eq!(
-            names,
+            names("vpr-bench-spedtest"),
             [
                 "data",
                 "check",
@@ -212,13 +210,8 @@ mod tests {
                 "report"
             ]
         );
-        let names: Vec<_> = experiment("default")
-            .unwrap()
-            .iter()
-            .map(|s| s.name)
-            .collect();
         assert_eq!(
-            names,
+            names("default"),
             [
                 "data",
                 "check",

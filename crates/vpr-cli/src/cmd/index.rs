@@ -109,8 +109,6 @@ fn build(ctx: &Context, args: BuildArgs) -> Result<()> {
         .collect();
     let candidates = evaluation::candidate_names(&exp);
     let static_pair = candidates[best_average_pair(&data, candidates.len())].clone();
-    let bytes = std::fs::read(&model.path)
-        .with_context(|| format!("cannot read {}", model.path.display()))?;
     let index = Database::write(
         &args.out,
         Provenance {
@@ -123,7 +121,7 @@ fn build(ctx: &Context, args: BuildArgs) -> Result<()> {
             static_pair,
         },
         &refs,
-        &bytes,
+        &model.bytes,
     )?;
     println!(
         "database {}: {} references of {} for {} techniques (base {}, static pair {})",
