@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
-# Runs every fuzz target for SECONDS (default 600) each, two at a time (the machine has two
-# cores), on stable Rust (RUSTC_BOOTSTRAP=1, no sanitizer runtime), from seeds gathered by
+# Runs every fuzz target for SECONDS (default 600) each, JOBS (default 2, the machine's cores)
+# at a time, on stable Rust (RUSTC_BOOTSTRAP=1, no sanitizer runtime), from seeds gathered by
 # gather-seeds.sh into CORPUS (default fuzz/corpus). Every input must finish in 1 s
 # (-timeout=1) within 2 GiB of RSS and no single allocation over 512 MiB, so a header that
 # claims a 10^12-element array must fail before allocating. Logs go to CORPUS/../logs/.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 seconds="${1:-600}"
+jobs="${JOBS:-2}"
 corpus="${CORPUS:-$here/corpus}"
 logs="$(dirname "$corpus")/logs"
 mkdir -p "$logs"
@@ -20,9 +21,10 @@ run() {
     > "$logs/$1.log" 2>&1 && echo "$1: ok" || echo "$1: FAILED (see $logs/$1.log)"
 }
 targets=(npy ground_truth precomputed manifest model record)
-for ((i = 0; i < ${#targets[@]}; i += 2)); do
-  run "${targets[i]}" &
-  [ -n "${targets[i+1]:-}" ] && run "${targets[i+1]}" &
+for ((i = 0; i < ${#targets[@]}; i += jobs)); do
+  for ((j = i; j < i + jobs && j < ${#targets[@]}; j++)); do
+    run "${targets[j]}" &
+  done
   wait
 done
 for t in "${targets[@]}"; do

@@ -1,5 +1,6 @@
-//! Learned state of techniques (DenseVLAD's vocabulary and PCA-whitening): learned from
-//! training images, kept in the artifact store, loaded once per process.
+//! Learned state of techniques (DenseVLAD's vocabulary and PCA-whitening; an ONNX technique's
+//! `vlad` vocabulary and `pca_whiten` whitening): learned from training images, kept in the
+//! artifact store, loaded once per process.
 //!
 //! Which images train a technique ([`Training`]): in an experiment, the training split of every
 //! combined dataset — the training queries and the same leading share of the references, as the
@@ -9,7 +10,9 @@
 //! vocabulary-determining parameters and the training images' identity (each dataset's content
 //! checksum and the index ranges used); the PCA additionally by the vocabulary's checksum. The
 //! technique's fingerprint holds both checksums, so its descriptors are re-keyed whenever the
-//! learned state changes.
+//! learned state changes. An ONNX technique's state is keyed the same way by its fingerprint
+//! (model checksum and parameters) and the training images; its network is loaded only when
+//! something is not yet in the store.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -21,10 +24,11 @@ use rayon::prelude::*;
 use serde_json::{Value, json};
 use vpr_data::{ArtifactKey, DatasetRole, Experiment, Splits};
 use vpr_descriptors::densevlad::{DenseVlad, DenseVladSpec};
+use vpr_descriptors::onnx::Pooling;
 use vpr_descriptors::vlad::{PcaWhitening, Vocabulary};
 
 use crate::context::Context;
-use crate::pipeline::StageDataset;
+use crate::pipeline::{LazyOnnx, StageDataset, StageError};
 use crate::progress;
 
 /// Bumped whenever the way learned state is computed from the same inputs changes.
@@ -93,6 +97,99 @@ fn training_images(ctx: &Context, training: &Training<'_>) -> Result<TrainingIma
 fn cache() -> &'static Mutex<HashMap<String, Arc<DenseVlad>>> {
     static CACHE: OnceLock<Mutex<HashMap<String, Arc<DenseVlad>>>> = OnceLock::new();
     CACHE.get_or_init(|| Mutex::new(HashMap::new()))
+}
+
+/// The whitenings of ONNX techniques loaded in this process, by their key's fingerprint.
+fn pca_cache() -> &'static Mutex<HashMap<String, Arc<PcaWhitening>>> {
+    static CACHE: OnceLock<Mutex<HashMap<String, Arc<PcaWhitening>>>> = OnceLock::new();
+    CACHE.get_or_init(|| Mutex::new(HashMap::new()))
+}
+
+/// A whitening as the store keeps it: one array, the mean, then the projection's rows.
+fn stack_pca(p: &PcaWhitening) -> Array2<f32> {
+    let mut out = Array2::<f32>::zeros((p.output_dim() + 1, p.input_dim()));
+    out.row_mut(0).assign(&p.mean());
+    out.slice_mut(s![1.., ..]).assign(&p.projection());
+    out
+}
+
+/// The whitening [`stack_pca`] stored.
+fn unstack_pca(stacked: &Array2<f32>) -> Result<PcaWhitening> {
+    let mean: Array1<f32> = stacked.row(0).to_owned();
+    let projection = stacked.slice(s![1.., ..]).to_owned();
+    Ok(PcaWhitening::new(mean, projection)?)
+}
+
+/// Learns what an ONNX technique learns — its `vlad` vocabulary, then its whitening of the
+/// pooled rows — on `training`, or loads it from the store, and sets it on `lazy`.
+pub fn onnx(ctx: &Context, lazy: &mut LazyOnnx, training: &Training<'_>) -> Result<()> {
+    let images = training_images(ctx, training)?;
+    let n = images.paths.len();
+    let name = lazy.name().to_owned();
+    let load = |i: usize| -> std::result::Result<_, StageError> {
+        Ok(vpr_data::dataset::load_image(&images.paths[i])?)
+    };
+    let key = |what: &str, lazy: &LazyOnnx| {
+        ArtifactKey::new(
+            "_",
+            &name,
+            what,
+            &json!({ "technique": lazy.fingerprint(), "images": images.identity, "version": VERSION }),
+        )
+    };
+    if lazy.params().pooling == Pooling::Vlad {
+        let centres = ctx
+            .store
+            .get_or_compute(&key("vocabulary", lazy), || -> Result<Array2<f32>> {
+                let t = lazy.get()?;
+                let quota = t.vlad_quota(n);
+                let bar = progress::bar(n as u64, &format!("{name} vocabulary samples"), ctx.quiet);
+                let features = t.local_features_all(n, quota, load, &|| bar.inc(1))?;
+                bar.finish_and_clear();
+                ctx.say(format!(
+                    "{name}: learning the vlad vocabulary from {} local features of {n} training images",
+                    features.nrows()
+                ));
+                Ok(t.train_vocabulary(features.view())?.centres().to_owned())
+            })
+            .with_context(|| format!("technique `{name}`: vocabulary"))?;
+        lazy.set_vocabulary(Vocabulary::new(centres)?)?;
+    }
+    if lazy.params().pca_whiten.is_some() {
+        let pca_key = key("pca", lazy);
+        let cached = pca_cache()
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(&pca_key.fingerprint)
+            .cloned();
+        let pca = match cached {
+            Some(p) => p,
+            None => {
+                let stacked = ctx
+                    .store
+                    .get_or_compute(&pca_key, || -> Result<Array2<f32>> {
+                        let t = lazy.get()?;
+                        let bar = progress::bar(n as u64, &format!("{name} pca rows"), ctx.quiet);
+                        let rows = t.describe_pooled_all(n, load, &|| bar.inc(1))?;
+                        bar.finish_and_clear();
+                        ctx.say(format!(
+                            "{name}: learning the pca-whitening of {n} training rows"
+                        ));
+                        let p = t.fit_pca(rows.view())?.context("pca_whiten is set")?;
+                        Ok(stack_pca(&p))
+                    })
+                    .with_context(|| format!("technique `{name}`: pca-whitening"))?;
+                let p = Arc::new(unstack_pca(&stacked)?);
+                pca_cache()
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .insert(pca_key.fingerprint, Arc::clone(&p));
+                p
+            }
+        };
+        lazy.set_pca(pca)?;
+    }
+    Ok(())
 }
 
 /// DenseVLAD with its vocabulary and PCA learned on `training` (from the store when there).
@@ -186,15 +283,10 @@ pub fn densevlad(
                 let p = spec
                     .train_pca(rows.view())?
                     .context("pca_dims is positive")?;
-                let mut out = Array2::<f32>::zeros((p.output_dim() + 1, d));
-                out.row_mut(0).assign(&p.mean());
-                out.slice_mut(s![1.., ..]).assign(&p.projection());
-                Ok(out)
+                Ok(stack_pca(&p))
             })
             .with_context(|| format!("technique `{name}`: pca-whitening"))?;
-        let mean: Array1<f32> = stacked.row(0).to_owned();
-        let projection = stacked.slice(s![1.., ..]).to_owned();
-        Some(PcaWhitening::new(mean, projection)?)
+        Some(unstack_pca(&stacked)?)
     };
     let t = Arc::new(DenseVlad::new(spec, vocabulary, pca)?);
     cache()

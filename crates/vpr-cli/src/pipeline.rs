@@ -2,7 +2,7 @@
 //! descriptors and similarity matrices computed once and kept in the artifact store.
 
 use std::path::Path;
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 use anyhow::{Context as _, Result, bail};
 use ndarray::Array2;
@@ -14,8 +14,9 @@ use vpr_data::{
 use vpr_descriptors::cohog::CoHogParams;
 use vpr_descriptors::densevlad::DenseVladParams;
 use vpr_descriptors::hog::HogParams;
-use vpr_descriptors::onnx::{OnnxParams, OnnxTechnique, resolve_model_path};
+use vpr_descriptors::onnx::{OnnxParams, OnnxTechnique, learned_fingerprint, resolve_model_path};
 use vpr_descriptors::sad::SadParams;
+use vpr_descriptors::vlad::{PcaWhitening, Vocabulary};
 use vpr_descriptors::{DescriptorError, Technique, describe_all};
 
 use crate::context::Context;
@@ -47,14 +48,19 @@ impl Built {
 
 /// An ONNX technique whose model is loaded (read, checked and given a session) only when it
 /// first has images to describe, so that a run that finds everything in the store never pays
-/// for it.
+/// for it. Learned state (a `vlad` vocabulary, a whitening) is held here and handed to the
+/// technique when it loads.
 pub struct LazyOnnx {
     /// The technique's manifest name, for messages.
     name: String,
     /// Its checked parameters.
     params: OnnxParams,
-    /// What determines its descriptors.
-    fingerprint: serde_json::Value,
+    /// What determines its descriptors, without the learned state.
+    base_fingerprint: serde_json::Value,
+    /// The `vlad` pooling's vocabulary, once learned.
+    vocabulary: Option<Vocabulary>,
+    /// The whitening, once learned.
+    pca: Option<Arc<PcaWhitening>>,
     /// The loaded technique.
     loaded: OnceLock<OnnxTechnique>,
 }
@@ -62,7 +68,21 @@ pub struct LazyOnnx {
 impl LazyOnnx {
     /// What determines its descriptors (no model loading needed).
     pub fn fingerprint(&self) -> serde_json::Value {
-        self.fingerprint.clone()
+        learned_fingerprint(
+            self.base_fingerprint.clone(),
+            self.vocabulary.as_ref(),
+            self.pca.as_deref(),
+        )
+    }
+
+    /// The technique's manifest name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Its checked parameters.
+    pub fn params(&self) -> &OnnxParams {
+        &self.params
     }
 
     /// The loaded technique, loading it on the first call.
@@ -70,12 +90,33 @@ impl LazyOnnx {
         if let Some(t) = self.loaded.get() {
             return Ok(t);
         }
-        let t = self
-            .params
-            .clone()
-            .validate()
-            .with_context(|| format!("technique `{}`", self.name))?;
+        let context = || format!("technique `{}`", self.name);
+        let mut t = self.params.clone().validate().with_context(context)?;
+        if let Some(v) = &self.vocabulary {
+            t.set_vocabulary(v.clone()).with_context(context)?;
+        }
+        if let Some(p) = &self.pca {
+            t.set_pca(Arc::clone(p)).with_context(context)?;
+        }
         Ok(self.loaded.get_or_init(|| t))
+    }
+
+    /// Sets the learned vocabulary (also on the technique, if loaded).
+    pub fn set_vocabulary(&mut self, vocabulary: Vocabulary) -> Result<()> {
+        if let Some(t) = self.loaded.get_mut() {
+            t.set_vocabulary(vocabulary.clone())?;
+        }
+        self.vocabulary = Some(vocabulary);
+        Ok(())
+    }
+
+    /// Sets the learned whitening (also on the technique, if loaded).
+    pub fn set_pca(&mut self, pca: Arc<PcaWhitening>) -> Result<()> {
+        if let Some(t) = self.loaded.get_mut() {
+            t.set_pca(Arc::clone(&pca))?;
+        }
+        self.pca = Some(pca);
+        Ok(())
     }
 }
 
@@ -253,12 +294,18 @@ pub fn build(
             } else {
                 None
             };
-            Ok(Built::Onnx(Box::new(LazyOnnx {
+            let mut lazy = LazyOnnx {
                 name: entry.name.clone(),
-                fingerprint: p.fingerprint(found.as_deref()),
+                base_fingerprint: p.fingerprint(found.as_deref()),
                 params: p,
+                vocabulary: None,
+                pca: None,
                 loaded: OnceLock::new(),
-            })))
+            };
+            if lazy.params.learns() {
+                crate::learned::onnx(ctx, &mut lazy, training)?;
+            }
+            Ok(Built::Onnx(Box::new(lazy)))
         }
         "vpr-bench-precomputed" => precomputed(entry),
         other => bail!(

@@ -18,6 +18,18 @@
 //! different exports never mix. Callers should say that the model is unpinned
 //! ([`OnnxTechnique::is_pinned`]).
 //!
+//! Two post-processing steps learn state from training images, as DenseVLAD does: `vlad`
+//! pooling needs a [`Vocabulary`] of the output's local features (every spatial position's
+//! channel vector, L2-normalised, as NetVLAD normalises them), learned by seeded k-means on
+//! features of the training images ([`OnnxTechnique::local_features_all`],
+//! [`OnnxTechnique::train_vocabulary`]); `pca_whiten` needs a [`PcaWhitening`] of the pooled
+//! rows of the training images ([`OnnxTechnique::describe_pooled_all`],
+//! [`OnnxTechnique::fit_pca`]). The caller keeps both (the pipeline keeps them as artifacts)
+//! and hands them over with [`OnnxTechnique::set_vocabulary`] and
+//! [`OnnxTechnique::set_pca`]; their checksums enter the fingerprint. A row is: the output
+//! tensor pooled (or VLAD-aggregated: intra-normalised, then L2), L2-normalised when
+//! `l2_normalise`, then PCA-whitened and L2-normalised again when `pca_whiten`.
+//!
 //! Describing is batched: [`OnnxTechnique::describe_batch`] pre-processes a batch in parallel
 //! (rayon) and runs it as one tensor; [`OnnxTechnique::describe_all`] also loads the next
 //! batch while the current one runs. The [`Technique`] trait's per-image `describe_into` is a
@@ -27,7 +39,7 @@ pub mod proto;
 pub mod runtime;
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use image::imageops::FilterType;
 use image::{DynamicImage, RgbImage};
@@ -39,7 +51,9 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 use sha2::{Digest, Sha256};
 
+use crate::kmeans::KMeansOptions;
 use crate::technique::{Technique, check_dims};
+use crate::vlad::{Assignment, PcaWhitening, Vocabulary};
 use crate::{DescriptorError, Result};
 
 /// Bumped whenever the output for the same parameters and model changes.
@@ -50,6 +64,15 @@ const KIND: &str = "onnx";
 
 /// How many nearest names an unknown tensor name's error lists.
 const NEAREST: usize = 5;
+
+/// VLAD words when `vlad_words` is not given.
+const DEFAULT_VLAD_WORDS: usize = 64;
+
+/// Local features that train a vocabulary when `vlad_training_features` is not given.
+const DEFAULT_VLAD_TRAINING_FEATURES: usize = 100_000;
+
+/// Lloyd iterations of the vocabulary's k-means.
+const KMEANS_ITERATIONS: usize = 50;
 
 /// Order of a 4-d image tensor's axes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -98,6 +121,10 @@ pub enum Pooling {
     Max,
     /// Generalised mean `(mean(max(x, 1e-6)^p))^(1/p)` over the spatial positions (`gem_p`).
     Gem,
+    /// VLAD of the spatial positions' channel vectors (each L2-normalised) against a learned
+    /// vocabulary of `vlad_words` words: hard assignment, or NetVLAD's soft assignment with
+    /// sharpness `vlad_alpha`; intra-normalised, then L2. `vlad_words × channels` values.
+    Vlad,
 }
 
 /// How descriptor rows are compared.
@@ -173,9 +200,27 @@ pub struct OnnxParams {
     /// The GeM exponent (only with `gem`; default 3).
     #[serde(default)]
     pub gem_p: Option<f32>,
+    /// VLAD words (only with `vlad` pooling; default 64).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vlad_words: Option<usize>,
+    /// Soft-assignment sharpness α of `vlad` pooling (weights `softmax(−α‖x − c‖²)`); absent
+    /// means hard assignment.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vlad_alpha: Option<f32>,
+    /// At most this many local features, taken evenly over the training images, train the
+    /// vocabulary (only with `vlad`; default 100 000).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vlad_training_features: Option<usize>,
+    /// Seed of the vocabulary's k-means++ (only with `vlad`; default 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vlad_seed: Option<u64>,
     /// Whether rows are scaled to unit length.
     #[serde(default = "yes")]
     pub l2_normalise: bool,
+    /// PCA-whitens the rows to this many dimensions (at most the training images less one),
+    /// learned on training images, then L2-normalises them; absent means no whitening.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pca_whiten: Option<usize>,
     /// How rows are compared.
     #[serde(default)]
     pub matching: Matching,
@@ -198,7 +243,12 @@ pub struct OnnxTechnique {
     fixed_batch: Option<usize>,
     /// One image's output shape.
     sample_shape: Vec<usize>,
-    dim: usize,
+    /// Values per row after pooling, before any whitening.
+    pooled_dim: usize,
+    /// The `vlad` pooling's words, once learned.
+    vocabulary: Option<Vocabulary>,
+    /// The whitening, once learned.
+    pca: Option<Arc<PcaWhitening>>,
 }
 
 impl std::fmt::Debug for OnnxTechnique {
@@ -207,7 +257,7 @@ impl std::fmt::Debug for OnnxTechnique {
             .field("params", &self.params)
             .field("path", &self.path)
             .field("sample_shape", &self.sample_shape)
-            .field("dim", &self.dim)
+            .field("pooled_dim", &self.pooled_dim)
             .finish_non_exhaustive()
     }
 }
@@ -337,6 +387,41 @@ impl OnnxParams {
             (Pooling::Gem, _) | (_, None) => {}
             (_, Some(_)) => return Err(param("gem_p", "only used with `gem` pooling")),
         }
+        let vlad = self.pooling == Pooling::Vlad;
+        let vlad_only = [
+            ("vlad_words", self.vlad_words.is_some()),
+            ("vlad_alpha", self.vlad_alpha.is_some()),
+            (
+                "vlad_training_features",
+                self.vlad_training_features.is_some(),
+            ),
+            ("vlad_seed", self.vlad_seed.is_some()),
+        ];
+        if let Some((name, _)) = vlad_only.iter().find(|(_, set)| *set && !vlad) {
+            return Err(param(name, "only used with `vlad` pooling"));
+        }
+        if self.vlad_words == Some(0) {
+            return Err(param("vlad_words", "must be positive"));
+        }
+        if let Some(a) = self.vlad_alpha
+            && !(a.is_finite() && a > 0.0)
+        {
+            return Err(param("vlad_alpha", format!("{a} is not a positive number")));
+        }
+        if let Some(n) = self.vlad_training_features
+            && n < self.words()
+        {
+            return Err(param(
+                "vlad_training_features",
+                format!("{n} features cannot train {} words", self.words()),
+            ));
+        }
+        if self.pca_whiten == Some(0) {
+            return Err(param(
+                "pca_whiten",
+                "must be positive (leave it out for no whitening)",
+            ));
+        }
         if self.batch_size == 0 {
             return Err(param("batch_size", "must be positive"));
         }
@@ -344,6 +429,16 @@ impl OnnxParams {
             return Err(param("output", "tensor names must not be empty"));
         }
         Ok(())
+    }
+
+    /// Whether the technique learns state from training images (a vocabulary or a whitening).
+    pub fn learns(&self) -> bool {
+        self.pooling == Pooling::Vlad || self.pca_whiten.is_some()
+    }
+
+    /// The `vlad` pooling's word count.
+    fn words(&self) -> usize {
+        self.vlad_words.unwrap_or(DEFAULT_VLAD_WORDS)
     }
 
     /// The input tensor's shape for `n` images (-1 for `n = None`).
@@ -472,18 +567,31 @@ impl OnnxTechnique {
             session: Mutex::new(session),
             fixed_batch,
             sample_shape: Vec::new(),
-            dim: 0,
+            pooled_dim: 0,
+            vocabulary: None,
+            pca: None,
         };
         // One dry run finds the output's shape and whether the model accepts the input.
         let probe = Array4::<f32>::zeros(technique.tensor_dims(1));
         let sample_shape = technique.run_raw(probe, |out| Ok(out.shape()[1..].to_vec()))?;
+        let channels = |shape: &[usize]| match technique.params.output_layout {
+            Layout::Nchw => shape[0],
+            Layout::Nhwc => shape[2],
+        };
         let dim = match (technique.params.pooling, sample_shape.len()) {
             (Pooling::Flatten, _) => sample_shape.iter().product(),
+            (Pooling::Vlad, 3) => technique.params.words() * channels(&sample_shape),
+            (Pooling::Vlad, _) => {
+                return Err(param(
+                    "pooling",
+                    format!(
+                        "vlad pooling needs a 4-d output of local features, `{}` has shape {:?} per image",
+                        technique.params.output, sample_shape
+                    ),
+                ));
+            }
             (_, 1) => sample_shape[0],
-            (_, 3) => match technique.params.output_layout {
-                Layout::Nchw => sample_shape[0],
-                Layout::Nhwc => sample_shape[2],
-            },
+            (_, 3) => channels(&sample_shape),
             (p, _) => {
                 return Err(param(
                     "pooling",
@@ -502,7 +610,7 @@ impl OnnxTechnique {
             ));
         }
         technique.sample_shape = sample_shape;
-        technique.dim = dim;
+        technique.pooled_dim = dim;
         Ok(technique)
     }
 
@@ -640,8 +748,33 @@ impl OnnxTechnique {
         f(view.slice_axis(Axis(0), (0..n).into()))
     }
 
-    /// Turns one image's output into its row.
-    fn postprocess(&self, sample: ArrayViewD<'_, f32>, mut row: ArrayViewMut1<'_, f32>) {
+    /// One image's output as local features: a row per spatial position, its channel vector
+    /// L2-normalised.
+    fn local_features(&self, sample: ArrayViewD<'_, f32>) -> Array2<f32> {
+        let s = sample.shape();
+        let (c_axis, channels) = match self.params.output_layout {
+            Layout::Nchw => (0, s[0]),
+            Layout::Nhwc => (2, s[2]),
+        };
+        let positions = sample.len() / channels.max(1);
+        let mut out = Array2::<f32>::zeros((positions, channels));
+        for (c, lane) in sample.axis_iter(Axis(c_axis)).enumerate() {
+            for (o, &v) in out.column_mut(c).iter_mut().zip(lane.iter()) {
+                *o = v;
+            }
+        }
+        for row in out.outer_iter_mut() {
+            crate::vlad::l2_normalise(row);
+        }
+        out
+    }
+
+    /// Turns one image's output into its pooled row (before any whitening).
+    fn postprocess(
+        &self,
+        sample: ArrayViewD<'_, f32>,
+        mut row: ArrayViewMut1<'_, f32>,
+    ) -> Result<()> {
         let p = &self.params;
         let spatial = |c_axis: usize| {
             // (channels, positions) view of a 3-d sample.
@@ -650,6 +783,24 @@ impl OnnxTechnique {
             (c, hw)
         };
         match (p.pooling, sample.ndim()) {
+            (Pooling::Vlad, _) => {
+                let vocabulary = self
+                    .vocabulary
+                    .as_ref()
+                    .ok_or_else(|| self.untrained("vocabulary"))?;
+                let assignment = match p.vlad_alpha {
+                    Some(alpha) => Assignment::Soft { alpha },
+                    None => Assignment::Hard,
+                };
+                let features = self.local_features(sample);
+                crate::vlad::vlad(
+                    features.view(),
+                    vocabulary,
+                    assignment,
+                    false,
+                    row.view_mut(),
+                )?;
+            }
             (Pooling::Flatten, _) | (_, 1) => {
                 for (o, v) in row.iter_mut().zip(sample.iter()) {
                     *o = *v;
@@ -676,17 +827,44 @@ impl OnnxTechnique {
             }
         }
         if p.l2_normalise {
-            let norm = row.dot(&row).sqrt();
-            if norm > 0.0 {
-                row.mapv_inplace(|v| v / norm);
-            }
+            crate::vlad::l2_normalise(row);
+        }
+        Ok(())
+    }
+
+    /// The error for describing before the learned state `what` is set.
+    fn untrained(&self, what: &str) -> DescriptorError {
+        DescriptorError::Training {
+            what: "onnx",
+            reason: format!(
+                "model {}: its {what} is not learned yet (learn it on training images first)",
+                self.path.display()
+            ),
         }
     }
 
-    /// Runs a prepared tensor and post-processes it into rows.
-    fn infer(&self, batch: Array4<f32>) -> Result<Array2<f32>> {
-        let n = batch.shape()[0];
-        let mut rows = Array2::<f32>::zeros((n, self.dim));
+    /// Whitens pooled rows when the parameters ask for it (then L2-normalises them).
+    fn finish(&self, pooled: Array2<f32>) -> Result<Array2<f32>> {
+        if self.params.pca_whiten.is_none() {
+            return Ok(pooled);
+        }
+        let pca = self
+            .pca
+            .as_ref()
+            .ok_or_else(|| self.untrained("pca-whitening"))?;
+        let mut out = pca.apply_rows(pooled.view());
+        for row in out.outer_iter_mut() {
+            crate::vlad::l2_normalise(row);
+        }
+        Ok(out)
+    }
+
+    /// Runs a prepared tensor and hands its checked output (one sample per image) to `f`.
+    fn infer_with<T>(
+        &self,
+        batch: Array4<f32>,
+        f: impl FnOnce(ArrayViewD<'_, f32>) -> Result<T>,
+    ) -> Result<T> {
         self.run_raw(batch, |out| {
             let got = &out.shape()[1..];
             if got != self.sample_shape.as_slice() {
@@ -698,23 +876,31 @@ impl OnnxTechnique {
                     ),
                 });
             }
+            f(out)
+        })
+    }
+
+    /// Runs a prepared tensor and post-processes it into pooled rows.
+    fn infer(&self, batch: Array4<f32>) -> Result<Array2<f32>> {
+        let n = batch.shape()[0];
+        self.infer_with(batch, |out| {
+            let mut rows = Array2::<f32>::zeros((n, self.pooled_dim));
             for (sample, row) in out.outer_iter().zip(rows.outer_iter_mut()) {
-                self.postprocess(sample, row);
+                self.postprocess(sample, row)?;
             }
-            Ok(())
-        })?;
-        Ok(rows)
+            Ok(rows)
+        })
     }
 
     fn describe_refs(&self, images: &[&DynamicImage]) -> Result<Array2<f32>> {
-        let mut out = Array2::<f32>::zeros((images.len(), self.dim));
+        let mut out = Array2::<f32>::zeros((images.len(), self.pooled_dim));
         for (chunk, mut rows) in images
             .chunks(self.params.batch_size)
             .zip(out.axis_chunks_iter_mut(Axis(0), self.params.batch_size))
         {
             rows.assign(&self.infer(self.prepare(chunk)?)?);
         }
-        Ok(out)
+        self.finish(out)
     }
 
     /// Describes images in batches of `batch_size` (pre-processing in parallel) into an
@@ -736,6 +922,186 @@ impl OnnxTechnique {
     where
         E: From<DescriptorError> + Send,
     {
+        let pooled = self.describe_pooled_all(n, load, tick)?;
+        Ok(self.finish(pooled)?)
+    }
+
+    /// As [`describe_all`](Self::describe_all), but the rows before any whitening (of
+    /// [`pooled_dim`](Self::pooled_dim) values): what the whitening is learned from.
+    pub fn describe_pooled_all<E>(
+        &self,
+        n: usize,
+        load: impl Fn(usize) -> std::result::Result<DynamicImage, E> + Sync,
+        tick: &(dyn Fn() + Sync),
+    ) -> std::result::Result<Array2<f32>, E>
+    where
+        E: From<DescriptorError> + Send,
+    {
+        let mut out = Array2::<f32>::zeros((n, self.pooled_dim));
+        self.run_all(n, load, |start, batch| {
+            let rows = self.infer(batch)?;
+            out.slice_mut(ndarray::s![start..start + rows.nrows(), ..])
+                .assign(&rows);
+            for _ in 0..rows.nrows() {
+                tick();
+            }
+            Ok(())
+        })?;
+        Ok(out)
+    }
+
+    /// The local features of `n` images (see [`Pooling::Vlad`]), at most `quota` of each,
+    /// evenly spaced over its positions: what the vocabulary is learned from.
+    pub fn local_features_all<E>(
+        &self,
+        n: usize,
+        quota: usize,
+        load: impl Fn(usize) -> std::result::Result<DynamicImage, E> + Sync,
+        tick: &(dyn Fn() + Sync),
+    ) -> std::result::Result<Array2<f32>, E>
+    where
+        E: From<DescriptorError> + Send,
+    {
+        if self.sample_shape.len() != 3 {
+            return Err(param(
+                "output",
+                format!(
+                    "`{}` has shape {:?} per image, not a map of local features",
+                    self.params.output, self.sample_shape
+                ),
+            )
+            .into());
+        }
+        let mut parts: Vec<Array2<f32>> = Vec::with_capacity(n);
+        self.run_all(n, load, |_, batch| {
+            self.infer_with(batch, |out| {
+                for sample in out.outer_iter() {
+                    let all = self.local_features(sample);
+                    let m = all.nrows();
+                    parts.push(if m <= quota {
+                        all
+                    } else {
+                        let picks: Vec<usize> = (0..quota).map(|i| i * m / quota).collect();
+                        all.select(Axis(0), &picks)
+                    });
+                    tick();
+                }
+                Ok(())
+            })
+        })?;
+        let views: Vec<_> = parts.iter().map(|p| p.view()).collect();
+        let channels = self.vlad_channels();
+        if views.is_empty() {
+            return Ok(Array2::zeros((0, channels)));
+        }
+        Ok(ndarray::concatenate(Axis(0), &views).map_err(|e| param("output", e.to_string()))?)
+    }
+
+    /// Channels of the output's local features.
+    fn vlad_channels(&self) -> usize {
+        match (self.sample_shape.len(), self.params.output_layout) {
+            (3, Layout::Nchw) => self.sample_shape[0],
+            (3, Layout::Nhwc) => self.sample_shape[2],
+            _ => 0,
+        }
+    }
+
+    /// Values per row before any whitening.
+    pub fn pooled_dim(&self) -> usize {
+        self.pooled_dim
+    }
+
+    /// Local features per image that train the vocabulary when `n` training images share the
+    /// `vlad_training_features` budget.
+    pub fn vlad_quota(&self, n: usize) -> usize {
+        self.params
+            .vlad_training_features
+            .unwrap_or(DEFAULT_VLAD_TRAINING_FEATURES)
+            .div_ceil(n.max(1))
+    }
+
+    /// Learns the `vlad` pooling's vocabulary from local features (rows), by k-means++ seeded
+    /// by `vlad_seed`; the parameters' budget of features is kept (the first ones).
+    pub fn train_vocabulary(&self, features: ArrayView2<'_, f32>) -> Result<Vocabulary> {
+        let cap = self
+            .params
+            .vlad_training_features
+            .unwrap_or(DEFAULT_VLAD_TRAINING_FEATURES);
+        let features = features.slice(ndarray::s![..features.nrows().min(cap), ..]);
+        Vocabulary::train(
+            features,
+            &KMeansOptions {
+                k: self.params.words(),
+                max_iterations: KMEANS_ITERATIONS,
+                seed: self.params.vlad_seed.unwrap_or(0),
+            },
+        )
+    }
+
+    /// Sets the `vlad` pooling's vocabulary (learned by [`train_vocabulary`](Self::train_vocabulary)
+    /// or loaded); it must have `vlad_words` words of the output's channel count.
+    pub fn set_vocabulary(&mut self, vocabulary: Vocabulary) -> Result<()> {
+        if self.params.pooling != Pooling::Vlad {
+            return Err(param("pooling", "only `vlad` pooling has a vocabulary"));
+        }
+        let want = (self.params.words(), self.vlad_channels());
+        let got = (vocabulary.words(), vocabulary.descriptor_dim());
+        if got != want {
+            return Err(DescriptorError::Training {
+                what: "vocabulary",
+                reason: format!(
+                    "{}x{} centres for {} words of {} channels",
+                    got.0, got.1, want.0, want.1
+                ),
+            });
+        }
+        self.vocabulary = Some(vocabulary);
+        Ok(())
+    }
+
+    /// Learns the whitening from pooled rows of training images (rows of
+    /// [`describe_pooled_all`](Self::describe_pooled_all)); `None` without `pca_whiten`.
+    pub fn fit_pca(&self, pooled: ArrayView2<'_, f32>) -> Result<Option<PcaWhitening>> {
+        match self.params.pca_whiten {
+            None => Ok(None),
+            Some(dims) => PcaWhitening::fit(pooled, dims).map(Some),
+        }
+    }
+
+    /// Sets the whitening (fitted by [`fit_pca`](Self::fit_pca) or loaded): its input must be
+    /// the pooled rows.
+    pub fn set_pca(&mut self, pca: Arc<PcaWhitening>) -> Result<()> {
+        if self.params.pca_whiten.is_none() {
+            return Err(param(
+                "pca_whiten",
+                "is not set: there is no whitening to set",
+            ));
+        }
+        if pca.input_dim() != self.pooled_dim {
+            return Err(DescriptorError::Training {
+                what: "pca-whitening",
+                reason: format!(
+                    "it takes {} values, the pooled rows have {}",
+                    pca.input_dim(),
+                    self.pooled_dim
+                ),
+            });
+        }
+        self.pca = Some(pca);
+        Ok(())
+    }
+
+    /// Runs `n` images in batches: `sink(start, batch)` gets each prepared batch (images
+    /// `start..`) while the next is loaded and pre-processed in parallel.
+    fn run_all<E>(
+        &self,
+        n: usize,
+        load: impl Fn(usize) -> std::result::Result<DynamicImage, E> + Sync,
+        mut sink: impl FnMut(usize, Array4<f32>) -> Result<()> + Send,
+    ) -> std::result::Result<(), E>
+    where
+        E: From<DescriptorError> + Send,
+    {
         let bs = self.params.batch_size;
         let prepare = |start: usize| -> std::result::Result<Array4<f32>, E> {
             let end = (start + bs).min(n);
@@ -746,31 +1112,43 @@ impl OnnxTechnique {
             let refs: Vec<&DynamicImage> = images.iter().collect();
             Ok(self.prepare(&refs)?)
         };
-        let mut out = Array2::<f32>::zeros((n, self.dim));
         if n == 0 {
-            return Ok(out);
+            return Ok(());
         }
         let mut next = prepare(0)?;
         let mut start = 0;
         while start < n {
             let cur = next;
             let after = start + bs;
-            let (rows, prepared) =
-                rayon::join(|| self.infer(cur), || (after < n).then(|| prepare(after)));
-            let rows = rows?;
-            out.slice_mut(ndarray::s![start..start + rows.nrows(), ..])
-                .assign(&rows);
-            for _ in 0..rows.nrows() {
-                tick();
-            }
+            let (done, prepared) =
+                rayon::join(|| sink(start, cur), || (after < n).then(|| prepare(after)));
+            done?;
             match prepared {
                 Some(p) => next = p?,
                 None => break,
             }
             start = after;
         }
-        Ok(out)
+        Ok(())
     }
+}
+
+/// A fingerprint of [`OnnxParams::fingerprint`] with the checksums of the learned state added
+/// (what [`OnnxTechnique`]'s fingerprint is once the state is set).
+pub fn learned_fingerprint(
+    mut params: Value,
+    vocabulary: Option<&Vocabulary>,
+    pca: Option<&PcaWhitening>,
+) -> Value {
+    if let Some(map) = params.as_object_mut() {
+        if let Some(v) = vocabulary {
+            map.insert("vocabulary".into(), Value::String(v.checksum()));
+        }
+        if let Some(p) = pca {
+            map.insert("pca".into(), Value::String(p.checksum()));
+        }
+    }
+    params
 }
 
 /// Brings an image to the network's input size by the parameters' resize policy.
@@ -806,20 +1184,27 @@ impl Technique for OnnxTechnique {
         KIND
     }
 
+    /// The row length: the whitening's output once it is set, else the pooled length.
     fn dim(&self) -> usize {
-        self.dim
+        self.pca
+            .as_ref()
+            .map_or(self.pooled_dim, |p| p.output_dim())
     }
 
     fn fingerprint(&self) -> Value {
-        self.params.fingerprint(Some(&self.model_sha256))
+        learned_fingerprint(
+            self.params.fingerprint(Some(&self.model_sha256)),
+            self.vocabulary.as_ref(),
+            self.pca.as_deref(),
+        )
     }
 
     fn describe_into(&self, image: &DynamicImage, mut out: ArrayViewMut1<'_, f32>) -> Result<()> {
-        if out.len() != self.dim {
+        if out.len() != self.dim() {
             return Err(DescriptorError::Dim {
                 technique: KIND,
                 found: out.len(),
-                expected: self.dim,
+                expected: self.dim(),
             });
         }
         let rows = self.describe_refs(&[image])?;
@@ -832,7 +1217,7 @@ impl Technique for OnnxTechnique {
         queries: ArrayView2<'_, f32>,
         refs: ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
-        check_dims(KIND, queries, refs, self.dim)?;
+        check_dims(KIND, queries, refs, self.dim())?;
         Ok(match self.params.matching {
             Matching::Cosine => crate::matching::cosine_similarity(queries, refs),
             Matching::Dot => crate::matching::dot_products(queries, refs),

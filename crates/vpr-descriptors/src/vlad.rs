@@ -310,6 +310,17 @@ impl PcaWhitening {
         out.assign(&self.projection.dot(&centred));
     }
 
+    /// Whitens every row of `x` (n × [`input_dim`](Self::input_dim)) as one GEMM:
+    /// `x Pᵀ − P mean`.
+    pub fn apply_rows(&self, x: ArrayView2<'_, f32>) -> Array2<f32> {
+        let shift = self.projection.dot(&self.mean);
+        let mut out = crate::matching::dot_products(x, self.projection.view());
+        for mut row in out.outer_iter_mut() {
+            row -= &shift;
+        }
+        out
+    }
+
     /// sha256 of the mean and projection (shapes and f32 values).
     pub fn checksum(&self) -> String {
         checksum_of(
@@ -410,6 +421,9 @@ mod tests {
                 assert!((cov[[i, j]] - want).abs() < 1e-3, "{i} {j} {}", cov[[i, j]]);
             }
         }
+        // The batched form is the per-row form.
+        let rows = p.apply_rows(x.view());
+        assert!((&rows - &y).iter().all(|d| d.abs() < 1e-4));
         // At most n − 1 axes.
         let small = PcaWhitening::fit(random(5, 30, 4).view(), 4096).unwrap();
         assert_eq!(small.output_dim(), 4);

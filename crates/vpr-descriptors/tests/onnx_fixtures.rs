@@ -6,10 +6,13 @@
 use std::path::{Path, PathBuf};
 
 use image::{DynamicImage, Rgb, RgbImage};
-use ndarray::Array2;
+use std::sync::Arc;
+
+use ndarray::{Array1, Array2};
 use vpr_descriptors::onnx::{
     ColourOrder, Layout, Matching, OnnxParams, Pooling, ResizePolicy, runtime, sha256_hex,
 };
+use vpr_descriptors::vlad::{Vocabulary, l2_normalise};
 use vpr_descriptors::{DescriptorError, Technique};
 
 const IDENTITY_NHWC: &str = "55540e0c7a46889b0b6bff9ad3443888902f540316a4f837cd66f541e0dca4ef";
@@ -55,7 +58,12 @@ fn params(model: &str, sha256: &str, layout: Layout, width: u32, height: u32) ->
         output_layout: Layout::Nchw,
         pooling: Pooling::Flatten,
         gem_p: None,
+        vlad_words: None,
+        vlad_alpha: None,
+        vlad_training_features: None,
+        vlad_seed: None,
         l2_normalise: false,
+        pca_whiten: None,
         matching: Matching::Cosine,
         batch_size: 4,
         intra_threads: 1,
@@ -212,6 +220,155 @@ fn pooling_and_l2_normalisation() {
         ..identity()
     };
     assert_close(&describe(p, &ramp()), &[85.0, 95.0, 105.0]);
+}
+
+/// `mid` of the convolution on `mixed()` as local features (position, channel), each row
+/// L2-normalised by hand.
+fn mid_features() -> Vec<[f32; 2]> {
+    let c0 = [-19.0f32, 81.0, 1.0, 1.0, -49.0, 151.0];
+    let c1 = [8.0f32, 18.0, -2.0, 125.5, 0.0, 48.0];
+    c0.iter()
+        .zip(&c1)
+        .map(|(&a, &b)| {
+            let n = (a * a + b * b).sqrt();
+            [a / n, b / n]
+        })
+        .collect()
+}
+
+#[test]
+fn vlad_pooling_aggregates_the_normalised_local_features_against_the_vocabulary() {
+    if !runtime_present() {
+        return;
+    }
+    let p = OnnxParams {
+        output: "mid".into(),
+        pooling: Pooling::Vlad,
+        vlad_words: Some(2),
+        vlad_training_features: Some(4),
+        ..conv()
+    };
+    assert!(p.learns());
+    let mut t = p.validate().unwrap();
+    assert_eq!((t.dim(), t.pooled_dim()), (4, 4));
+    // Without its vocabulary the technique says so instead of describing.
+    let err = t.describe(&mixed()).unwrap_err().to_string();
+    assert!(err.contains("vocabulary is not learned yet"), "{err}");
+    assert!(
+        t.set_vocabulary(Vocabulary::new(Array2::ones((3, 2))).unwrap())
+            .is_err()
+    );
+
+    // The local features, all of them and an evenly spaced quota.
+    let features = t
+        .local_features_all(1, 100, |_| Ok::<_, DescriptorError>(mixed()), &|| {})
+        .unwrap();
+    let want = mid_features();
+    assert_eq!(features.dim(), (6, 2));
+    for (row, w) in features.outer_iter().zip(&want) {
+        assert_close(row.as_slice().unwrap(), w);
+    }
+    let few = t
+        .local_features_all(2, 3, |_| Ok::<_, DescriptorError>(mixed()), &|| {})
+        .unwrap();
+    assert_eq!(few.nrows(), 6);
+    assert_close(few.row(1).as_slice().unwrap(), &want[2]);
+
+    // VLAD by hand with the words (1, 0) and (0, 1): a unit feature is nearest the word of
+    // its larger component; residuals summed per word, each word's block L2-normalised, then
+    // the whole vector.
+    let centres = [[1.0f32, 0.0], [0.0, 1.0]];
+    let mut acc = [[0.0f32; 2]; 2];
+    for f in &want {
+        let w = usize::from(f[1] > f[0]);
+        for d in 0..2 {
+            acc[w][d] += f[d] - centres[w][d];
+        }
+    }
+    let mut expected = Array1::<f32>::zeros(4);
+    for (w, a) in acc.iter().enumerate() {
+        let mut block = expected.slice_mut(ndarray::s![2 * w..2 * w + 2]);
+        block.assign(&Array1::from(a.to_vec()));
+        l2_normalise(block);
+    }
+    l2_normalise(expected.view_mut());
+    t.set_vocabulary(Vocabulary::new(ndarray::arr2(&centres)).unwrap())
+        .unwrap();
+    let before = t.fingerprint();
+    assert_close(&t.describe(&mixed()).unwrap(), expected.as_slice().unwrap());
+    // Soft assignment with a huge sharpness is the hard one.
+    let mut soft = OnnxParams {
+        vlad_alpha: Some(1e4),
+        ..t.params().clone()
+    }
+    .validate()
+    .unwrap();
+    soft.set_vocabulary(Vocabulary::new(ndarray::arr2(&centres)).unwrap())
+        .unwrap();
+    assert_close(
+        &soft.describe(&mixed()).unwrap(),
+        expected.as_slice().unwrap(),
+    );
+
+    // The vocabulary learned from the features is deterministic, keeps the budget of
+    // `vlad_training_features` and its checksum keys the fingerprint.
+    let v = t.train_vocabulary(features.view()).unwrap();
+    assert_eq!(v, t.train_vocabulary(features.view()).unwrap());
+    assert_eq!(
+        v,
+        t.train_vocabulary(features.slice(ndarray::s![..4, ..]))
+            .unwrap()
+    );
+    t.set_vocabulary(v.clone()).unwrap();
+    assert_ne!(t.fingerprint(), before);
+    assert_eq!(t.fingerprint()["vocabulary"], v.checksum().as_str());
+}
+
+#[test]
+fn pca_whitening_is_learned_from_the_pooled_rows_and_applied_after_them() {
+    if !runtime_present() {
+        return;
+    }
+    let p = OnnxParams {
+        pca_whiten: Some(3),
+        l2_normalise: true,
+        ..conv()
+    };
+    let mut t = p.validate().unwrap();
+    assert_eq!(t.pooled_dim(), 12);
+    let images: Vec<DynamicImage> = (0..6u8)
+        .map(|k| {
+            DynamicImage::ImageRgb8(RgbImage::from_fn(3, 2, |x, y| {
+                let v = ((x * 37 + y * 91 + u32::from(k) * 53) % 251) as u8;
+                Rgb([v, v.wrapping_mul(3), 255 - v])
+            }))
+        })
+        .collect();
+    let load = |i: usize| Ok::<_, DescriptorError>(images[i].clone());
+    let err = t.describe_all(6, load, &|| {}).unwrap_err().to_string();
+    assert!(err.contains("pca-whitening is not learned yet"), "{err}");
+    let pooled = t.describe_pooled_all(6, load, &|| {}).unwrap();
+    let pca = t.fit_pca(pooled.view()).unwrap().unwrap();
+    assert_eq!((pca.input_dim(), pca.output_dim()), (12, 3));
+    let wrong =
+        vpr_descriptors::vlad::PcaWhitening::fit(pooled.slice(ndarray::s![.., ..4]), 2).unwrap();
+    assert!(t.set_pca(Arc::new(wrong)).is_err());
+    t.set_pca(Arc::new(pca.clone())).unwrap();
+    assert_eq!(t.dim(), 3);
+    assert_eq!(t.fingerprint()["pca"], pca.checksum().as_str());
+    // Each row: the L2-normalised pooled row, whitened, L2-normalised again.
+    let rows = t.describe_all(6, load, &|| {}).unwrap();
+    for (row, pooled) in rows.outer_iter().zip(pooled.outer_iter()) {
+        let mut want = Array1::<f32>::zeros(3);
+        pca.apply(pooled, want.view_mut());
+        l2_normalise(want.view_mut());
+        assert_close(row.as_slice().unwrap(), want.as_slice().unwrap());
+    }
+    // The per-image path agrees.
+    assert_close(
+        &t.describe(&images[2]).unwrap(),
+        rows.row(2).as_slice().unwrap(),
+    );
 }
 
 #[test]
@@ -454,6 +611,30 @@ fn bad_parameters_are_param_errors() {
         },
         OnnxParams {
             batch_size: 0,
+            ..conv()
+        },
+        OnnxParams {
+            vlad_words: Some(8),
+            ..conv()
+        },
+        OnnxParams {
+            pooling: Pooling::Vlad,
+            vlad_words: Some(0),
+            ..conv()
+        },
+        OnnxParams {
+            pooling: Pooling::Vlad,
+            vlad_words: Some(8),
+            vlad_training_features: Some(7),
+            ..conv()
+        },
+        OnnxParams {
+            pooling: Pooling::Vlad,
+            vlad_alpha: Some(-2.0),
+            ..conv()
+        },
+        OnnxParams {
+            pca_whiten: Some(0),
             ..conv()
         },
         OnnxParams {

@@ -124,6 +124,50 @@ fn resnet_stages_on_corridor() {
     }
 }
 
+/// Recall@1 floor of `resnet-s2-vlad` on corridor, its vocabulary learned from the references
+/// (measured 0.928; average pooling of the same stage gives 0.820).
+const VLAD_FLOOR: f64 = 0.90;
+
+#[test]
+fn resnet_stage_vlad_on_corridor() {
+    let Some(ds) = setup() else { return };
+    let mut t = params("resnet-s2-vlad").validate().unwrap();
+    assert_eq!(t.dim(), 64 * 512);
+    let quota = t.vlad_quota(ds.n_refs());
+    let features = t
+        .local_features_all(
+            ds.n_refs(),
+            quota,
+            |i| ds.load_ref(i).map_err(BoxError::from),
+            &|| {},
+        )
+        .unwrap();
+    // 14×14 positions of 512 channels per image, all of them within the budget.
+    assert_eq!(features.dim(), (ds.n_refs() * 196, 512));
+    t.set_vocabulary(t.train_vocabulary(features.view()).unwrap())
+        .unwrap();
+    let (q, r) = describe(&t, &ds);
+    for row in q.outer_iter() {
+        // Intra-normalised: every non-empty word's block has the same length.
+        let norms: Vec<f32> = row
+            .exact_chunks(512)
+            .into_iter()
+            .map(|b| b.dot(&b).sqrt())
+            .filter(|&n| n > 0.0)
+            .collect();
+        let each = 1.0 / (norms.len() as f32).sqrt();
+        assert!(norms.iter().all(|n| (n - each).abs() < 1e-4), "{norms:?}");
+    }
+    let s = t.similarity(q.view(), r.view()).unwrap();
+    let recall = vpr_eval::summary(s.view(), ds.ground_truth()).unwrap();
+    println!("resnet-s2-vlad: {recall:?}");
+    assert!(
+        recall.r1 >= VLAD_FLOOR,
+        "resnet-s2-vlad: recall@1 {} < floor {VLAD_FLOOR}",
+        recall.r1
+    );
+}
+
 #[test]
 fn real_model_bad_parameters() {
     if setup().is_none() {
