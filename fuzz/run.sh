@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Runs every fuzz target for SECONDS (default 600) each, JOBS (default 2, the machine's cores)
+# Runs the fuzz targets named after SECONDS (default: all) for SECONDS (default 600) each, JOBS (default 2, the machine's cores)
 # at a time, on stable Rust (RUSTC_BOOTSTRAP=1, no sanitizer runtime), from seeds gathered by
 # gather-seeds.sh into CORPUS (default fuzz/corpus). Every input must finish in 1 s
 # (-timeout=1) within 2 GiB of RSS and no single allocation over 512 MiB, so a header that
@@ -21,6 +21,7 @@ run() {
     > "$logs/$1.log" 2>&1 && echo "$1: ok" || echo "$1: FAILED (see $logs/$1.log)"
 }
 targets=(npy ground_truth precomputed manifest model record)
+[ $# -gt 1 ] && targets=("${@:2}")
 for ((i = 0; i < ${#targets[@]}; i += jobs)); do
   for ((j = i; j < i + jobs && j < ${#targets[@]}; j++)); do
     run "${targets[j]}" &

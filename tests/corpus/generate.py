@@ -104,6 +104,9 @@ full = npy("<f4", (3, 3), f4([0.5] * 9))
 (m / "nan.npy").write_bytes(npy("<f4", (3, 3), f4([0.5, 0.1, float("nan")] + [0.0] * 6)))
 (m / "one-dimensional.npy").write_bytes(npy("<f4", (9,), f4([0.5] * 9)))
 (m / "huge-header.npy").write_bytes(npy("<f4", (1000000, 1000000), f4([0.0] * 4)))
+# The header the npy fuzz target found: brackets nested 14 deep stalled the header parser.
+nested = b"{'dr, #;hape': (0,       (0,    (             [ {   [ [ {'de _oe': (0,           {'de _oe': (0,            [ {       \n"
+(m / "nested-header.npy").write_bytes(b"\x93NUMPY\x01\x00" + struct.pack("<H", len(nested)) + nested)
 (m / "complex.npy").write_bytes(npy("<c8", (3, 3), b"\0" * 72))
 (m / "big-endian.npy").write_bytes(npy(">f4", (3, 3), b"\0" * 36))
 (m / "fortran.npy").write_bytes(npy("<f4", (3, 3), f4([0.5] * 9), fortran=True))

@@ -2,6 +2,10 @@
 //!
 //! Reading checks the header's claimed size against the file before allocating, so a truncated
 //! file or a header that claims more data than the file holds is an error, not an attempt.
+//! Headers longer than [`MAX_HEADER_LEN`] or nesting brackets deeper than [`MAX_NESTING`] are
+//! refused before the header's Python literal is parsed: `py_literal`'s parser takes time
+//! exponential in the nesting (the fuzzer found a 128-byte header that took seconds), and no
+//! header numpy writes comes near either bound.
 
 use std::fs;
 use std::path::Path;
@@ -13,6 +17,88 @@ use py_literal::Value as PyValue;
 
 use crate::atomic::write_atomic;
 use crate::{DataError, Result};
+
+/// The longest header accepted, in bytes (numpy's own `max_header_size` is 10 000).
+pub const MAX_HEADER_LEN: usize = 65_536;
+
+/// The deepest nesting of brackets accepted in a header (numpy's headers nest 2 deep, a
+/// structured dtype a few more).
+pub const MAX_NESTING: usize = 8;
+
+/// How deep brackets nest in a header's Python literal, outside string literals.
+fn nesting(text: &[u8]) -> usize {
+    let (mut depth, mut deepest, mut quote) = (0usize, 0usize, None::<u8>);
+    let mut escaped = false;
+    for &b in text {
+        match quote {
+            Some(q) => {
+                if escaped {
+                    escaped = false;
+                } else if b == b'\\' {
+                    escaped = true;
+                } else if b == q {
+                    quote = None;
+                }
+            }
+            None => match b {
+                b'\'' | b'"' => quote = Some(b),
+                b'(' | b'[' | b'{' => {
+                    depth += 1;
+                    deepest = deepest.max(depth);
+                }
+                b')' | b']' | b'}' => depth = depth.saturating_sub(1),
+                _ => {}
+            },
+        }
+    }
+    deepest
+}
+
+/// Reads a `.npy` preamble and header from `reader` (consuming exactly those bytes), refusing
+/// headers beyond [`MAX_HEADER_LEN`] or [`MAX_NESTING`] before parsing them. Files too short
+/// or without the magic get `ndarray-npy`'s own messages.
+fn read_header(reader: &mut impl std::io::Read) -> std::result::Result<Header, String> {
+    use std::io::Read as _;
+    let parse = |raw: &[u8]| Header::from_reader(&mut &raw[..]).map_err(|e| e.to_string());
+    let mut raw = Vec::with_capacity(12);
+    let mut take = |raw: &mut Vec<u8>, n: usize| -> bool {
+        let before = raw.len();
+        let read = reader.by_ref().take(n as u64).read_to_end(raw);
+        read.is_ok() && raw.len() == before + n
+    };
+    if !take(&mut raw, 8) || &raw[..6] != b"\x93NUMPY" {
+        return parse(&raw);
+    }
+    let width = match raw[6] {
+        1 => 2,
+        2 | 3 => 4,
+        _ => return parse(&raw),
+    };
+    if !take(&mut raw, width) {
+        return parse(&raw);
+    }
+    let len = if width == 2 {
+        usize::from(u16::from_le_bytes([raw[8], raw[9]]))
+    } else {
+        u32::from_le_bytes([raw[8], raw[9], raw[10], raw[11]]) as usize
+    };
+    if len > MAX_HEADER_LEN {
+        return Err(format!(
+            "the header claims {len} bytes (at most {MAX_HEADER_LEN})"
+        ));
+    }
+    let start = raw.len();
+    if !take(&mut raw, len) {
+        return parse(&raw);
+    }
+    let depth = nesting(&raw[start..]);
+    if depth > MAX_NESTING {
+        return Err(format!(
+            "the header nests brackets {depth} deep (at most {MAX_NESTING})"
+        ));
+    }
+    parse(&raw)
+}
 
 /// The element types this project stores and reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -88,7 +174,7 @@ impl NpyFile {
             reason,
         };
         let mut cursor = &bytes[..];
-        let header = Header::from_reader(&mut cursor).map_err(|e| npy_err(e.to_string()))?;
+        let header = read_header(&mut cursor).map_err(npy_err)?;
         let data_offset = bytes.len() - cursor.len();
         let descr = match &header.type_descriptor {
             PyValue::String(s) => s.clone(),
@@ -260,6 +346,43 @@ mod tests {
     use super::*;
     use ndarray::{Array1, array};
 
+    /// A `.npy` v1 preamble for `header` (not padded: the parser does not need it).
+    fn with_header(header: &str) -> Vec<u8> {
+        let mut out = b"\x93NUMPY\x01\x00".to_vec();
+        out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+        out.extend_from_slice(header.as_bytes());
+        out
+    }
+
+    #[test]
+    fn deeply_nested_headers_are_refused_before_parsing() {
+        // The 128-byte header the `npy` fuzz target found: it kept py_literal's parser busy
+        // for over a second (the same shape of input also stalled the `precomputed` target).
+        let found = with_header(
+            "{'dr, #;hape': (0,       (0,    (             [ {   [ [ {'de _oe': (0,           {'de _oe': (0,            [ {       \n",
+        );
+        assert_eq!(found.len(), 128);
+        let err = read_matrix_f32_from_bytes(Path::new("x.npy"), found)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            err,
+            "x.npy: not a valid .npy file: the header nests brackets 14 deep (at most 8)"
+        );
+        // Brackets inside strings do not count; numpy's own headers pass.
+        assert_eq!(nesting(b"{'descr': '((((((((((', 'shape': (2, 3)}"), 2);
+        assert_eq!(nesting(br#"{"a\"[[[[": [(1, [2])]}"#), 4);
+        let ok = to_npy_bytes(&array![[1.0f32, 2.0]]);
+        assert!(read_matrix_f32_from_bytes(Path::new("ok.npy"), ok).is_ok());
+        // A header longer than any numpy writes.
+        let mut long = b"\x93NUMPY\x02\x00".to_vec();
+        long.extend_from_slice(&(1u32 << 30).to_le_bytes());
+        let err = read_matrix_f32_from_bytes(Path::new("x.npy"), long)
+            .unwrap_err()
+            .to_string();
+        assert!(err.ends_with("the header claims 1073741824 bytes (at most 65536)"), "{err}");
+    }
+
     #[test]
     fn round_trips_every_stored_dtype() {
         let dir = tempfile::tempdir().unwrap();
@@ -370,7 +493,7 @@ impl MatrixReader {
         let file = fs::File::open(path).map_err(|e| DataError::io(path, e))?;
         let len = file.metadata().map_err(|e| DataError::io(path, e))?.len();
         let mut file = std::io::BufReader::new(file);
-        let header = Header::from_reader(&mut file).map_err(|e| npy_err(e.to_string()))?;
+        let header = read_header(&mut file).map_err(npy_err)?;
         let data_offset = file.stream_position().map_err(|e| DataError::io(path, e))?;
         let descr = match &header.type_descriptor {
             PyValue::String(s) => s.clone(),
