@@ -18,4 +18,4 @@ pub mod technique;
 pub mod vlad;
 
 pub use error::{DescriptorError, Result};
-pub use technique::{Technique, check_dim, check_dims, describe_all};
+pub use technique::{Technique, check_dim, check_dims, describe_all, describe_blocks};

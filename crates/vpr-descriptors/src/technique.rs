@@ -93,6 +93,42 @@ where
     Ok(out)
 }
 
+/// Describes `n` images `block` at a time, each block in parallel, handing every block's rows
+/// to `sink(start, rows)` in order (images `start..start + rows.nrows()`): peak memory is one
+/// block of images and descriptors whatever `n` is, so a sink that writes the rows out (a
+/// `.npy` file, a database) streams any number of images. The rows equal [`describe_all`]'s.
+pub fn describe_blocks<E>(
+    technique: &dyn Technique,
+    n: usize,
+    block: usize,
+    load: impl Fn(usize) -> std::result::Result<DynamicImage, E> + Sync,
+    tick: &(dyn Fn() + Sync),
+    mut sink: impl FnMut(usize, ArrayView2<'_, f32>) -> std::result::Result<(), E>,
+) -> std::result::Result<(), E>
+where
+    E: From<DescriptorError> + Send,
+{
+    let block = block.max(1);
+    let mut rows = Array2::<f32>::zeros((block.min(n), technique.dim()));
+    let mut start = 0;
+    while start < n {
+        let len = block.min(n - start);
+        let mut part = rows.slice_mut(ndarray::s![..len, ..]);
+        part.outer_iter_mut()
+            .into_par_iter()
+            .enumerate()
+            .try_for_each(|(i, row)| -> std::result::Result<(), E> {
+                let image = load(start + i)?;
+                technique.describe_into(&image, row)?;
+                tick();
+                Ok(())
+            })?;
+        sink(start, rows.slice(ndarray::s![..len, ..]))?;
+        start += len;
+    }
+    Ok(())
+}
+
 /// Checks that descriptor rows have the technique's length.
 pub fn check_dim(
     technique: &'static str,
@@ -118,4 +154,56 @@ pub fn check_dims(
 ) -> Result<()> {
     check_dim(technique, queries, expected)?;
     check_dim(technique, refs, expected)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sad::SadParams;
+    use image::{GrayImage, Luma};
+
+    fn image(i: usize) -> DynamicImage {
+        let i = i as u32;
+        DynamicImage::ImageLuma8(GrayImage::from_fn(24, 16, |x, y| {
+            Luma([((x * 7 + y * 13 + i * 31) % 251) as u8])
+        }))
+    }
+
+    #[test]
+    fn blocks_give_describe_alls_rows_in_order_for_any_block_size() {
+        let t = SadParams {
+            width: 16,
+            height: 8,
+            patch: 4,
+        }
+        .validate()
+        .unwrap();
+        let n = 11;
+        let load = |i: usize| Ok::<_, DescriptorError>(image(i));
+        let whole = describe_all(&t, n, load, &|| {}).unwrap();
+        for block in [0, 1, 3, 11, 40] {
+            let mut got = Array2::<f32>::zeros((0, t.dim()));
+            let mut starts = Vec::new();
+            describe_blocks(&t, n, block, load, &|| {}, |start, rows| {
+                starts.push(start);
+                got.append(ndarray::Axis(0), rows).unwrap();
+                Ok(())
+            })
+            .unwrap();
+            assert_eq!(got, whole, "block {block}");
+            let step = block.clamp(1, n);
+            assert_eq!(starts, (0..n).step_by(step).collect::<Vec<_>>());
+        }
+        // A failing sink stops the stream with its error.
+        let mut calls = 0;
+        let err = describe_blocks(&t, n, 4, load, &|| {}, |_, _| {
+            calls += 1;
+            Err(DescriptorError::Training {
+                what: "sink",
+                reason: "full".into(),
+            })
+        })
+        .unwrap_err();
+        assert_eq!((calls, err.to_string()), (1, "sink: full".to_owned()));
+    }
 }
