@@ -211,9 +211,16 @@ fn bench(c: &mut Criterion) {
         refs.len(),
         data.display()
     );
-    println!("mode | describe block (images) | fused block (queries) | peak RSS MiB | seconds | best refs of queries 0..{SHOWN}");
+    println!(
+        "mode | describe block (images) | fused block (queries) | peak RSS MiB | seconds | best refs of queries 0..{SHOWN}"
+    );
     let mut answers = Vec::new();
-    for mode in ["memory", "stream:256:8", "stream:1024:32", "stream:4096:128"] {
+    for mode in [
+        "memory",
+        "stream:256:8",
+        "stream:1024:32",
+        "stream:4096:128",
+    ] {
         let out = Command::new(&exe)
             .env("VPR_STREAM_CHILD", mode)
             .env("VPR_STREAM_DATA", &data)

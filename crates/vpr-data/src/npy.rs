@@ -380,7 +380,10 @@ mod tests {
         let err = read_matrix_f32_from_bytes(Path::new("x.npy"), long)
             .unwrap_err()
             .to_string();
-        assert!(err.ends_with("the header claims 1073741824 bytes (at most 65536)"), "{err}");
+        assert!(
+            err.ends_with("the header claims 1073741824 bytes (at most 65536)"),
+            "{err}"
+        );
     }
 
     #[test]

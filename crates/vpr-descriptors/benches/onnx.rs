@@ -62,6 +62,17 @@ fn bench(c: &mut Criterion) {
         );
     }
     group.finish();
+    // The Rust-side share of the work: decoding excluded, resizing, cropping and normalising
+    // one image into its input sample, on one thread.
+    let technique = params("resnet-s2").validate().expect("resnet-s2 loads");
+    let mut sample = vec![0f32; 3 * 224 * 224];
+    c.bench_function("onnx/resnet-s2/preprocess-one", |b| {
+        b.iter(|| {
+            technique
+                .preprocess_into(&images[0], &mut sample)
+                .expect("preprocess")
+        })
+    });
 }
 
 criterion_group!(benches, bench);

@@ -41,7 +41,6 @@ pub mod runtime;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use image::imageops::FilterType;
 use image::{DynamicImage, RgbImage};
 use ndarray::{Array2, Array4, ArrayView2, ArrayViewD, ArrayViewMut1, Axis};
 use ort::session::{OutputSelector, RunOptions, Session};
@@ -1151,32 +1150,52 @@ pub fn learned_fingerprint(
     params
 }
 
-/// Brings an image to the network's input size by the parameters' resize policy.
+/// Brings an image to the network's input size by the parameters' resize policy: one SIMD
+/// bilinear convolution (`fast_image_resize`, PIL's `BILINEAR`: the kernel widened by the
+/// scale when shrinking) of the part of the image the centre crop keeps, straight to the
+/// input size. An image already at the intermediate size is only cropped.
 fn fit(rgb: RgbImage, p: &OnnxParams) -> RgbImage {
+    use fast_image_resize::{FilterType as Filter, PixelType, ResizeAlg, ResizeOptions, Resizer};
     let (w, h) = (p.width, p.height);
-    let resize = |img: RgbImage, nw: u32, nh: u32| {
-        if img.dimensions() == (nw, nh) {
-            img
-        } else {
-            image::imageops::resize(&img, nw, nh, FilterType::Triangle)
-        }
-    };
-    match (p.resize, p.resize_shorter) {
+    let (iw, ih) = rgb.dimensions();
+    let (nw, nh) = match (p.resize, p.resize_shorter) {
         (ResizePolicy::ShorterSideCrop, Some(shorter)) => {
-            let (iw, ih) = rgb.dimensions();
             let scale = f64::from(shorter) / f64::from(iw.min(ih));
             let side = |v: u32| ((f64::from(v) * scale).round() as u32).max(shorter);
-            let (nw, nh) = if iw <= ih {
+            if iw <= ih {
                 (shorter, side(ih))
             } else {
                 (side(iw), shorter)
-            };
-            let big = resize(rgb, nw, nh);
-            let (x, y) = ((nw - w) / 2, (nh - h) / 2);
-            image::imageops::crop_imm(&big, x, y, w, h).to_image()
+            }
         }
-        _ => resize(rgb, w, h),
+        _ => (w, h),
+    };
+    // The crop's corner in the intermediate image.
+    let (x, y) = ((nw - w) / 2, (nh - h) / 2);
+    if (nw, nh) == (iw, ih) {
+        return if (w, h) == (iw, ih) {
+            rgb
+        } else {
+            image::imageops::crop_imm(&rgb, x, y, w, h).to_image()
+        };
     }
+    let (sx, sy) = (f64::from(iw) / f64::from(nw), f64::from(ih) / f64::from(nh));
+    let options = ResizeOptions::new()
+        .resize_alg(ResizeAlg::Convolution(Filter::Bilinear))
+        .crop(
+            f64::from(x) * sx,
+            f64::from(y) * sy,
+            f64::from(w) * sx,
+            f64::from(h) * sy,
+        );
+    let src =
+        fast_image_resize::images::Image::from_vec_u8(iw, ih, rgb.into_raw(), PixelType::U8x3)
+            .expect("an RgbImage's buffer holds its pixels");
+    let mut dst = fast_image_resize::images::Image::new(w, h, PixelType::U8x3);
+    Resizer::new()
+        .resize(&src, &mut dst, &options)
+        .expect("source and destination are both RGB8 and non-empty");
+    RgbImage::from_raw(w, h, dst.into_vec()).expect("the destination holds w x h RGB pixels")
 }
 
 impl Technique for OnnxTechnique {
