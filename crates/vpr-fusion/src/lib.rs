@@ -76,6 +76,24 @@ fn check_shapes(matrices: &[ArrayView2<'_, f32>]) -> Result<(usize, usize), Fusi
     Ok((rows, cols))
 }
 
+/// Asks the CPU to start loading the cache line `len` values after `at`: the same column of the
+/// next row when rows lie one after another (a standard-layout matrix), which the first pass
+/// over a row reaches only after the hardware prefetcher has lost the stream at a page
+/// boundary. A hint only: it never faults, whatever the address.
+#[inline(always)]
+fn prefetch_next_row(at: *const f32, len: usize) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: `_mm_prefetch` does not dereference its pointer (a prefetch never faults), and
+    // `wrapping_add` computes the address without the in-bounds requirement of `add`.
+    #[allow(unsafe_code)]
+    unsafe {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        _mm_prefetch::<_MM_HINT_T0>(at.wrapping_add(len).cast::<i8>());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (at, len);
+}
+
 /// Minimum and maximum of a row, or `None` if it holds a NaN or an infinity. Eight lanes at a
 /// time, so the compiler vectorises it; `v * 0.0` is NaN exactly for non-finite `v`.
 fn min_max_finite(row: &[f32]) -> Option<(f32, f32)> {
@@ -84,7 +102,10 @@ fn min_max_finite(row: &[f32]) -> Option<(f32, f32)> {
     let mut poison = [0.0f32; 8];
     let chunks = row.chunks_exact(8);
     let rest = chunks.remainder();
-    for c in chunks {
+    for (k, c) in chunks.enumerate() {
+        if k % 2 == 0 {
+            prefetch_next_row(c.as_ptr(), row.len());
+        }
         for i in 0..8 {
             lo[i] = lo[i].min(c[i]);
             hi[i] = hi[i].max(c[i]);
