@@ -6,7 +6,7 @@
 //!
 //! `cargo bench -p vpr-tests --bench streaming` writes the images once (PNG files in a temp
 //! folder), prints one line per run (mode, block sizes, peak RSS, seconds, the best reference
-//! of a few queries, which must agree across runs), then lets criterion time one streamed run.
+//! of a few queries, which must agree across runs), then lets criterion time the streamed fusion.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -131,25 +131,44 @@ impl RowSource for SimilaritySource<'_> {
     }
 }
 
-/// Streams both techniques: describes the references `block` images at a time into files in
-/// `work`, then fuses `query_block` queries at a time; the best reference of every query.
-fn streamed(data: &Path, work: &Path, block: usize, query_block: usize) -> Vec<Option<usize>> {
-    let (refs, queries) = dataset(data);
+/// Describes the references of both techniques `block` images at a time into files in `work`.
+fn describe_refs(data: &Path, work: &Path, block: usize) {
+    let (refs, _) = dataset(data);
+    for (k, t) in techniques().iter().enumerate() {
+        describe_to_file(t.as_ref(), &refs, block, &work.join(format!("refs-{k}.npy")));
+    }
+}
+
+/// Fuses the queries against the described references, `query_block` queries at a time (the
+/// references read `ref_block` rows at a time); the best reference of every query.
+fn fuse_from_files(
+    data: &Path,
+    work: &Path,
+    ref_block: usize,
+    query_block: usize,
+) -> Vec<Option<usize>> {
+    let (_, queries) = dataset(data);
     let ts = techniques();
-    let mut sources = Vec::new();
-    for (k, t) in ts.iter().enumerate() {
-        let file = work.join(format!("refs-{k}.npy"));
-        describe_to_file(t.as_ref(), &refs, block, &file);
-        sources.push(SimilaritySource {
+    let mut sources: Vec<SimilaritySource<'_>> = ts
+        .iter()
+        .enumerate()
+        .map(|(k, t)| SimilaritySource {
             technique: t.as_ref(),
             queries: describe_all(t.as_ref(), queries.len(), load(&queries), &|| {}).unwrap(),
-            refs: MatrixReader::open(&file).unwrap(),
-            ref_block: block,
-        });
-    }
+            refs: MatrixReader::open(&work.join(format!("refs-{k}.npy"))).unwrap(),
+            ref_block,
+        })
+        .collect();
     vpr_fusion::fuse_top_k(&mut sources, query_block, 5)
         .unwrap()
         .best()
+}
+
+/// Streams both techniques: describes the references `block` images at a time into files in
+/// `work`, then fuses `query_block` queries at a time.
+fn streamed(data: &Path, work: &Path, block: usize, query_block: usize) -> Vec<Option<usize>> {
+    describe_refs(data, work, block);
+    fuse_from_files(data, work, block, query_block)
 }
 
 /// The same with whole matrices: every descriptor and both Q×R matrices in memory at once.
@@ -245,11 +264,14 @@ fn bench(c: &mut Criterion) {
         answers.windows(2).all(|w| w[0] == w[1]),
         "streamed and in-memory fusion disagree: {answers:?}"
     );
+    // Criterion times the streamed fusion alone (the references described once, 1024 at a
+    // time): 250 queries against 50,000 references, 32 queries at a time.
+    let work = tempfile::tempdir().unwrap();
+    describe_refs(&data, work.path(), 1024);
     let mut group = c.benchmark_group("stream-50k");
     group.sample_size(10);
-    let work = tempfile::tempdir().unwrap();
-    group.bench_function("describe-1024/fuse-32", |b| {
-        b.iter(|| streamed(&data, work.path(), 1024, 32))
+    group.bench_function("fuse/refs-1024/queries-32", |b| {
+        b.iter(|| fuse_from_files(&data, work.path(), 1024, 32))
     });
     group.finish();
 }
