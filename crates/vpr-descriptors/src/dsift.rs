@@ -326,23 +326,32 @@ pub fn dsift(image: &GreyImage, geom: &DsiftGeometry, bounds: Bounds) -> DenseSi
         .map(|b| bin_window_mean(bs, b, geom.window_size) * bs as f32)
         .collect();
     let n = xs.len() * ys.len();
-    let mut raw = vec![0f32; n * DIM];
+    // Every orientation plane binned first, so that each descriptor is then written in one
+    // go (its 128 values side by side) rather than one value per pass over all of them.
     let mut tmp = vec![0f32; w * h];
-    let mut conv = vec![0f32; w * h];
     let mut buf = Vec::new();
-    for (t, plane) in planes.iter().enumerate() {
-        conv_tri_transposed(plane, w, h, bs, &mut tmp, &mut buf);
-        conv_tri_transposed(&tmp, h, w, bs, &mut conv, &mut buf);
-        for by in 0..SPATIAL {
-            for bx in 0..SPATIAL {
-                let wgt = weights[bx] * weights[by];
-                let slot = t + bx * ORIENTATIONS + by * ORIENTATIONS * SPATIAL;
-                let mut k = 0;
-                for &fy in &ys {
-                    let row = &conv[(fy + by * bs) * w..];
-                    for &fx in &xs {
-                        raw[k * DIM + slot] = wgt * row[fx + bx * bs];
-                        k += 1;
+    let convs: Vec<Vec<f32>> = planes
+        .into_iter()
+        .map(|plane| {
+            let mut conv = vec![0f32; w * h];
+            conv_tri_transposed(&plane, w, h, bs, &mut tmp, &mut buf);
+            conv_tri_transposed(&tmp, h, w, bs, &mut conv, &mut buf);
+            conv
+        })
+        .collect();
+    let mut raw = vec![0f32; n * DIM];
+    let mut descriptors = raw.chunks_exact_mut(DIM);
+    for &fy in &ys {
+        for &fx in &xs {
+            let d = descriptors.next().expect("one descriptor per frame");
+            for by in 0..SPATIAL {
+                let row = (fy + by * bs) * w + fx;
+                for bx in 0..SPATIAL {
+                    let wgt = weights[bx] * weights[by];
+                    let at = row + bx * bs;
+                    let slots = &mut d[(bx + by * SPATIAL) * ORIENTATIONS..][..ORIENTATIONS];
+                    for (slot, conv) in slots.iter_mut().zip(&convs) {
+                        *slot = wgt * conv[at];
                     }
                 }
             }

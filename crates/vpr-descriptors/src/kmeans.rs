@@ -112,23 +112,40 @@ pub fn assign(data: ArrayView2<'_, f32>, centres: ArrayView2<'_, f32>) -> Vec<(u
         .flat_map_iter(|block| {
             let dots = crate::matching::dot_products(block, centres);
             let c_norms = &c_norms;
+            let mut dist = vec![0f32; c_norms.len()];
             block
                 .outer_iter()
                 .zip(dots.outer_iter())
                 .map(move |(x, d)| {
                     let xn = x.dot(&x);
-                    let mut best = (0usize, f32::INFINITY);
-                    for (j, (&dot, &cn)) in d.iter().zip(c_norms).enumerate() {
-                        let v = (xn - 2.0 * dot + cn).max(0.0);
-                        if v < best.1 {
-                            best = (j, v);
-                        }
+                    let d = d.as_slice().expect("a fresh product is in standard layout");
+                    // All distances first, then their minimum eight lanes at a time and its
+                    // first position: the same result as one branchy pass, vectorised.
+                    for ((o, &dot), &cn) in dist.iter_mut().zip(d).zip(c_norms) {
+                        *o = (xn - 2.0 * dot + cn).max(0.0);
                     }
-                    best
+                    let min = min_of(&dist);
+                    let j = dist.iter().position(|&v| v == min).unwrap_or(0);
+                    (j, min)
                 })
                 .collect::<Vec<_>>()
         })
         .collect()
+}
+
+/// The smallest value of a non-empty slice of finite values, eight lanes at a time.
+fn min_of(values: &[f32]) -> f32 {
+    let mut lanes = [f32::INFINITY; 8];
+    let chunks = values.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for i in 0..8 {
+            lanes[i] = if c[i] < lanes[i] { c[i] } else { lanes[i] };
+        }
+    }
+    rest.iter()
+        .chain(&lanes)
+        .fold(f32::INFINITY, |m, &v| if v < m { v } else { m })
 }
 
 /// Means of the assigned rows; an empty cluster takes the row farthest from its centre.
