@@ -135,7 +135,12 @@ impl RowSource for SimilaritySource<'_> {
 fn describe_refs(data: &Path, work: &Path, block: usize) {
     let (refs, _) = dataset(data);
     for (k, t) in techniques().iter().enumerate() {
-        describe_to_file(t.as_ref(), &refs, block, &work.join(format!("refs-{k}.npy")));
+        describe_to_file(
+            t.as_ref(),
+            &refs,
+            block,
+            &work.join(format!("refs-{k}.npy")),
+        );
     }
 }
 

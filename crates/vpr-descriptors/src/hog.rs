@@ -167,9 +167,7 @@ impl Planes {
     fn from_rgb8(width: u32, height: u32, data: &[u8]) -> Planes {
         let n = data.len() / 3;
         let (mut b, mut g, mut r) = (vec![0u8; n], vec![0u8; n], vec![0u8; n]);
-        for (((px, b), g), r) in data.chunks_exact(3).zip(&mut b).zip(&mut g).zip(&mut r) {
-            (*b, *g, *r) = (px[2], px[1], px[0]);
-        }
+        deinterleave_rgb(data, &mut r, &mut g, &mut b);
         Planes {
             width: width as usize,
             height: height as usize,
@@ -206,6 +204,93 @@ impl Planes {
             }
         }
     }
+}
+
+/// Splits packed RGB bytes into planes: sixteen pixels at a time by byte shuffles where the
+/// CPU has SSSE3, the rest (and every pixel elsewhere) one at a time.
+fn deinterleave_rgb(data: &[u8], r: &mut [u8], g: &mut [u8], b: &mut [u8]) {
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("ssse3") {
+        // SAFETY: the CPU supports SSSE3, the only requirement of the function.
+        #[allow(unsafe_code)]
+        {
+            done = unsafe { deinterleave_rgb_ssse3(data, r, g, b) };
+        }
+    }
+    for (((px, r), g), b) in data[3 * done..]
+        .chunks_exact(3)
+        .zip(&mut r[done..])
+        .zip(&mut g[done..])
+        .zip(&mut b[done..])
+    {
+        (*r, *g, *b) = (px[0], px[1], px[2]);
+    }
+}
+
+/// [`deinterleave_rgb`]'s shuffles: the pixels of whole groups of sixteen; returns how many.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "ssse3")]
+fn deinterleave_rgb_ssse3(data: &[u8], r: &mut [u8], g: &mut [u8], b: &mut [u8]) -> usize {
+    use std::arch::x86_64::{
+        __m128i, _mm_loadu_si128, _mm_or_si128, _mm_shuffle_epi8, _mm_storeu_si128,
+    };
+    // For channel c, the mask that takes from each 16-byte third of a 48-byte group the bytes
+    // 3k + c falling in it to output position k (-1, i.e. 0x80, gives zero).
+    const fn mask(channel: usize, third: usize) -> [i8; 16] {
+        let mut m = [-1i8; 16];
+        let mut k = 0;
+        while k < 16 {
+            let at = 3 * k + channel;
+            if at / 16 == third {
+                m[k] = (at % 16) as i8;
+            }
+            k += 1;
+        }
+        m
+    }
+    const MASKS: [[[i8; 16]; 3]; 3] = {
+        let mut all = [[[0i8; 16]; 3]; 3];
+        let mut c = 0;
+        while c < 3 {
+            let mut t = 0;
+            while t < 3 {
+                all[c][t] = mask(c, t);
+                t += 1;
+            }
+            c += 1;
+        }
+        all
+    };
+    let groups = (data.len() / 48)
+        .min(r.len() / 16)
+        .min(g.len() / 16)
+        .min(b.len() / 16);
+    // SAFETY: every load reads 16 bytes inside `data[48 i..48 (i + 1)]` and every store writes
+    // 16 bytes inside the planes' `[16 i..16 (i + 1)]`, both in bounds for `i < groups`.
+    #[allow(unsafe_code)]
+    unsafe {
+        let m: [[__m128i; 3]; 3] = MASKS.map(|c| c.map(|t| _mm_loadu_si128(t.as_ptr().cast())));
+        for i in 0..groups {
+            let src = data.as_ptr().add(48 * i);
+            let parts = [
+                _mm_loadu_si128(src.cast()),
+                _mm_loadu_si128(src.add(16).cast()),
+                _mm_loadu_si128(src.add(32).cast()),
+            ];
+            for (c, plane) in [&mut *r, &mut *g, &mut *b].into_iter().enumerate() {
+                let v = _mm_or_si128(
+                    _mm_or_si128(
+                        _mm_shuffle_epi8(parts[0], m[c][0]),
+                        _mm_shuffle_epi8(parts[1], m[c][1]),
+                    ),
+                    _mm_shuffle_epi8(parts[2], m[c][2]),
+                );
+                _mm_storeu_si128(plane.as_mut_ptr().add(16 * i).cast(), v);
+            }
+        }
+    }
+    groups * 16
 }
 
 /// One destination coordinate of `INTER_LINEAR`: the two source indices and their 11-bit
@@ -918,6 +1003,22 @@ mod tests {
         assert_eq!(s[[1, 1]], 0.0);
         let wrong = Array2::<f32>::zeros((1, 5));
         assert!(t.similarity(wrong.view(), m.view()).is_err());
+    }
+
+    #[test]
+    fn shuffled_deinterleave_equals_the_plain_one() {
+        for n in [0usize, 1, 15, 16, 17, 47, 160, 1001] {
+            let data: Vec<u8> = (0..3 * n).map(|i| (i * 37 % 251) as u8).collect();
+            let (mut r, mut g, mut b) = (vec![0u8; n], vec![0u8; n], vec![0u8; n]);
+            deinterleave_rgb(&data, &mut r, &mut g, &mut b);
+            for (k, px) in data.chunks_exact(3).enumerate() {
+                assert_eq!(
+                    [r[k], g[k], b[k]],
+                    [px[0], px[1], px[2]],
+                    "n {n}, pixel {k}"
+                );
+            }
+        }
     }
 
     #[test]
