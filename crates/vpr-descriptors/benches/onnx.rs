@@ -4,7 +4,8 @@
 //! threads).
 //!
 //! `cargo bench -p vpr-descriptors --features onnx --bench onnx`; threads from
-//! `VPR_BENCH_THREADS` (default: all cores). Needs the shared fixtures and the model.
+//! `VPR_BENCH_THREADS` (default: all cores), `VPR_BENCH_SPINNING=0` for intra-op threads that do
+//! not spin. Needs the shared fixtures and the model.
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use image::DynamicImage;
@@ -46,10 +47,13 @@ fn bench(c: &mut Criterion) {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let mut group = c.benchmark_group("onnx");
     group.sample_size(10);
+    // VPR_BENCH_SPINNING=0 turns ONNX Runtime's spinning intra-op threads off.
+    let spinning = std::env::var("VPR_BENCH_SPINNING").ok().map(|v| v != "0");
     for batch in [1usize, 8, 32] {
         let technique = OnnxParams {
             batch_size: batch,
             intra_threads: threads,
+            intra_spinning: spinning,
             ..params("resnet-s2")
         }
         .validate()

@@ -229,6 +229,10 @@ pub struct OnnxParams {
     /// ONNX Runtime's intra-op threads (0 = its default, one per core).
     #[serde(default)]
     pub intra_threads: usize,
+    /// Whether ONNX Runtime's intra-op threads spin waiting for work between runs (its default,
+    /// `true`); off, they yield the cores to the pre-processing of the next batch.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intra_spinning: Option<bool>,
 }
 
 /// A loaded, checked ONNX technique.
@@ -324,8 +328,8 @@ impl OnnxParams {
     /// What determines the descriptors, known before the model is loaded: the parameters
     /// (the model identified by its checksum, not by where it lies) and the code version. An
     /// unpinned entry (no `sha256`) is identified by `found_sha256`, the sha256 its model file
-    /// was found to have. Batch size and thread count only change rounding in the last bits,
-    /// so they stay out.
+    /// was found to have. Batch size and threading only change rounding in the last bits, so
+    /// they stay out.
     pub fn fingerprint(&self, found_sha256: Option<&str>) -> Value {
         let mut params = serde_json::to_value(self).unwrap_or(Value::Null);
         if let Some(map) = params.as_object_mut() {
@@ -335,6 +339,7 @@ impl OnnxParams {
             map.remove("model");
             map.remove("batch_size");
             map.remove("intra_threads");
+            map.remove("intra_spinning");
         }
         json!({ "kind": KIND, "version": VERSION, "params": params })
     }
@@ -506,6 +511,11 @@ impl OnnxTechnique {
         if params.intra_threads > 0 {
             builder = builder
                 .with_intra_threads(params.intra_threads)
+                .map_err(|e| ort_err(&e))?;
+        }
+        if let Some(spinning) = params.intra_spinning {
+            builder = builder
+                .with_intra_op_spinning(spinning)
                 .map_err(|e| ort_err(&e))?;
         }
         let session = builder

@@ -67,6 +67,7 @@ fn params(model: &str, sha256: &str, layout: Layout, width: u32, height: u32) ->
         matching: Matching::Cosine,
         batch_size: 4,
         intra_threads: 1,
+        intra_spinning: None,
     }
 }
 
