@@ -1,8 +1,9 @@
 //! The describe and similarity stages: techniques built from manifest entries, their
 //! descriptors and similarity matrices computed once and kept in the artifact store.
 
-use std::path::Path;
-use std::sync::{Arc, OnceLock};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use anyhow::{Context as _, Result, bail};
 use ndarray::Array2;
@@ -333,10 +334,29 @@ pub struct StageDataset {
 }
 
 impl StageDataset {
-    /// Opens a dataset folder and computes its content checksum.
+    /// Opens a dataset folder and computes its content checksum (once per folder and process:
+    /// a stage opens the datasets of its experiment again for every learned technique).
     pub fn open(dir: &Path) -> Result<Self> {
+        static CHECKSUMS: OnceLock<Mutex<HashMap<PathBuf, String>>> = OnceLock::new();
         let ds = Dataset::open(dir)?;
-        let checksum = content_checksum(dir)?;
+        let key = dir.canonicalize().unwrap_or_else(|_| dir.to_owned());
+        let checksums = CHECKSUMS.get_or_init(Default::default);
+        let known = checksums
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(&key)
+            .cloned();
+        let checksum = match known {
+            Some(c) => c,
+            None => {
+                let c = content_checksum(dir)?;
+                checksums
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .insert(key, c.clone());
+                c
+            }
+        };
         Ok(StageDataset { ds, checksum })
     }
 
