@@ -70,14 +70,7 @@ fn dataset(dir: &Path) -> (Vec<PathBuf>, Vec<PathBuf>) {
 fn techniques() -> Vec<Box<dyn Technique>> {
     vec![
         Box::new(SadParams::default().validate().unwrap()),
-        Box::new(
-            HogParams {
-                size: 64,
-                ..HogParams::default()
-            }
-            .validate()
-            .unwrap(),
-        ),
+        Box::new(HogParams { size: 64 }.validate().unwrap()),
     ]
 }
 
