@@ -26,11 +26,11 @@ use serde_json::{Value, json};
 use crate::dsift::{self, GreyImage, PhowOptions};
 use crate::kmeans::KMeansOptions;
 use crate::technique::{Technique, check_dims};
-use crate::vlad::{self, Assignment, PcaWhitening, Vocabulary};
+use crate::vlad::{self, HardVlad, PcaWhitening, Vocabulary};
 use crate::{DescriptorError, Result};
 
 /// Bumped whenever DenseVLAD's output for the same parameters and learned state changes.
-const VERSION: u32 = 1;
+const VERSION: u32 = 2;
 
 /// The technique kind.
 const KIND: &str = "densevlad";
@@ -188,25 +188,39 @@ impl DenseVladSpec {
     /// The image's RootSIFT descriptors above the contrast threshold (rows of 128), every
     /// scale's in turn.
     pub fn local_descriptors(&self, image: &DynamicImage) -> Result<Array2<f32>> {
-        let grey = self.grey(image)?;
-        let passes = dsift::phow(&grey, &self.phow);
         let mut rows = Vec::new();
-        let mut n = 0;
-        for pass in &passes {
-            for (f, d) in pass
-                .frames
-                .iter()
-                .zip(pass.descriptors.chunks_exact(dsift::DIM))
-            {
-                let l1: f32 = d.iter().sum();
-                if f.norm < self.phow.contrast_threshold || l1 <= 0.0 {
-                    continue;
-                }
-                rows.extend(d.iter().map(|v| (v / l1).sqrt()));
-                n += 1;
+        self.for_each_rootsift(image, |fill| {
+            let at = rows.len();
+            rows.resize(at + dsift::DIM, 0.0);
+            if !fill(&mut rows[at..]) {
+                rows.truncate(at);
             }
-        }
+        })?;
+        let n = rows.len() / dsift::DIM;
         Ok(Array2::from_shape_vec((n, dsift::DIM), rows).unwrap_or_default())
+    }
+
+    /// Hands `place` each RootSIFT descriptor above the contrast threshold, every scale's in
+    /// turn, without holding them all: `place(fill)` gives `fill` a slot of 128 values to
+    /// write, which it reports kept or not (a descriptor of no mass is not).
+    fn for_each_rootsift(
+        &self,
+        image: &DynamicImage,
+        mut place: impl FnMut(&mut dyn FnMut(&mut [f32]) -> bool),
+    ) -> Result<()> {
+        let grey = self.grey(image)?;
+        let threshold = self.phow.contrast_threshold;
+        dsift::phow_rows(&grey, &self.phow, |_, frames, descriptors| {
+            for (frame, d) in frames
+                .iter()
+                .zip(descriptors.as_chunks::<{ dsift::DIM }>().0)
+            {
+                if frame.norm >= threshold {
+                    place(&mut |slot| rootsift(d, slot));
+                }
+            }
+        });
+        Ok(())
     }
 
     /// At most `quota` of the image's RootSIFT descriptors, evenly spaced, for the vocabulary.
@@ -232,17 +246,20 @@ impl DenseVladSpec {
         )
     }
 
-    /// The VLAD vector before PCA, for learning the PCA.
+    /// The VLAD vector before PCA, for learning the PCA. Descriptors stream from dense SIFT
+    /// into the aggregate a block at a time.
     pub fn vlad(&self, image: &DynamicImage, vocabulary: &Vocabulary) -> Result<Array1<f32>> {
-        let local = self.local_descriptors(image)?;
+        if vocabulary.descriptor_dim() != dsift::DIM {
+            return Err(DescriptorError::Dim {
+                technique: KIND,
+                found: vocabulary.descriptor_dim(),
+                expected: dsift::DIM,
+            });
+        }
+        let mut hard = HardVlad::new(vocabulary);
+        self.for_each_rootsift(image, |fill| hard.push_with(fill))?;
         let mut out = Array1::<f32>::zeros(vocabulary.vlad_dim());
-        vlad::vlad(
-            local.view(),
-            vocabulary,
-            Assignment::Hard,
-            true,
-            out.view_mut(),
-        )?;
+        hard.finish(true, out.view_mut());
         Ok(out)
     }
 
@@ -254,6 +271,43 @@ impl DenseVladSpec {
         }
         PcaWhitening::fit(vlads, self.params.pca_dims).map(Some)
     }
+}
+
+/// RootSIFT of a VLFeat descriptor (L1-normalised, then the square root of every value) into
+/// `out`; false, leaving `out` as it was, for a descriptor of no mass.
+fn rootsift(d: &[f32; dsift::DIM], out: &mut [f32]) -> bool {
+    #[inline(always)]
+    fn body(d: &[f32; dsift::DIM], out: &mut [f32]) -> bool {
+        // Sixteen running sums: a fixed order that vectorises.
+        let mut acc = [0f32; 16];
+        for c in d.as_chunks::<16>().0 {
+            for i in 0..16 {
+                acc[i] += c[i];
+            }
+        }
+        let l1: f32 = acc.iter().sum();
+        if l1 <= 0.0 {
+            return false;
+        }
+        let inv = 1.0 / l1;
+        for (o, &v) in out.iter_mut().zip(d) {
+            *o = (v * inv).sqrt();
+        }
+        true
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f")]
+        fn wide(d: &[f32; dsift::DIM], out: &mut [f32]) -> bool {
+            body(d, out)
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the processor has AVX-512F, checked just above.
+            #[allow(unsafe_code)]
+            return unsafe { wide(d, out) };
+        }
+    }
+    body(d, out)
 }
 
 /// DenseVLAD with its learned vocabulary and PCA.

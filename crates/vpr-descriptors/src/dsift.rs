@@ -30,6 +30,9 @@
 //! [`reference`] holds plain versions (direct triangular sums in f64) the optimised ones are
 //! property-tested against; `tests/fixtures/dsift/` compares both with cyvlfeat.
 
+#[cfg(target_arch = "x86_64")]
+mod avx512;
+
 /// Orientation bins.
 pub const ORIENTATIONS: usize = 8;
 /// Spatial bins per side.
@@ -215,53 +218,245 @@ fn gradient_planes(im: &GreyImage) -> Vec<Vec<f32>> {
     planes
 }
 
-/// `vl_imconvcoltri_f` with step 1, padding by continuity and a transposed output: each column
-/// `x` of `src` (`width × height`, row-major) convolved by the unit-sum triangle of half width
-/// `delta`, written as row `x` of `dst` (`height × width`). `buf` is scratch.
-fn conv_tri_transposed(
+/// Columns of a strip binned together: 32 pixels of 8 orientations, 256 lanes of one row.
+const STRIP: usize = 32;
+
+/// `vl_imconvcoltri_f` with step 1 and padding by continuity, on `L` independent lanes at
+/// once: `src` holds `n` rows of `L` values and every lane is convolved along the rows by the
+/// unit-sum triangle of half width `delta`. Each lane sees VLFeat's own f32 operations in
+/// VLFeat's order (two running sums), so the results are VLFeat's bit for bit; the four
+/// passes after the first are fused into one, which reads every value it needs before it
+/// changes it. `emit(y, row)` receives output row `y` for every `y` with `needed[y]`.
+#[inline(always)]
+fn conv_tri_lanes<const L: usize>(
     src: &[f32],
-    width: usize,
-    height: usize,
+    n: usize,
     delta: usize,
-    dst: &mut [f32],
+    needed: &[bool],
     buf: &mut Vec<f32>,
+    mut emit: impl FnMut(usize, &[f32; L]),
 ) {
-    let (hh, d) = (height as isize, delta as isize);
+    let d = delta;
     let scale = (1.0 / (delta as f64 * delta as f64)) as f32;
-    buf.clear();
-    buf.resize(height + delta, 0.0);
-    // buffer[y] for y in -delta..height lives at buf[y + delta].
-    let o = d;
-    for x in 0..width {
-        let col = |y: isize| src[y as usize * width + x];
-        let b = &mut buf[..];
-        b[(hh - 1 + o) as usize] = col(hh - 1);
-        let mut y = hh - 2;
-        while y >= 0 {
-            b[(y + o) as usize] = b[(y + 1 + o) as usize] + col(y);
-            y -= 1;
-        }
-        let first = col(0);
-        while y >= -d {
-            b[(y + o) as usize] = b[(y + 1 + o) as usize] + first;
-            y -= 1;
-        }
-        for y in -d..hh - d {
-            b[(y + o) as usize] -= b[(y + d + o) as usize];
-        }
-        for y in (hh - d).max(-d)..hh {
-            let last = b[(hh - 1 + o) as usize];
-            b[(y + o) as usize] -= last * (hh - d - y) as f32;
-        }
-        for y in (-d + 1)..hh {
-            b[(y + o) as usize] += b[(y - 1 + o) as usize];
-        }
-        let row = &mut dst[x * height..(x + 1) * height];
-        for (y, out) in row.iter_mut().enumerate() {
-            let y = y as isize;
-            *out = scale * (b[(y + o) as usize] - b[(y - d + o) as usize]);
+    // Every row of the buffer is written before it is read: no need to clear it.
+    if buf.len() < (n + d) * L {
+        buf.resize((n + d) * L, 0.0);
+    }
+    // Row y of the buffer, for y in −d..n, lives at rows[y + d].
+    let (rows, _) = buf[..(n + d) * L].as_chunks_mut::<L>();
+    let (src_rows, _) = src.as_chunks::<L>();
+    rows[n - 1 + d] = src_rows[n - 1];
+    for y in (0..n - 1).rev() {
+        for i in 0..L {
+            rows[y + d][i] = rows[y + 1 + d][i] + src_rows[y][i];
         }
     }
+    for y in (0..d).rev() {
+        for i in 0..L {
+            rows[y][i] = rows[y + 1][i] + src_rows[0][i];
+        }
+    }
+    let last = rows[n - 1 + d];
+    let mut out = [0f32; L];
+    // Buffer index t = y + d runs over y = −d..n.
+    for t in 0..n + d {
+        let y = t as isize - d as isize;
+        if t < n {
+            // y < n − d: subtract the value d rows on, not yet changed.
+            let (lo, hi) = rows.split_at_mut(t + d);
+            for i in 0..L {
+                lo[t][i] -= hi[0][i];
+            }
+        } else {
+            let k = (n as isize - d as isize - y) as f32;
+            for i in 0..L {
+                rows[t][i] -= last[i] * k;
+            }
+        }
+        if t > 0 {
+            let (lo, hi) = rows.split_at_mut(t);
+            for i in 0..L {
+                hi[0][i] += lo[t - 1][i];
+            }
+        }
+        if y >= 0 && needed[y as usize] {
+            for i in 0..L {
+                out[i] = scale * (rows[t][i] - rows[t - d][i]);
+            }
+            emit(y as usize, &out);
+        }
+    }
+}
+
+/// One pixel's gradient split between its two nearest orientation bins
+/// (`vl_dsift_process`'s first loop), written as 8 values.
+#[inline(always)]
+fn gradient_at(im: &GreyImage, x: usize, y: usize, out: &mut [f32; ORIENTATIONS]) {
+    let (w, h) = (im.width, im.height);
+    let at = |x: usize, y: usize| im.data[y * w + x];
+    let gy = if h == 1 {
+        0.0
+    } else if y == 0 {
+        at(x, 1) - at(x, 0)
+    } else if y == h - 1 {
+        at(x, y) - at(x, y - 1)
+    } else {
+        0.5 * (at(x, y + 1) - at(x, y - 1))
+    };
+    let gx = if w == 1 {
+        0.0
+    } else if x == 0 {
+        at(1, y) - at(0, y)
+    } else if x == w - 1 {
+        at(x, y) - at(x - 1, y)
+    } else {
+        0.5 * (at(x + 1, y) - at(x - 1, y))
+    };
+    let scale = ORIENTATIONS as f64 / std::f64::consts::TAU;
+    let angle = fast_atan2(gy, gx);
+    let modulus = fast_sqrt(gx * gx + gy * gy);
+    let nt = (f64::from(mod_2pi(angle)) * scale) as f32;
+    let bint = nt.floor();
+    let r = nt - bint;
+    let b = bint as usize;
+    *out = [0.0; ORIENTATIONS];
+    out[b % ORIENTATIONS] = (1.0 - r) * modulus;
+    out[(b + 1) % ORIENTATIONS] = r * modulus;
+}
+
+/// The binned gradient of one pass at the pixels descriptors read: for every needed row `y`
+/// (`row_of[y]`) and column `x` (`col_of[x]`), the 8 orientation values side by side.
+struct Binned {
+    data: Vec<f32>,
+    cols: usize,
+    row_of: Vec<usize>,
+    col_of: Vec<usize>,
+}
+
+/// Positions of a mask's set entries, `usize::MAX` elsewhere, and their number.
+fn index_of(needed: &[bool]) -> (Vec<usize>, usize) {
+    let mut n = 0;
+    let of = needed
+        .iter()
+        .map(|&b| {
+            if b {
+                n += 1;
+                n - 1
+            } else {
+                usize::MAX
+            }
+        })
+        .collect();
+    (of, n)
+}
+
+/// Every orientation plane of `image` convolved by the triangle of half width `bs` along y,
+/// then x, kept at the needed pixels. Column strips of [`STRIP`] pixels keep the y pass in
+/// the cache; the x pass then runs row by row on 8 lanes.
+#[inline(always)]
+fn bin(
+    image: &GreyImage,
+    bs: usize,
+    rows_needed: &[bool],
+    cols_needed: &[bool],
+    simd: bool,
+) -> Binned {
+    let (w, h) = (image.width, image.height);
+    let (row_of, nr) = index_of(rows_needed);
+    let (col_of, nc) = index_of(cols_needed);
+    const LANES: usize = STRIP * ORIENTATIONS;
+    // Rows binned along y, full width: the input of the x pass.
+    let mut ybinned = vec![0f32; nr * w * ORIENTATIONS];
+    let mut strip = vec![0f32; h * LANES];
+    let mut buf = Vec::new();
+    for x0 in (0..w).step_by(STRIP) {
+        let sw = STRIP.min(w - x0);
+        // Interior columns sixteen at a time; the image's first and last columns (one-sided
+        // differences) one by one.
+        let (inner0, inner1) = (x0.max(1), (x0 + sw).min(w.saturating_sub(1)).max(x0.max(1)));
+        for y in 0..h {
+            let (row, _) = strip[y * LANES..(y + 1) * LANES].as_chunks_mut::<ORIENTATIONS>();
+            row[sw..]
+                .iter_mut()
+                .for_each(|px| *px = [0.0; ORIENTATIONS]);
+            let mut done = inner0;
+            #[cfg(target_arch = "x86_64")]
+            if simd && inner1 > inner0 {
+                let line = |y: usize| &image.data[y * w..(y + 1) * w];
+                let (prev, next, ky) = if h == 1 {
+                    (line(y), line(y), 0.5)
+                } else if y == 0 {
+                    (line(0), line(1), 1.0)
+                } else if y == h - 1 {
+                    (line(y - 1), line(y), 1.0)
+                } else {
+                    (line(y - 1), line(y + 1), 0.5)
+                };
+                let out = &mut row[inner0 - x0..inner1 - x0];
+                // SAFETY: `simd` is set only when `avx512::available()` holds.
+                #[allow(unsafe_code)]
+                let n =
+                    unsafe { avx512::gradient_span(prev, line(y), next, ky, inner0, inner1, out) };
+                done += n;
+            }
+            for x in x0..x0 + sw {
+                if x < inner0 || x >= done {
+                    gradient_at(image, x, y, &mut row[x - x0]);
+                }
+            }
+        }
+        conv_tri_lanes::<LANES>(&strip, h, bs, rows_needed, &mut buf, |y, out| {
+            let at = (row_of[y] * w + x0) * ORIENTATIONS;
+            ybinned[at..at + sw * ORIENTATIONS].copy_from_slice(&out[..sw * ORIENTATIONS]);
+        });
+    }
+    let mut data = vec![0f32; nr * nc * ORIENTATIONS];
+    for (r, src) in ybinned.chunks_exact(w * ORIENTATIONS).enumerate() {
+        let dst = &mut data[r * nc * ORIENTATIONS..(r + 1) * nc * ORIENTATIONS];
+        conv_tri_lanes::<ORIENTATIONS>(src, w, bs, cols_needed, &mut buf, |x, out| {
+            let at = col_of[x] * ORIENTATIONS;
+            dst[at..at + ORIENTATIONS].copy_from_slice(out);
+        });
+    }
+    Binned {
+        data,
+        cols: nc,
+        row_of,
+        col_of,
+    }
+}
+
+/// Sixteen running sums of `f(v)` over a descriptor, added pairwise: a fixed order that
+/// vectorises.
+#[inline(always)]
+fn lanes_sum(d: &[f32; DIM], f: impl Fn(f32) -> f32) -> f32 {
+    let mut acc = [0f32; 16];
+    for c in d.chunks_exact(16) {
+        for i in 0..16 {
+            acc[i] += f(c[i]);
+        }
+    }
+    let mut n = 16;
+    while n > 1 {
+        n /= 2;
+        for i in 0..n {
+            acc[i] += acc[i + n];
+        }
+    }
+    acc[0]
+}
+
+/// [`finish`] of one descriptor with vectorised sums (the order of the additions differs
+/// from VLFeat's sequential loops by rounding only); returns its mass.
+#[inline(always)]
+fn finish_one(d: &mut [f32; DIM]) -> f32 {
+    let mass = lanes_sum(d, |v| v);
+    let inv = 1.0 / (fast_sqrt(lanes_sum(d, |v| v * v)) + EPSILON_F);
+    d.iter_mut().for_each(|v| *v = (*v * inv).min(0.2));
+    let inv = 1.0 / (fast_sqrt(lanes_sum(d, |v| v * v)) + EPSILON_F);
+    d.iter_mut()
+        .for_each(|v| *v = (512.0 * (*v * inv)).min(255.0));
+    mass
 }
 
 /// `_vl_dsift_get_bin_window_mean`.
@@ -314,65 +509,132 @@ fn finish(raw: &mut [f32], frames: &mut [Frame], norm_constant: f32) {
 /// Dense SIFT of `image` inside `bounds` (see the module docs). Images smaller than a frame,
 /// or bounds that hold none, give no frames.
 pub fn dsift(image: &GreyImage, geom: &DsiftGeometry, bounds: Bounds) -> DenseSift {
+    let mut out = DenseSift::default();
+    dsift_rows(image, geom, bounds, |frames, descriptors| {
+        out.frames.extend_from_slice(frames);
+        out.descriptors.extend_from_slice(descriptors);
+    });
+    out
+}
+
+/// [`dsift`] one row of frames at a time: `sink(frames, descriptors)` receives each row's
+/// frames (left to right) and their descriptors (`frames.len() × DIM`), rows from the top,
+/// so that a caller that aggregates never holds every descriptor at once.
+pub fn dsift_rows(
+    image: &GreyImage,
+    geom: &DsiftGeometry,
+    bounds: Bounds,
+    mut sink: impl FnMut(&[Frame], &[f32]),
+) {
+    #[cfg(target_arch = "x86_64")]
+    if avx512::available() {
+        // SAFETY: the processor has AVX-512F and DQ, checked just above.
+        #[allow(unsafe_code)]
+        unsafe {
+            dsift_rows_avx512(image, geom, bounds, &mut sink)
+        };
+        return;
+    }
+    dsift_rows_body(image, geom, bounds, &mut sink, false);
+}
+
+/// [`dsift_rows_body`] compiled for AVX-512 (the same operations on wider registers).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq")]
+fn dsift_rows_avx512(
+    image: &GreyImage,
+    geom: &DsiftGeometry,
+    bounds: Bounds,
+    sink: &mut dyn FnMut(&[Frame], &[f32]),
+) {
+    dsift_rows_body(image, geom, bounds, sink, true);
+}
+
+/// The work of [`dsift_rows`].
+#[inline(always)]
+fn dsift_rows_body(
+    image: &GreyImage,
+    geom: &DsiftGeometry,
+    bounds: Bounds,
+    sink: &mut dyn FnMut(&[Frame], &[f32]),
+    simd: bool,
+) {
     let (w, h) = (image.width, image.height);
     let (xs, ys) = frame_corners(geom, bounds);
     if w == 0 || h == 0 || xs.is_empty() || ys.is_empty() || bounds.max_x >= w || bounds.max_y >= h
     {
-        return DenseSift::default();
+        return;
     }
     let bs = geom.bin_size;
-    let planes = gradient_planes(image);
     let weights: Vec<f32> = (0..SPATIAL)
         .map(|b| bin_window_mean(bs, b, geom.window_size) * bs as f32)
         .collect();
-    let n = xs.len() * ys.len();
-    // Every orientation plane binned first, so that each descriptor is then written in one
-    // go (its 128 values side by side) rather than one value per pass over all of them.
-    let mut tmp = vec![0f32; w * h];
-    let mut buf = Vec::new();
-    let convs: Vec<Vec<f32>> = planes
-        .into_iter()
-        .map(|plane| {
-            let mut conv = vec![0f32; w * h];
-            conv_tri_transposed(&plane, w, h, bs, &mut tmp, &mut buf);
-            conv_tri_transposed(&tmp, h, w, bs, &mut conv, &mut buf);
-            conv
-        })
+    let mut wgt = [0f32; SPATIAL * SPATIAL];
+    for by in 0..SPATIAL {
+        for bx in 0..SPATIAL {
+            wgt[bx + by * SPATIAL] = weights[bx] * weights[by];
+        }
+    }
+    // Descriptors read the binned planes only at the bins' pixels.
+    let mut rows_needed = vec![false; h];
+    let mut cols_needed = vec![false; w];
+    for b in 0..SPATIAL {
+        ys.iter().for_each(|&y| rows_needed[y + b * bs] = true);
+        xs.iter().for_each(|&x| cols_needed[x + b * bs] = true);
+    }
+    let binned = bin(image, bs, &rows_needed, &cols_needed, simd);
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: `simd` is set only when `avx512::available()` holds.
+    #[allow(unsafe_code)]
+    let weights512 = simd.then(|| unsafe { avx512::weights(&wgt) });
+    let half = 0.5 * (bs * (SPATIAL - 1)) as f32;
+    let side = (bs * (SPATIAL - 1) + 1) as f32;
+    let area = side * side;
+    let mut frames = Vec::with_capacity(xs.len());
+    let mut raw = vec![0f32; xs.len() * DIM];
+    // Where each frame column's four bins lie in a row of the binned pixels.
+    let cols_at: Vec<[usize; SPATIAL]> = xs
+        .iter()
+        .map(|&fx| std::array::from_fn(|bx| binned.col_of[fx + bx * bs]))
         .collect();
-    let mut raw = vec![0f32; n * DIM];
-    let mut descriptors = raw.chunks_exact_mut(DIM);
+    let (pixels, _) = binned.data.as_chunks::<ORIENTATIONS>();
     for &fy in &ys {
-        for &fx in &xs {
-            let d = descriptors.next().expect("one descriptor per frame");
+        frames.clear();
+        let rows_at: [usize; SPATIAL] =
+            std::array::from_fn(|by| binned.row_of[fy + by * bs] * binned.cols);
+        for ((&fx, cols), d) in xs.iter().zip(&cols_at).zip(raw.as_chunks_mut::<DIM>().0) {
+            let bins: [&[f32; ORIENTATIONS]; 16] =
+                std::array::from_fn(|b| &pixels[rows_at[b / SPATIAL] + cols[b % SPATIAL]]);
+            #[cfg(target_arch = "x86_64")]
+            if let Some(w512) = &weights512 {
+                // SAFETY: `weights512` exists only when `avx512::available()` holds.
+                #[allow(unsafe_code)]
+                let mass = unsafe { avx512::describe(bins, w512, d) };
+                frames.push(Frame {
+                    x: fx as f32 + half,
+                    y: fy as f32 + half,
+                    norm: mass / area,
+                });
+                continue;
+            }
             for by in 0..SPATIAL {
-                let row = (fy + by * bs) * w + fx;
                 for bx in 0..SPATIAL {
-                    let wgt = weights[bx] * weights[by];
-                    let at = row + bx * bs;
-                    let slots = &mut d[(bx + by * SPATIAL) * ORIENTATIONS..][..ORIENTATIONS];
-                    for (slot, conv) in slots.iter_mut().zip(&convs) {
-                        *slot = wgt * conv[at];
+                    let bin = bx + by * SPATIAL;
+                    let src = bins[bin];
+                    let slots = &mut d[bin * ORIENTATIONS..(bin + 1) * ORIENTATIONS];
+                    for (slot, &v) in slots.iter_mut().zip(src) {
+                        *slot = wgt[bin] * v;
                     }
                 }
             }
-        }
-    }
-    let half = 0.5 * (bs * (SPATIAL - 1)) as f32;
-    let mut frames: Vec<Frame> = ys
-        .iter()
-        .flat_map(|&fy| {
-            xs.iter().map(move |&fx| Frame {
+            let mass = finish_one(d);
+            frames.push(Frame {
                 x: fx as f32 + half,
                 y: fy as f32 + half,
-                norm: 0.0,
-            })
-        })
-        .collect();
-    let side = (bs * (SPATIAL - 1) + 1) as f32;
-    finish(&mut raw, &mut frames, side * side);
-    DenseSift {
-        frames,
-        descriptors: raw,
+                norm: mass / area,
+            });
+        }
+        sink(&frames, &raw);
     }
 }
 
@@ -390,6 +652,29 @@ pub fn gaussian_smooth(image: &GreyImage, sigma: f64) -> GreyImage {
         .collect();
     let sum = k[0] + 2.0 * k[1..].iter().sum::<f64>();
     k.iter_mut().for_each(|v| *v /= sum);
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the processor has AVX-512F, checked just above.
+        #[allow(unsafe_code)]
+        return unsafe { smooth_avx512(image, &k) };
+    }
+    smooth_body(image, &k)
+}
+
+/// [`smooth_body`] compiled for AVX-512.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn smooth_avx512(image: &GreyImage, k: &[f64]) -> GreyImage {
+    smooth_body(image, k)
+}
+
+/// The two passes of [`gaussian_smooth`] with kernel half `k` (centre first). Each output
+/// value is summed exactly as scipy sums it (centre times `k[0]`, then each symmetric pair's
+/// sum times `k[j]`, j rising); the loops run across pixels so that they vectorise.
+#[inline(always)]
+fn smooth_body(image: &GreyImage, k: &[f64]) -> GreyImage {
+    let (w, h) = (image.width, image.height);
+    let radius = k.len() - 1;
     let reflect = |i: isize, n: usize| -> usize {
         let n = n as isize;
         let period = 2 * n;
@@ -399,27 +684,47 @@ pub fn gaussian_smooth(image: &GreyImage, sigma: f64) -> GreyImage {
         }
         m as usize
     };
-    let pass = |src: &[f32], len: usize, lines: usize, stride_line: usize, stride_el: usize| {
-        let mut out = vec![0f32; src.len()];
-        let mut line = vec![0f64; len + 2 * radius];
-        for l in 0..lines {
-            for (j, v) in line.iter_mut().enumerate() {
-                let i = reflect(j as isize - radius as isize, len);
-                *v = f64::from(src[l * stride_line + i * stride_el]);
-            }
-            for i in 0..len {
-                let c = i + radius;
-                let mut acc = line[c] * k[0];
-                for (j, kj) in k.iter().enumerate().skip(1) {
-                    acc += (line[c + j] + line[c - j]) * kj;
-                }
-                out[l * stride_line + i * stride_el] = acc as f32;
+    // Along y: whole rows at a time.
+    let row = |y: usize| &image.data[y * w..(y + 1) * w];
+    let mut ys = vec![0f32; w * h];
+    let mut acc = vec![0f64; w];
+    for y in 0..h {
+        for (a, &v) in acc.iter_mut().zip(row(y)) {
+            *a = f64::from(v) * k[0];
+        }
+        for (j, &kj) in k.iter().enumerate().skip(1) {
+            let up = row(reflect(y as isize - j as isize, h));
+            let down = row(reflect((y + j) as isize, h));
+            for ((a, &u), &d) in acc.iter_mut().zip(up).zip(down) {
+                *a += (f64::from(d) + f64::from(u)) * kj;
             }
         }
-        out
-    };
-    let ys = pass(&image.data, h, w, 1, w);
-    let xs = pass(&ys, w, h, w, 1);
+        for (o, &a) in ys[y * w..(y + 1) * w].iter_mut().zip(&acc) {
+            *o = a as f32;
+        }
+    }
+    // Along x: each row padded by reflection, then every output at once per tap.
+    let mut xs = vec![0f32; w * h];
+    let mut line = vec![0f64; w + 2 * radius];
+    for y in 0..h {
+        let src = &ys[y * w..(y + 1) * w];
+        for (j, v) in line.iter_mut().enumerate() {
+            *v = f64::from(src[reflect(j as isize - radius as isize, w)]);
+        }
+        for (a, &v) in acc.iter_mut().zip(&line[radius..radius + w]) {
+            *a = v * k[0];
+        }
+        for (j, &kj) in k.iter().enumerate().skip(1) {
+            let right = &line[radius + j..radius + j + w];
+            let left = &line[radius - j..radius - j + w];
+            for ((a, &r), &l) in acc.iter_mut().zip(right).zip(left) {
+                *a += (r + l) * kj;
+            }
+        }
+        for (o, &a) in xs[y * w..(y + 1) * w].iter_mut().zip(&acc) {
+            *o = a as f32;
+        }
+    }
     GreyImage {
         width: w,
         height: h,
@@ -445,30 +750,48 @@ pub struct PhowOptions {
 /// Dense SIFT at every size of `options` (see the module docs): the passes' frames and
 /// descriptors one after another, smallest size index first.
 pub fn phow(image: &GreyImage, options: &PhowOptions) -> Vec<DenseSift> {
-    let max = options.sizes.iter().copied().max().unwrap_or(0);
-    options
-        .sizes
-        .iter()
-        .map(|&s| {
-            let off = phow_offset(max, s);
-            let smoothed = gaussian_smooth(image, s as f64 / options.magnif);
-            let mut bounds = Bounds::whole(image);
-            bounds.min_x = off;
-            bounds.min_y = off;
-            let geom = DsiftGeometry {
-                bin_size: s,
-                step: options.step,
-                window_size: options.window_size,
-            };
-            let mut out = dsift(&smoothed, &geom, bounds);
-            for (f, d) in out.frames.iter().zip(out.descriptors.chunks_exact_mut(DIM)) {
-                if f.norm < options.contrast_threshold {
-                    d.iter_mut().for_each(|v| *v = 0.0);
-                }
+    let mut passes = vec![DenseSift::default(); options.sizes.len()];
+    phow_rows(image, options, |pass, frames, descriptors| {
+        let out = &mut passes[pass];
+        out.frames.extend_from_slice(frames);
+        let at = out.descriptors.len();
+        out.descriptors.extend_from_slice(descriptors);
+        for (f, d) in frames
+            .iter()
+            .zip(out.descriptors[at..].chunks_exact_mut(DIM))
+        {
+            if f.norm < options.contrast_threshold {
+                d.iter_mut().for_each(|v| *v = 0.0);
             }
-            out
-        })
-        .collect()
+        }
+    });
+    passes
+}
+
+/// [`phow`] one row of frames at a time, as [`dsift_rows`]: `sink(pass, frames, descriptors)`
+/// with the pass's index in `options.sizes`. Descriptors of contrast below the threshold are
+/// passed as computed (their frames' `norm` tells them apart).
+pub fn phow_rows(
+    image: &GreyImage,
+    options: &PhowOptions,
+    mut sink: impl FnMut(usize, &[Frame], &[f32]),
+) {
+    let max = options.sizes.iter().copied().max().unwrap_or(0);
+    for (pass, &s) in options.sizes.iter().enumerate() {
+        let off = phow_offset(max, s);
+        let smoothed = gaussian_smooth(image, s as f64 / options.magnif);
+        let mut bounds = Bounds::whole(image);
+        bounds.min_x = off;
+        bounds.min_y = off;
+        let geom = DsiftGeometry {
+            bin_size: s,
+            step: options.step,
+            window_size: options.window_size,
+        };
+        dsift_rows(&smoothed, &geom, bounds, |frames, descriptors| {
+            sink(pass, frames, descriptors)
+        });
+    }
 }
 
 /// `vl_phow`'s frame offset for bin size `s` when the largest is `max`, 0-based.
@@ -597,6 +920,42 @@ mod tests {
             assert!(!pass.frames.is_empty());
             assert!(pass.descriptors.iter().all(|&v| v == 0.0));
         }
+    }
+
+    #[test]
+    fn simd_kernels_give_the_scalar_bits() {
+        // Borders, a width that is not a multiple of 16 and every bin size of PHOW.
+        let im = random_image(71, 45, 9);
+        for bin_size in [1, 4, 6, 8, 10] {
+            let g = DsiftGeometry {
+                bin_size,
+                step: 2,
+                window_size: 1.5,
+            };
+            let b = Bounds::whole(&im);
+            let fast = dsift(&im, &g, b);
+            let mut plain = DenseSift::default();
+            dsift_rows_body(
+                &im,
+                &g,
+                b,
+                &mut |f: &[Frame], d: &[f32]| {
+                    plain.frames.extend_from_slice(f);
+                    plain.descriptors.extend_from_slice(d);
+                },
+                false,
+            );
+            assert!(!fast.frames.is_empty());
+            assert_eq!(fast, plain, "bin size {bin_size}");
+        }
+        let sm = gaussian_smooth(&im, 1.3);
+        let radius = (4.0 * 1.3 + 0.5) as usize;
+        let mut k: Vec<f64> = (0..=radius)
+            .map(|i| (-0.5 / (1.3f64 * 1.3) * (i * i) as f64).exp())
+            .collect();
+        let sum = k[0] + 2.0 * k[1..].iter().sum::<f64>();
+        k.iter_mut().for_each(|v| *v /= sum);
+        assert_eq!(sm, smooth_body(&im, &k));
     }
 
     #[test]

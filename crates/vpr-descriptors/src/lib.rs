@@ -11,6 +11,7 @@ mod error;
 pub mod hog;
 pub mod kmeans;
 pub mod matching;
+pub mod nearest;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod sad;

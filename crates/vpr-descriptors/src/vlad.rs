@@ -10,7 +10,10 @@ use nalgebra::DMatrix;
 use ndarray::{Array1, Array2, ArrayView1, ArrayView2, ArrayViewMut1, Axis};
 use sha2::{Digest, Sha256};
 
+use std::sync::OnceLock;
+
 use crate::kmeans::{self, KMeansOptions};
+use crate::nearest::{NearestCentre, Scratch};
 use crate::{DescriptorError, Result};
 
 /// sha256 (hex) of a shape and f32 values, little-endian.
@@ -26,9 +29,17 @@ fn checksum_of(shape: &[usize], values: impl Iterator<Item = f32>) -> String {
 }
 
 /// Visual words: `k × d` cluster centres.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct Vocabulary {
     centres: Array2<f32>,
+    /// The centres prepared for hard assignment, made on first use.
+    nearest: OnceLock<NearestCentre>,
+}
+
+impl PartialEq for Vocabulary {
+    fn eq(&self, other: &Self) -> bool {
+        self.centres == other.centres
+    }
 }
 
 impl Vocabulary {
@@ -48,6 +59,7 @@ impl Vocabulary {
         }
         Ok(Vocabulary {
             centres: centres.as_standard_layout().to_owned(),
+            nearest: OnceLock::new(),
         })
     }
 
@@ -59,6 +71,12 @@ impl Vocabulary {
     /// The centres, one per row.
     pub fn centres(&self) -> ArrayView2<'_, f32> {
         self.centres.view()
+    }
+
+    /// The centres prepared for assigning descriptors to their nearest word.
+    pub fn nearest(&self) -> &NearestCentre {
+        self.nearest
+            .get_or_init(|| NearestCentre::new(self.centres.view()))
     }
 
     /// Number of words.
@@ -111,7 +129,7 @@ pub fn vlad(
     vocabulary: &Vocabulary,
     assignment: Assignment,
     signed_sqrt: bool,
-    mut out: ArrayViewMut1<'_, f32>,
+    out: ArrayViewMut1<'_, f32>,
 ) -> Result<()> {
     let (k, d) = (vocabulary.words(), vocabulary.descriptor_dim());
     if descriptors.ncols() != d || out.len() != k * d {
@@ -125,19 +143,17 @@ pub fn vlad(
             expected: if descriptors.ncols() != d { d } else { k * d },
         });
     }
-    out.fill(0.0);
     let c = vocabulary.centres();
     let mut acc = vec![0f64; k * d];
     let mut mass = vec![0f64; k];
     match assignment {
         Assignment::Hard => {
-            let labels = kmeans::assign(descriptors, c);
-            for (x, &(w, _)) in descriptors.outer_iter().zip(&labels) {
-                mass[w] += 1.0;
-                for (a, &v) in acc[w * d..(w + 1) * d].iter_mut().zip(x.iter()) {
-                    *a += f64::from(v);
-                }
+            let mut hard = HardVlad::new(vocabulary);
+            for x in descriptors.outer_iter() {
+                hard.push(x.as_standard_layout().as_slice().expect("standard layout"));
             }
+            hard.finish(signed_sqrt, out);
+            return Ok(());
         }
         Assignment::Soft { alpha } => {
             let dots = crate::matching::dot_products(descriptors, c);
@@ -163,6 +179,23 @@ pub fn vlad(
             }
         }
     }
+    residuals(vocabulary, &acc, &mass, signed_sqrt, out);
+    Ok(())
+}
+
+/// The VLAD vector from per-word sums of assigned descriptors and their assignment mass:
+/// residual blocks `sum − mass·c`, intra-normalised, optionally signed-square-rooted, L2.
+fn residuals(
+    vocabulary: &Vocabulary,
+    acc: &[f64],
+    mass: &[f64],
+    signed_sqrt: bool,
+    out: ArrayViewMut1<'_, f32>,
+) {
+    let mut out = out;
+    let (k, d) = (vocabulary.words(), vocabulary.descriptor_dim());
+    let c = vocabulary.centres();
+    out.fill(0.0);
     for w in 0..k {
         if mass[w] == 0.0 {
             continue;
@@ -177,7 +210,107 @@ pub fn vlad(
         out.mapv_inplace(|v| v.signum() * v.abs().sqrt());
     }
     l2_normalise(out);
-    Ok(())
+}
+
+/// Descriptors kept before they are assigned together.
+const HARD_BLOCK: usize = 256;
+
+/// Hard-assignment VLAD built one descriptor at a time, so that a caller describing an image
+/// never holds all of its local descriptors: descriptors are assigned to their nearest word
+/// ([`NearestCentre`]) in blocks and summed per word in f64. [`finish`](Self::finish) gives
+/// what [`vlad`] gives with [`Assignment::Hard`] for the same descriptors.
+#[derive(Debug)]
+pub struct HardVlad<'a> {
+    vocabulary: &'a Vocabulary,
+    acc: Vec<f64>,
+    mass: Vec<f64>,
+    block: Vec<f32>,
+    labels: Vec<usize>,
+    scratch: Scratch,
+}
+
+impl<'a> HardVlad<'a> {
+    /// An empty aggregate over `vocabulary`.
+    pub fn new(vocabulary: &'a Vocabulary) -> Self {
+        let (k, d) = (vocabulary.words(), vocabulary.descriptor_dim());
+        HardVlad {
+            vocabulary,
+            acc: vec![0.0; k * d],
+            mass: vec![0.0; k],
+            block: Vec::with_capacity(HARD_BLOCK * d),
+            labels: Vec::with_capacity(HARD_BLOCK),
+            scratch: Scratch::default(),
+        }
+    }
+
+    /// Adds one descriptor (of the vocabulary's length).
+    pub fn push(&mut self, descriptor: &[f32]) {
+        let d = self.vocabulary.descriptor_dim();
+        assert_eq!(descriptor.len(), d, "descriptor length");
+        self.block.extend_from_slice(descriptor);
+        if self.block.len() == HARD_BLOCK * d {
+            self.flush();
+        }
+    }
+
+    /// Adds the descriptor `fill` writes into the slot it is given (of the vocabulary's
+    /// length), if it reports it kept: no copy for callers that compute descriptors in place.
+    pub fn push_with(&mut self, fill: &mut dyn FnMut(&mut [f32]) -> bool) {
+        let d = self.vocabulary.descriptor_dim();
+        let at = self.block.len();
+        self.block.resize(at + d, 0.0);
+        if !fill(&mut self.block[at..]) {
+            self.block.truncate(at);
+        } else if self.block.len() == HARD_BLOCK * d {
+            self.flush();
+        }
+    }
+
+    /// Assigns and sums the held descriptors.
+    fn flush(&mut self) {
+        let d = self.vocabulary.descriptor_dim();
+        let rows = ArrayView2::from_shape((self.block.len() / d, d), &self.block)
+            .expect("whole descriptors");
+        self.labels.clear();
+        self.vocabulary
+            .nearest()
+            .assign_with(rows, &mut self.labels, &mut self.scratch);
+        for (x, &w) in self.block.chunks_exact(d).zip(&self.labels) {
+            self.mass[w] += 1.0;
+            add_f64(&mut self.acc[w * d..(w + 1) * d], x);
+        }
+        self.block.clear();
+    }
+
+    /// The VLAD vector (intra-normalised, optionally signed-square-rooted, L2) into `out`
+    /// (of the vocabulary's VLAD length).
+    pub fn finish(mut self, signed_sqrt: bool, out: ArrayViewMut1<'_, f32>) {
+        self.flush();
+        residuals(self.vocabulary, &self.acc, &self.mass, signed_sqrt, out);
+    }
+}
+
+/// `acc[i] += x[i]` in f64, with the widest vectors the processor has.
+fn add_f64(acc: &mut [f64], x: &[f32]) {
+    #[inline(always)]
+    fn body(acc: &mut [f64], x: &[f32]) {
+        for (a, &v) in acc.iter_mut().zip(x) {
+            *a += f64::from(v);
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f")]
+        fn wide(acc: &mut [f64], x: &[f32]) {
+            body(acc, x)
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the processor has AVX-512F, checked just above.
+            #[allow(unsafe_code)]
+            return unsafe { wide(acc, x) };
+        }
+    }
+    body(acc, x)
 }
 
 /// PCA-whitening: `y = P (x − mean)`, each row of `P` a principal axis divided by the standard

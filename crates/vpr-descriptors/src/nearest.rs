@@ -1,0 +1,801 @@
+//! Hard assignment of many rows to their nearest centre, fast and exact: every row's scores
+//! against all centres are screened by a matrix product of lower precision (Intel AMX in
+//! bfloat16 where the processor has it, an f32 GEMM elsewhere), and only the centres that the
+//! screen's proven error bound cannot rule out are scored again exactly.
+//!
+//! The answer is defined by the exact scores alone: row `x` goes to the lowest `j` minimising
+//! `‖c_j‖² − 2·x·c_j` (the squared distance less `‖x‖²`, which every centre shares), the dot
+//! product summed in a fixed order ([`exact_dot`]). A centre `j` stays a candidate while its
+//! screened score less its error bound `M_j` is at most the smallest screened score plus that
+//! centre's bound; the exact minimiser always stays (proof in the comments of
+//! [`NearestCentre::assign`]), so the screen only decides how many centres are re-scored,
+//! never the answer. The kernels therefore agree label for label, on every machine.
+//!
+//! Bounds, for `d`-long rows with `γ = d·2⁻²⁴/(1 − d·2⁻²⁴)` (any f32 summation order, with or
+//! without fused multiply-adds) and Cauchy–Schwarz `Σ|x_i c_i| ≤ ‖x‖‖c‖`: the f32 GEMM is within
+//! `γ‖x‖‖c‖` of the true dot product; bfloat16 rounds each factor to 8 significant bits, so
+//! AMX is within `(2⁻⁷ + 2⁻¹⁶ + γ(1 + 2⁻⁷))‖x‖‖c‖` plus flushed subnormals; the exact
+//! score is within `γ‖x‖‖c‖`, and the subtraction rounds both by at most
+//! `2⁻²⁴(‖c‖² + 2‖x‖‖c‖)`. The bounds used are widened by a tenth for the rounding of the
+//! bounds themselves.
+
+use ndarray::{Array2, ArrayView2, Axis};
+
+/// Rows screened together: a block of scores stays in the L2 cache.
+const BLOCK: usize = 256;
+
+/// Which screen computes the first scores.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kernel {
+    /// An f32 matrix product (`gemm`), on any processor.
+    Portable,
+    /// Intel AMX tiles in bfloat16 (x86-64 Linux with AMX-BF16 and the kernel's permission).
+    Amx,
+}
+
+/// Centres prepared for assigning rows to the nearest.
+#[derive(Debug, Clone)]
+pub struct NearestCentre {
+    centres: Array2<f32>,
+    /// `‖c_j‖²`, summed by [`exact_dot`].
+    norms_sq: Vec<f32>,
+    /// Bound coefficients: centre j's screened score is within `‖x‖·alpha_j + beta_j` of the
+    /// exact one, and the exact one within the same of the true score.
+    alpha: Vec<f32>,
+    beta: Vec<f32>,
+    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+    amx: Option<amx::Tiles>,
+}
+
+/// `a·b` summed in a fixed order (sixteen running sums, then halves added pairwise), the same
+/// on every processor: Rust never fuses the multiply into the add, and the AVX-512 build of
+/// the same sums rounds identically.
+pub fn exact_dot(a: &[f32], b: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512dq")
+    {
+        // SAFETY: the processor has AVX-512F and DQ, checked just above.
+        #[allow(unsafe_code)]
+        return unsafe { exact_dot_avx512(a, b) };
+    }
+    exact_dot_body(a, b)
+}
+
+/// [`exact_dot_body`] in AVX-512: the sixteen sums in one register (a masked load for the
+/// last partial chunk adds zeros, which changes no sum), halves added as the body does.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq")]
+#[allow(unsafe_code)]
+fn exact_dot_avx512(a: &[f32], b: &[f32]) -> f32 {
+    use std::arch::x86_64::*;
+    let n = a.len().min(b.len());
+    let mut acc = _mm512_setzero_ps();
+    let mut i = 0;
+    while i + 16 <= n {
+        // SAFETY: i + 16 ≤ n, within both slices.
+        let (x, y) = unsafe {
+            (
+                _mm512_loadu_ps(a.as_ptr().add(i)),
+                _mm512_loadu_ps(b.as_ptr().add(i)),
+            )
+        };
+        acc = _mm512_add_ps(acc, _mm512_mul_ps(x, y));
+        i += 16;
+    }
+    if i < n {
+        let mask: __mmask16 = (1u32 << (n - i)).wrapping_sub(1) as __mmask16;
+        // SAFETY: the mask loads only the n − i < 16 values left in both slices.
+        let (x, y) = unsafe {
+            (
+                _mm512_maskz_loadu_ps(mask, a.as_ptr().add(i)),
+                _mm512_maskz_loadu_ps(mask, b.as_ptr().add(i)),
+            )
+        };
+        acc = _mm512_mask_add_ps(acc, mask, acc, _mm512_mul_ps(x, y));
+    }
+    let h = _mm256_add_ps(
+        _mm512_castps512_ps256(acc),
+        _mm512_extractf32x8_ps::<1>(acc),
+    );
+    let q = _mm_add_ps(_mm256_castps256_ps128(h), _mm256_extractf128_ps::<1>(h));
+    let p = _mm_add_ps(q, _mm_movehl_ps(q, q));
+    _mm_cvtss_f32(_mm_add_ss(p, _mm_movehdup_ps(p)))
+}
+
+/// The sums of [`exact_dot`].
+#[inline(always)]
+fn exact_dot_body(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 16];
+    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for i in 0..16 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    for (i, (x, y)) in ra.iter().zip(rb).enumerate() {
+        acc[i] += x * y;
+    }
+    let mut n = 16;
+    while n > 1 {
+        n /= 2;
+        for i in 0..n {
+            acc[i] += acc[i + n];
+        }
+    }
+    acc[0]
+}
+
+/// The unit roundoff of f32.
+const U: f32 = 1.0 / (1u32 << 24) as f32;
+
+/// `γ_d`: the relative error bound of an f32 sum of `d` products in any order.
+fn gamma(d: usize) -> f32 {
+    let nu = d as f32 * U;
+    nu / (1.0 - nu).max(0.5)
+}
+
+impl NearestCentre {
+    /// Prepares `centres` (rows, every value finite) with the fastest screen available.
+    pub fn new(centres: ArrayView2<'_, f32>) -> Self {
+        let kernel = if amx_available() {
+            Kernel::Amx
+        } else {
+            Kernel::Portable
+        };
+        Self::with_kernel(centres, kernel)
+    }
+
+    /// Prepares `centres` for the given screen, or the portable one when this machine has no
+    /// AMX.
+    pub fn with_kernel(centres: ArrayView2<'_, f32>, kernel: Kernel) -> Self {
+        let centres = centres.as_standard_layout().to_owned();
+        let norms_sq: Vec<f32> = centres
+            .outer_iter()
+            .map(|c| {
+                let c = c.as_slice().expect("standard layout");
+                exact_dot(c, c)
+            })
+            .collect();
+        // bfloat16 keeps f32's exponent range, but values this large would round to infinity.
+        let tame = centres.iter().all(|v| v.abs() < 1e30);
+        #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+        let amx = (kernel == Kernel::Amx && tame && amx_available())
+            .then(|| amx::Tiles::new(centres.view()));
+        #[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
+        let _ = (kernel, tame);
+        #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+        let screen = if amx.is_some() {
+            Kernel::Amx
+        } else {
+            Kernel::Portable
+        };
+        #[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
+        let screen = Kernel::Portable;
+        let d = centres.ncols();
+        let eta = gamma(d)
+            + match screen {
+                Kernel::Portable => gamma(d),
+                Kernel::Amx => 2f32.powi(-7) + 2f32.powi(-16) + gamma(d) * (1.0 + 2f32.powi(-7)),
+            };
+        // |screened − true| ≤ A_j and |exact − true| ≤ B_j, so with M_j = A_j + B_j the exact
+        // minimiser j* satisfies s_j* − M_j* ≤ s_i + M_i for every i: it is never ruled out.
+        // M_j = ‖x‖·alpha_j + beta_j, widened by a tenth for the rounding of the bounds.
+        let alpha = norms_sq
+            .iter()
+            .map(|&n| 1.1 * (2.0 * eta + 4.0 * U) * n.sqrt())
+            .collect();
+        let beta = norms_sq
+            .iter()
+            .map(|&n| 1.1 * 2.0 * U * n + 1e-30)
+            .collect();
+        NearestCentre {
+            centres,
+            norms_sq,
+            alpha,
+            beta,
+            #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+            amx,
+        }
+    }
+
+    /// The screen in use.
+    pub fn kernel(&self) -> Kernel {
+        #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+        if self.amx.is_some() {
+            return Kernel::Amx;
+        }
+        Kernel::Portable
+    }
+
+    /// Number of centres.
+    pub fn len(&self) -> usize {
+        self.centres.nrows()
+    }
+
+    /// Whether there are no centres.
+    pub fn is_empty(&self) -> bool {
+        self.centres.nrows() == 0
+    }
+
+    /// Length of a row.
+    pub fn dim(&self) -> usize {
+        self.centres.ncols()
+    }
+
+    /// The exact score `‖c_j‖² − 2·x·c_j` of row `x` against centre `j`.
+    pub fn exact_score(&self, x: &[f32], j: usize) -> f32 {
+        let c = self.centres.row(j);
+        self.norms_sq[j] - 2.0 * exact_dot(x, c.as_slice().expect("standard layout"))
+    }
+
+    /// The nearest centre of every row of `rows` (`dim` columns, finite values), appended to
+    /// `labels`; no centres leave every row unlabelled (nothing appended).
+    pub fn assign(&self, rows: ArrayView2<'_, f32>, labels: &mut Vec<usize>) {
+        self.assign_with(rows, labels, &mut Scratch::default());
+    }
+
+    /// [`assign`](Self::assign) reusing `scratch`'s buffers, for callers that assign many
+    /// small batches.
+    pub fn assign_with(
+        &self,
+        rows: ArrayView2<'_, f32>,
+        labels: &mut Vec<usize>,
+        scratch: &mut Scratch,
+    ) {
+        assert_eq!(rows.ncols(), self.dim(), "row and centre lengths differ");
+        if self.is_empty() {
+            return;
+        }
+        let k = self.len();
+        let Scratch {
+            scores,
+            candidates,
+            tiles,
+        } = scratch;
+        // Room for a whole register of candidates past the last centre.
+        candidates.resize(k + LANES, 0);
+        for block in rows.axis_chunks_iter(Axis(0), BLOCK) {
+            let block = block.as_standard_layout();
+            let stride = self.screen(block.view(), scores, tiles);
+            for (x, s) in block.outer_iter().zip(scores.chunks_exact(stride)) {
+                let x = x.as_slice().expect("standard layout");
+                let s = &s[..k];
+                let xn = exact_dot(x, x).sqrt();
+                // A row too large for the bounds is scored exactly against every centre.
+                let n = if xn.is_finite() && xn < 1e18 {
+                    select(s, &self.alpha, &self.beta, xn, candidates)
+                } else {
+                    candidates.iter_mut().zip(0..).for_each(|(c, j)| *c = j);
+                    k
+                };
+                let label = if n == 1 {
+                    candidates[0] as usize
+                } else {
+                    let mut best = (f32::INFINITY, usize::MAX);
+                    for &j in &candidates[..n] {
+                        let v = self.exact_score(x, j as usize);
+                        if v < best.0 || best.1 == usize::MAX {
+                            best = (v, j as usize);
+                        }
+                    }
+                    best.1
+                };
+                labels.push(label);
+            }
+        }
+    }
+
+    /// Screened scores `‖c_j‖² − 2·x·c_j` of every row of `block` (standard layout) into
+    /// `scores`, row after row; returns the row stride (at least the number of centres).
+    fn screen(
+        &self,
+        block: ArrayView2<'_, f32>,
+        scores: &mut Vec<f32>,
+        rows_bf16: &mut Vec<u16>,
+    ) -> usize {
+        let k = self.len();
+        scores.clear();
+        #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+        if let Some(tiles) = &self.amx {
+            let stride = tiles.dots(block, scores, rows_bf16);
+            for s in scores.chunks_exact_mut(stride) {
+                for (v, &n) in s.iter_mut().zip(&self.norms_sq) {
+                    *v = n - 2.0 * *v;
+                }
+            }
+            return stride;
+        }
+        let _ = rows_bf16;
+        let dots = crate::matching::dot_products(block, self.centres.view());
+        scores.extend(dots.iter().copied());
+        for s in scores.chunks_exact_mut(k) {
+            for (v, &n) in s.iter_mut().zip(&self.norms_sq) {
+                *v = n - 2.0 * *v;
+            }
+        }
+        k
+    }
+}
+
+/// Reusable buffers of [`NearestCentre::assign_with`].
+#[derive(Debug, Default)]
+pub struct Scratch {
+    scores: Vec<f32>,
+    /// The centres a row's screen cannot rule out, in increasing order.
+    candidates: Vec<u32>,
+    /// Rows in bfloat16 for AMX.
+    tiles: Vec<u16>,
+}
+
+/// Sixteen lanes, the width of one AVX-512 register of f32.
+const LANES: usize = 16;
+
+/// One row's screen: the centres `j` with `s_j − M_j ≤ min_i(s_i + M_i)` (`M_j = xn·alpha_j +
+/// beta_j`) written in increasing order to `candidates` (one slot per centre); returns how
+/// many. Lane by lane, so that the compiler vectorises it; the reference of
+/// [`select_avx512`].
+#[inline(always)]
+fn select_body(s: &[f32], alpha: &[f32], beta: &[f32], xn: f32, candidates: &mut [u32]) -> usize {
+    let k = s.len();
+    let mut best = [f32::INFINITY; LANES];
+    let full = k / LANES * LANES;
+    let chunks = s[..full]
+        .chunks_exact(LANES)
+        .zip(alpha[..full].chunks_exact(LANES))
+        .zip(beta[..full].chunks_exact(LANES));
+    for ((sc, ac), bc) in chunks {
+        for i in 0..LANES {
+            let up = sc[i] + (xn * ac[i] + bc[i]);
+            best[i] = if up < best[i] { up } else { best[i] };
+        }
+    }
+    for j in full..k {
+        let up = s[j] + (xn * alpha[j] + beta[j]);
+        let i = j - full;
+        best[i] = if up < best[i] { up } else { best[i] };
+    }
+    let upper = best
+        .iter()
+        .fold(f32::INFINITY, |m, &v| if v < m { v } else { m });
+    let mut n = 0;
+    for j in 0..k {
+        if s[j] - (xn * alpha[j] + beta[j]) <= upper {
+            candidates[n] = j as u32;
+            n += 1;
+        }
+    }
+    n
+}
+
+/// [`select_body`] in AVX-512 (every processor with AMX has it), for `k` a multiple of 16:
+/// the same f32 operations, the candidates gathered by compressed stores.
+///
+/// # Safety
+/// The processor must have AVX-512F; `alpha` and `beta` at least as long as `s`, `candidates`
+/// 16 longer.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(unsafe_code)]
+unsafe fn select_avx512(
+    s: &[f32],
+    alpha: &[f32],
+    beta: &[f32],
+    xn: f32,
+    candidates: &mut [u32],
+) -> usize {
+    use std::arch::x86_64::*;
+    let k = s.len();
+    assert!(
+        k.is_multiple_of(LANES)
+            && alpha.len() >= k
+            && beta.len() >= k
+            && candidates.len() >= k + 16
+    );
+    let xnv = _mm512_set1_ps(xn);
+    // SAFETY (all loads and stores below): j + 16 ≤ k, within every slice.
+    let bound = |j: usize| unsafe {
+        let m = _mm512_add_ps(
+            _mm512_mul_ps(xnv, _mm512_loadu_ps(alpha.as_ptr().add(j))),
+            _mm512_loadu_ps(beta.as_ptr().add(j)),
+        );
+        (_mm512_loadu_ps(s.as_ptr().add(j)), m)
+    };
+    let mut best = _mm512_set1_ps(f32::INFINITY);
+    for j in (0..k).step_by(LANES) {
+        let (sv, m) = bound(j);
+        best = _mm512_min_ps(best, _mm512_add_ps(sv, m));
+    }
+    let upv = _mm512_set1_ps(_mm512_reduce_min_ps(best));
+    let mut index = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    let step = _mm512_set1_epi32(LANES as i32);
+    let mut n = 0;
+    for j in (0..k).step_by(LANES) {
+        let (sv, m) = bound(j);
+        let keep = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(_mm512_sub_ps(sv, m), upv);
+        // Most chunks hold no candidate; a compressed store to memory is slow, so the
+        // candidates are packed in a register and written whole (the slice has room).
+        if keep != 0 {
+            // SAFETY: n ≤ j, so n + 16 ≤ k + 16 ≤ candidates.len().
+            unsafe {
+                _mm512_storeu_si512(
+                    candidates.as_mut_ptr().add(n).cast(),
+                    _mm512_maskz_compress_epi32(keep, index),
+                )
+            };
+            n += keep.count_ones() as usize;
+        }
+        index = _mm512_add_epi32(index, step);
+    }
+    n
+}
+
+/// [`select_body`] with the widest vectors this processor has.
+fn select(s: &[f32], alpha: &[f32], beta: &[f32], xn: f32, candidates: &mut [u32]) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if s.len().is_multiple_of(LANES) && std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the processor has AVX-512F, checked just above; the caller's slices all
+        // have one value per centre.
+        #[allow(unsafe_code)]
+        return unsafe { select_avx512(s, alpha, beta, xn, candidates) };
+    }
+    select_body(s, alpha, beta, xn, candidates)
+}
+
+/// Whether this process can use AMX tiles in bfloat16 (asking the kernel once).
+pub fn amx_available() -> bool {
+    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+    {
+        amx::available()
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
+    {
+        false
+    }
+}
+
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+#[allow(unsafe_code)]
+mod amx {
+    //! The AMX screen: centres in bfloat16 tiles, rows 32 at a time against 32 centres at a
+    //! time (four 16 × 16 accumulators).
+
+    use std::arch::asm;
+    use std::sync::OnceLock;
+
+    use ndarray::ArrayView2;
+
+    /// Rows (and bytes of 16-bit values per row) of every tile used.
+    const TILE: usize = 16;
+    /// bfloat16 values in a tile row.
+    const PAIRS: usize = 32;
+
+    /// `arch_prctl` request for permission to use an extended state component.
+    const ARCH_REQ_XCOMP_PERM: libc::c_int = 0x1023;
+    /// The AMX tile data state component.
+    const XFEATURE_XTILEDATA: libc::c_ulong = 18;
+
+    /// Whether the processor has AMX-TILE and AMX-BF16 and Linux lets this process use them.
+    pub(super) fn available() -> bool {
+        static AVAILABLE: OnceLock<bool> = OnceLock::new();
+        *AVAILABLE.get_or_init(|| {
+            // CPUID leaf 7 reports AMX-BF16 in EDX bit 22 and AMX-TILE in bit 24.
+            if std::arch::x86_64::__cpuid(0).eax < 7 {
+                return false;
+            }
+            let edx = std::arch::x86_64::__cpuid_count(7, 0).edx;
+            if edx & (1 << 22) == 0 || edx & (1 << 24) == 0 || !is_x86_feature_detected!("avx512f")
+            {
+                return false;
+            }
+            // SAFETY: the request takes an integer and touches no memory.
+            let r = unsafe {
+                libc::syscall(
+                    libc::SYS_arch_prctl,
+                    ARCH_REQ_XCOMP_PERM,
+                    XFEATURE_XTILEDATA,
+                )
+            };
+            r == 0
+        })
+    }
+
+    /// f32 to bfloat16, rounding to nearest even (inputs finite).
+    fn bf16(v: f32) -> u16 {
+        let bits = v.to_bits();
+        let round = 0x7fff + ((bits >> 16) & 1);
+        (bits.wrapping_add(round) >> 16) as u16
+    }
+
+    /// [`bf16`] of every value of `src` into `dst` (same length), sixteen at a time.
+    ///
+    /// # Safety
+    /// The processor must have AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn bf16_row(src: &[f32], dst: &mut [u16]) {
+        use std::arch::x86_64::*;
+        let n = src.len() / 16 * 16;
+        let one = _mm512_set1_epi32(1);
+        let bias = _mm512_set1_epi32(0x7fff);
+        for i in (0..n).step_by(16) {
+            // SAFETY: i + 16 ≤ n ≤ both lengths.
+            unsafe {
+                let bits = _mm512_castps_si512(_mm512_loadu_ps(src.as_ptr().add(i)));
+                let odd = _mm512_and_si512(_mm512_srli_epi32::<16>(bits), one);
+                let r =
+                    _mm512_srli_epi32::<16>(_mm512_add_epi32(bits, _mm512_add_epi32(bias, odd)));
+                _mm256_storeu_si256(dst.as_mut_ptr().add(i).cast(), _mm512_cvtepi32_epi16(r));
+            }
+        }
+        for (o, &v) in dst[n..].iter_mut().zip(&src[n..]) {
+            *o = bf16(v);
+        }
+    }
+
+    /// The tile configuration: palette 1, tiles 0–3 accumulators (16 rows of 16 f32), 4–5 rows
+    /// of two row blocks, 6–7 centres of two centre blocks (16 rows of 32 bfloat16 each).
+    #[repr(C, align(64))]
+    struct Config([u8; 64]);
+
+    impl Config {
+        fn new() -> Self {
+            let mut c = [0u8; 64];
+            c[0] = 1;
+            for t in 0..8 {
+                c[16 + 2 * t] = 64;
+                c[48 + t] = TILE as u8;
+            }
+            Config(c)
+        }
+    }
+
+    /// Centres in AMX's pair-interleaved layout, padded with zeros to multiples of 32 values
+    /// and 32 centres.
+    #[derive(Debug, Clone)]
+    pub(super) struct Tiles {
+        /// Padded row length.
+        dp: usize,
+        /// Padded number of centres.
+        kp: usize,
+        /// Tile (centre block b, chunk q) at `(b·chunks + q)·512`: row r holds, for each of
+        /// the block's 16 centres n, values `32q + 2r` and `32q + 2r + 1` of centre `16b + n`.
+        data: Vec<u16>,
+    }
+
+    impl Tiles {
+        pub(super) fn new(centres: ArrayView2<'_, f32>) -> Self {
+            let (k, d) = centres.dim();
+            let dp = d.div_ceil(PAIRS) * PAIRS;
+            let kp = k.div_ceil(2 * TILE) * 2 * TILE;
+            let chunks = dp / PAIRS;
+            let mut data = vec![0u16; kp * dp];
+            for b in 0..kp / TILE {
+                for q in 0..chunks {
+                    let tile = &mut data[(b * chunks + q) * TILE * PAIRS..][..TILE * PAIRS];
+                    for r in 0..TILE {
+                        for n in 0..TILE {
+                            for p in 0..2 {
+                                let (j, i) = (b * TILE + n, q * PAIRS + 2 * r + p);
+                                if j < k && i < d {
+                                    tile[r * PAIRS + 2 * n + p] = bf16(centres[[j, i]]);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            Tiles { dp, kp, data }
+        }
+
+        /// Screened dot products of every row of `block` with every centre into `c`, row
+        /// after row; returns the row stride (the padded number of centres, the first k
+        /// meaningful).
+        pub(super) fn dots(
+            &self,
+            block: ArrayView2<'_, f32>,
+            c: &mut Vec<f32>,
+            a: &mut Vec<u16>,
+        ) -> usize {
+            let (n, d) = block.dim();
+            let (dp, kp, chunks) = (self.dp, self.kp, self.dp / PAIRS);
+            let np = n.div_ceil(2 * TILE) * 2 * TILE;
+            a.clear();
+            a.resize(np * dp, 0);
+            for (dst, row) in a.chunks_exact_mut(dp).zip(block.outer_iter()) {
+                let row = row.to_slice().expect("standard layout");
+                // SAFETY: AMX implies AVX-512F and BW (checked with it in `available`).
+                unsafe { bf16_row(row, &mut dst[..d]) };
+            }
+            c.clear();
+            c.resize(np * kp, 0.0);
+            let config = Config::new();
+            let (a_stride, c_stride) = (dp * 2, kp * 4);
+            // SAFETY: `available` holds (a `Tiles` exists only then), so the processor has
+            // AMX-TILE and AMX-BF16 and Linux saves this thread's tile state. Every load reads
+            // 16 rows of 64 bytes inside `a` (rows r0..r0+32 ≤ np, bytes 64q..64q+64 ≤ 2dp) or
+            // inside one 1 KiB tile of `self.data`; every store writes 16 rows of 64 bytes
+            // inside `c` (rows ≤ np, bytes 64b..64b+64 ≤ 4kp). The tile registers are not
+            // touched by compiled code between the blocks, and are released at the end.
+            unsafe {
+                asm!("ldtilecfg [{}]", in(reg) config.0.as_ptr(), options(nostack));
+                for r0 in (0..np).step_by(2 * TILE) {
+                    for b0 in (0..kp / TILE).step_by(2) {
+                        asm!(
+                            "tilezero tmm0",
+                            "tilezero tmm1",
+                            "tilezero tmm2",
+                            "tilezero tmm3",
+                            options(nostack, nomem)
+                        );
+                        for q in 0..chunks {
+                            let a0 = a.as_ptr().add(r0 * dp + q * PAIRS);
+                            let a1 = a0.add(TILE * dp);
+                            let b0p = self.data.as_ptr().add((b0 * chunks + q) * TILE * PAIRS);
+                            let b1p = b0p.add(chunks * TILE * PAIRS);
+                            asm!(
+                                "tileloadd tmm4, [{a0} + {sa}*1]",
+                                "tileloadd tmm5, [{a1} + {sa}*1]",
+                                "tileloadd tmm6, [{b0} + {sb}*1]",
+                                "tileloadd tmm7, [{b1} + {sb}*1]",
+                                "tdpbf16ps tmm0, tmm4, tmm6",
+                                "tdpbf16ps tmm1, tmm4, tmm7",
+                                "tdpbf16ps tmm2, tmm5, tmm6",
+                                "tdpbf16ps tmm3, tmm5, tmm7",
+                                a0 = in(reg) a0,
+                                a1 = in(reg) a1,
+                                b0 = in(reg) b0p,
+                                b1 = in(reg) b1p,
+                                sa = in(reg) a_stride,
+                                sb = in(reg) 64usize,
+                                options(nostack, readonly)
+                            );
+                        }
+                        let c0 = c.as_mut_ptr().add(r0 * kp + b0 * TILE);
+                        let c1 = c0.add(TILE * kp);
+                        asm!(
+                            "tilestored [{c0} + {s}*1], tmm0",
+                            "tilestored [{c0} + {s}*1 + 64], tmm1",
+                            "tilestored [{c1} + {s}*1], tmm2",
+                            "tilestored [{c1} + {s}*1 + 64], tmm3",
+                            c0 = in(reg) c0,
+                            c1 = in(reg) c1,
+                            s = in(reg) c_stride,
+                            options(nostack)
+                        );
+                    }
+                }
+                asm!("tilerelease", options(nostack, nomem));
+            }
+            c.truncate(n * kp);
+            kp
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// The definition: lowest index of the smallest exact score, over every centre.
+    fn brute_force(nc: &NearestCentre, rows: ArrayView2<'_, f32>) -> Vec<usize> {
+        rows.outer_iter()
+            .map(|x| {
+                let x = x.to_vec();
+                let mut best = (f32::INFINITY, 0);
+                for j in 0..nc.len() {
+                    let v = nc.exact_score(&x, j);
+                    if v < best.0 {
+                        best = (v, j);
+                    }
+                }
+                best.1
+            })
+            .collect()
+    }
+
+    fn random(n: usize, d: usize, seed: u64) -> Array2<f32> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        Array2::from_shape_fn((n, d), |_| rng.random_range(0.0f32..1.0))
+    }
+
+    #[test]
+    fn exact_dot_is_the_same_in_every_build() {
+        let a: Vec<f32> = (0..133).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..133).map(|i| (i as f32 * 0.11).cos()).collect();
+        for n in [0, 1, 2, 7, 15, 16, 17, 31, 32, 33, 128, 133] {
+            let (x, y) = (&a[..n], &b[..n]);
+            assert_eq!(
+                exact_dot(x, y).to_bits(),
+                exact_dot_body(x, y).to_bits(),
+                "{n}"
+            );
+        }
+    }
+
+    #[test]
+    fn exact_dot_sums_in_a_fixed_order() {
+        let a: Vec<f32> = (0..37).map(|i| i as f32 * 0.5).collect();
+        let b: Vec<f32> = (0..37).map(|i| 1.0 - i as f32 * 0.01).collect();
+        let want: f64 = a.iter().zip(&b).map(|(x, y)| f64::from(x * y)).sum();
+        assert!((f64::from(exact_dot(&a, &b)) - want).abs() < 1e-3);
+        assert_eq!(exact_dot(&[], &[]), 0.0);
+    }
+
+    #[test]
+    fn near_ties_follow_the_exact_scores() {
+        // Rows halfway between two centres, and a duplicated centre, stress the bounds; 40
+        // centres take the lane-by-lane screen, 128 the AVX-512 one.
+        for k in [40, 128] {
+            let mut c = random(k, 128, 1);
+            let dup = c.row(3).to_owned();
+            c.row_mut(17).assign(&dup);
+            let mut rows = random(300, 128, 2);
+            for (i, mut r) in rows.outer_iter_mut().enumerate().take(100) {
+                let (p, q) = (i % k, (i * 7 + 1) % k);
+                let mid = (&c.row(p) + &c.row(q)) * 0.5;
+                r.assign(&mid);
+            }
+            for kernel in [Kernel::Portable, Kernel::Amx] {
+                let nc = NearestCentre::with_kernel(c.view(), kernel);
+                let mut labels = Vec::new();
+                nc.assign(rows.view(), &mut labels);
+                assert_eq!(labels, brute_force(&nc, rows.view()), "{kernel:?} k={k}");
+                assert!(!labels.contains(&17), "the lower of two equal centres wins");
+            }
+        }
+    }
+
+    #[test]
+    fn both_selections_keep_the_same_candidates() {
+        let c = random(64, 32, 5);
+        let nc = NearestCentre::with_kernel(c.view(), Kernel::Portable);
+        let rows = random(50, 32, 6);
+        let mut scores = Vec::new();
+        let stride = nc.screen(rows.view(), &mut scores, &mut Vec::new());
+        let (mut a, mut b) = (vec![0u32; 64 + LANES], vec![0u32; 64 + LANES]);
+        for (x, s) in rows.outer_iter().zip(scores.chunks_exact(stride)) {
+            let xn = x.dot(&x).sqrt();
+            // Widened bounds give several candidates per row.
+            let alpha: Vec<f32> = nc.alpha.iter().map(|v| v * 1e4).collect();
+            let n = select_body(&s[..64], &alpha, &nc.beta, xn, &mut a);
+            let m = select(&s[..64], &alpha, &nc.beta, xn, &mut b);
+            assert_eq!(a[..n], b[..m]);
+            assert!(n >= 1);
+        }
+    }
+
+    #[test]
+    fn amx_is_used_where_the_processor_has_it() {
+        let nc = NearestCentre::new(random(8, 16, 3).view());
+        assert_eq!(nc.kernel() == Kernel::Amx, amx_available());
+        let nc = NearestCentre::with_kernel(random(8, 16, 3).view(), Kernel::Portable);
+        assert_eq!(nc.kernel(), Kernel::Portable);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(32))]
+        #[test]
+        fn both_screens_give_the_exact_labels(
+            n in 1usize..80, d in 1usize..70, k in 1usize..50, seed in 0u64..1000,
+            scale in prop_oneof![Just(1e-3f32), Just(1.0f32), Just(1e3f32)],
+        ) {
+            let c = random(k, d, seed) * scale;
+            let mut rows = random(n, d, seed + 1) * scale;
+            // Some rows are centres themselves, the closest possible ties.
+            for i in (0..n).step_by(5) {
+                let src = c.row(i % k).to_owned();
+                rows.row_mut(i).assign(&src);
+            }
+            for kernel in [Kernel::Portable, Kernel::Amx] {
+                let nc = NearestCentre::with_kernel(c.view(), kernel);
+                let mut labels = Vec::new();
+                nc.assign(rows.view(), &mut labels);
+                prop_assert_eq!(&labels, &brute_force(&nc, rows.view()));
+            }
+        }
+    }
+}
