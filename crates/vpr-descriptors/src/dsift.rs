@@ -598,29 +598,40 @@ fn dsift_rows_body(
         .map(|&fx| std::array::from_fn(|bx| binned.col_of[fx + bx * bs]))
         .collect();
     let (pixels, _) = binned.data.as_chunks::<ORIENTATIONS>();
+    let (mut masses, mut scratch) = (Vec::new(), Vec::new());
     for &fy in &ys {
         frames.clear();
         let rows_at: [usize; SPATIAL] =
             std::array::from_fn(|by| binned.row_of[fy + by * bs] * binned.cols);
-        for ((&fx, cols), d) in xs.iter().zip(&cols_at).zip(raw.as_chunks_mut::<DIM>().0) {
-            let bins: [&[f32; ORIENTATIONS]; 16] =
-                std::array::from_fn(|b| &pixels[rows_at[b / SPATIAL] + cols[b % SPATIAL]]);
-            #[cfg(target_arch = "x86_64")]
-            if let Some(w512) = &weights512 {
-                // SAFETY: `weights512` exists only when `avx512::available()` holds.
-                #[allow(unsafe_code)]
-                let mass = unsafe { avx512::describe(bins, w512, d) };
-                frames.push(Frame {
-                    x: fx as f32 + half,
-                    y: fy as f32 + half,
-                    norm: mass / area,
-                });
-                continue;
-            }
+        let (descriptors, _) = raw.as_chunks_mut::<DIM>();
+        #[cfg(target_arch = "x86_64")]
+        if let Some(w512) = &weights512 {
+            // SAFETY: `weights512` exists only when `avx512::available()` holds.
+            #[allow(unsafe_code)]
+            unsafe {
+                avx512::describe_row(
+                    pixels,
+                    &rows_at,
+                    &cols_at,
+                    w512,
+                    descriptors,
+                    &mut masses,
+                    &mut scratch,
+                )
+            };
+            frames.extend(xs.iter().zip(&masses).map(|(&fx, &mass)| Frame {
+                x: fx as f32 + half,
+                y: fy as f32 + half,
+                norm: mass / area,
+            }));
+            sink(&frames, &raw);
+            continue;
+        }
+        for ((&fx, cols), d) in xs.iter().zip(&cols_at).zip(descriptors) {
             for by in 0..SPATIAL {
                 for bx in 0..SPATIAL {
                     let bin = bx + by * SPATIAL;
-                    let src = bins[bin];
+                    let src = &pixels[rows_at[by] + cols[bx]];
                     let slots = &mut d[bin * ORIENTATIONS..(bin + 1) * ORIENTATIONS];
                     for (slot, &v) in slots.iter_mut().zip(src) {
                         *slot = wgt[bin] * v;

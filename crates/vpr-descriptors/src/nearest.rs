@@ -296,11 +296,10 @@ impl NearestCentre {
         rows_bf16: &mut Vec<u16>,
     ) -> usize {
         let k = self.len();
-        scores.clear();
         #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
         if let Some(tiles) = &self.amx {
             let stride = tiles.dots(block, scores, rows_bf16);
-            for s in scores.chunks_exact_mut(stride) {
+            for s in scores.chunks_exact_mut(stride).take(block.nrows()) {
                 for (v, &n) in s.iter_mut().zip(&self.norms_sq) {
                     *v = n - 2.0 * *v;
                 }
@@ -308,6 +307,7 @@ impl NearestCentre {
             return stride;
         }
         let _ = rows_bf16;
+        scores.clear();
         let dots = crate::matching::dot_products(block, self.centres.view());
         scores.extend(dots.iter().copied());
         for s in scores.chunks_exact_mut(k) {
@@ -394,6 +394,46 @@ unsafe fn select_avx512(
             && candidates.len() >= k + 16
     );
     let xnv = _mm512_set1_ps(xn);
+    // Up to 128 centres stay in eight registers: lower bounds kept, upper bounds reduced by
+    // a tree of minima, candidates read off the comparison masks.
+    const MAX: usize = 8;
+    let chunks = k / LANES;
+    if chunks <= MAX {
+        let mut lower = [_mm512_set1_ps(f32::INFINITY); MAX];
+        let mut upper = [_mm512_set1_ps(f32::INFINITY); MAX];
+        for c in 0..chunks {
+            // SAFETY: 16c + 16 ≤ k, within every slice.
+            let (sv, m) = unsafe {
+                let m = _mm512_add_ps(
+                    _mm512_mul_ps(xnv, _mm512_loadu_ps(alpha.as_ptr().add(LANES * c))),
+                    _mm512_loadu_ps(beta.as_ptr().add(LANES * c)),
+                );
+                (_mm512_loadu_ps(s.as_ptr().add(LANES * c)), m)
+            };
+            lower[c] = _mm512_sub_ps(sv, m);
+            upper[c] = _mm512_add_ps(sv, m);
+        }
+        for half in [4, 2, 1] {
+            for c in 0..half {
+                upper[c] = _mm512_min_ps(upper[c], upper[c + half]);
+            }
+        }
+        let upv = _mm512_set1_ps(_mm512_reduce_min_ps(upper[0]));
+        let mut bits = [0u64; 2];
+        for c in 0..chunks {
+            let keep = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(lower[c], upv);
+            bits[c / 4] |= u64::from(keep) << (16 * (c % 4));
+        }
+        let mut n = 0;
+        for (w, mut b) in bits.into_iter().enumerate() {
+            while b != 0 {
+                candidates[n] = (64 * w) as u32 + b.trailing_zeros();
+                n += 1;
+                b &= b - 1;
+            }
+        }
+        return n;
+    }
     // SAFETY (all loads and stores below): j + 16 ≤ k, within every slice.
     let bound = |j: usize| unsafe {
         let m = _mm512_add_ps(
@@ -600,15 +640,20 @@ mod amx {
             let (n, d) = block.dim();
             let (dp, kp, chunks) = (self.dp, self.kp, self.dp / PAIRS);
             let np = n.div_ceil(2 * TILE) * 2 * TILE;
-            a.clear();
-            a.resize(np * dp, 0);
+            // The buffers only grow: rows past n and their scores are never read, so what a
+            // previous block left there does no harm, and nothing is cleared per block.
+            if a.len() < np * dp {
+                a.resize(np * dp, 0);
+            }
             for (dst, row) in a.chunks_exact_mut(dp).zip(block.outer_iter()) {
                 let row = row.to_slice().expect("standard layout");
                 // SAFETY: AMX implies AVX-512F and BW (checked with it in `available`).
                 unsafe { bf16_row(row, &mut dst[..d]) };
+                dst[d..].fill(0);
             }
-            c.clear();
-            c.resize(np * kp, 0.0);
+            if c.len() < np * kp {
+                c.resize(np * kp, 0.0);
+            }
             let config = Config::new();
             let (a_stride, c_stride) = (dp * 2, kp * 4);
             // SAFETY: `available` holds (a `Tiles` exists only then), so the processor has
@@ -667,7 +712,6 @@ mod amx {
                 }
                 asm!("tilerelease", options(nostack, nomem));
             }
-            c.truncate(n * kp);
             kp
         }
     }
@@ -751,20 +795,26 @@ mod tests {
 
     #[test]
     fn both_selections_keep_the_same_candidates() {
-        let c = random(64, 32, 5);
-        let nc = NearestCentre::with_kernel(c.view(), Kernel::Portable);
-        let rows = random(50, 32, 6);
-        let mut scores = Vec::new();
-        let stride = nc.screen(rows.view(), &mut scores, &mut Vec::new());
-        let (mut a, mut b) = (vec![0u32; 64 + LANES], vec![0u32; 64 + LANES]);
-        for (x, s) in rows.outer_iter().zip(scores.chunks_exact(stride)) {
-            let xn = x.dot(&x).sqrt();
-            // Widened bounds give several candidates per row.
-            let alpha: Vec<f32> = nc.alpha.iter().map(|v| v * 1e4).collect();
-            let n = select_body(&s[..64], &alpha, &nc.beta, xn, &mut a);
-            let m = select(&s[..64], &alpha, &nc.beta, xn, &mut b);
-            assert_eq!(a[..n], b[..m]);
-            assert!(n >= 1);
+        // 64 centres take the registers-only AVX-512 path, 256 the general one.
+        for k in [64, 256] {
+            let c = random(k, 32, 5);
+            let nc = NearestCentre::with_kernel(c.view(), Kernel::Portable);
+            let rows = random(50, 32, 6);
+            let mut scores = Vec::new();
+            let stride = nc.screen(rows.view(), &mut scores, &mut Vec::new());
+            let (mut a, mut b) = (vec![0u32; k + LANES], vec![0u32; k + LANES]);
+            let mut several = 0;
+            for (x, s) in rows.outer_iter().zip(scores.chunks_exact(stride)) {
+                let xn = x.dot(&x).sqrt();
+                // Widened bounds give several candidates per row.
+                let alpha: Vec<f32> = nc.alpha.iter().map(|v| v * 1e4).collect();
+                let n = select_body(&s[..k], &alpha, &nc.beta, xn, &mut a);
+                let m = select(&s[..k], &alpha, &nc.beta, xn, &mut b);
+                assert_eq!(a[..n], b[..m]);
+                assert!(n >= 1);
+                several += usize::from(n > 1);
+            }
+            assert!(several > 10, "{several} rows with several candidates");
         }
     }
 

@@ -1152,6 +1152,9 @@ pub fn learned_fingerprint(
     if let Some(map) = params.as_object_mut() {
         if let Some(v) = vocabulary {
             map.insert("vocabulary".into(), Value::String(v.checksum()));
+            // Hard assignment became exact (`nearest`): words of near ties may differ from
+            // descriptors made before.
+            map.insert("vlad_assignment".into(), Value::from(2));
         }
         if let Some(p) = pca {
             map.insert("pca".into(), Value::String(p.checksum()));

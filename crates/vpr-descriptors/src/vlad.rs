@@ -224,7 +224,9 @@ pub struct HardVlad<'a> {
     vocabulary: &'a Vocabulary,
     acc: Vec<f64>,
     mass: Vec<f64>,
+    /// Room for a block of descriptors, the first `rows` of them held.
     block: Vec<f32>,
+    rows: usize,
     labels: Vec<usize>,
     scratch: Scratch,
 }
@@ -238,6 +240,7 @@ impl<'a> HardVlad<'a> {
             acc: vec![0.0; k * d],
             mass: vec![0.0; k],
             block: Vec::with_capacity(HARD_BLOCK * d),
+            rows: 0,
             labels: Vec::with_capacity(HARD_BLOCK),
             scratch: Scratch::default(),
         }
@@ -245,41 +248,48 @@ impl<'a> HardVlad<'a> {
 
     /// Adds one descriptor (of the vocabulary's length).
     pub fn push(&mut self, descriptor: &[f32]) {
-        let d = self.vocabulary.descriptor_dim();
-        assert_eq!(descriptor.len(), d, "descriptor length");
-        self.block.extend_from_slice(descriptor);
-        if self.block.len() == HARD_BLOCK * d {
-            self.flush();
-        }
+        assert_eq!(
+            descriptor.len(),
+            self.vocabulary.descriptor_dim(),
+            "descriptor length"
+        );
+        self.push_with(&mut |slot| {
+            slot.copy_from_slice(descriptor);
+            true
+        });
     }
 
     /// Adds the descriptor `fill` writes into the slot it is given (of the vocabulary's
     /// length), if it reports it kept: no copy for callers that compute descriptors in place.
     pub fn push_with(&mut self, fill: &mut dyn FnMut(&mut [f32]) -> bool) {
         let d = self.vocabulary.descriptor_dim();
-        let at = self.block.len();
-        self.block.resize(at + d, 0.0);
-        if !fill(&mut self.block[at..]) {
-            self.block.truncate(at);
-        } else if self.block.len() == HARD_BLOCK * d {
-            self.flush();
+        // The block keeps its full length; `rows` says how much of it is held.
+        if self.block.len() < HARD_BLOCK * d {
+            self.block.resize(HARD_BLOCK * d, 0.0);
+        }
+        let at = self.rows * d;
+        if fill(&mut self.block[at..at + d]) {
+            self.rows += 1;
+            if self.rows == HARD_BLOCK {
+                self.flush();
+            }
         }
     }
 
     /// Assigns and sums the held descriptors.
     fn flush(&mut self) {
         let d = self.vocabulary.descriptor_dim();
-        let rows = ArrayView2::from_shape((self.block.len() / d, d), &self.block)
-            .expect("whole descriptors");
+        let held = &self.block[..self.rows * d];
+        let rows = ArrayView2::from_shape((self.rows, d), held).expect("whole descriptors");
         self.labels.clear();
         self.vocabulary
             .nearest()
             .assign_with(rows, &mut self.labels, &mut self.scratch);
-        for (x, &w) in self.block.chunks_exact(d).zip(&self.labels) {
+        for (x, &w) in held.chunks_exact(d).zip(&self.labels) {
             self.mass[w] += 1.0;
             add_f64(&mut self.acc[w * d..(w + 1) * d], x);
         }
-        self.block.clear();
+        self.rows = 0;
     }
 
     /// The VLAD vector (intra-normalised, optionally signed-square-rooted, L2) into `out`

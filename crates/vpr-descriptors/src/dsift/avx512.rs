@@ -5,7 +5,7 @@
 
 use std::arch::x86_64::*;
 
-use super::{EPSILON_F, ORIENTATIONS, fast_sqrt};
+use super::{EPSILON_F, ORIENTATIONS};
 
 /// Whether this processor has the instructions these kernels use.
 pub(super) fn available() -> bool {
@@ -149,58 +149,147 @@ pub(super) unsafe fn gradient_span(
     16 * groups
 }
 
-/// One descriptor from its sixteen bins' orientation values (`bins[b]`, bin b = bx + 4·by)
-/// weighted by `weights[b]`, normalised as `finish_one` does, into `d`; returns its mass.
+/// `fast_sqrt` of sixteen values at once (the same operations lane by lane).
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn fast_sqrt16(x: __m512) -> __m512 {
+    let half = _mm512_mul_ps(_mm512_set1_ps(0.5), x);
+    let mut u = _mm512_castsi512_ps(_mm512_sub_epi32(
+        _mm512_set1_epi32(0x5f37_59df),
+        _mm512_srli_epi32::<1>(_mm512_castps_si512(x)),
+    ));
+    for _ in 0..2 {
+        u = _mm512_mul_ps(
+            u,
+            _mm512_sub_ps(
+                _mm512_set1_ps(1.5),
+                _mm512_mul_ps(_mm512_mul_ps(half, u), u),
+            ),
+        );
+    }
+    let tiny = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(x, _mm512_set1_ps(1e-8));
+    _mm512_mask_blend_ps(tiny, _mm512_mul_ps(x, u), _mm512_setzero_ps())
+}
+
+/// `1 / (fast_sqrt(ss[i]) + ε)` for every i, sixteen at a time.
+#[inline]
+#[target_feature(enable = "avx512f")]
+#[allow(unsafe_code)]
+fn inverse_norms(ss: &mut [f32]) {
+    let n = ss.len();
+    let one = _mm512_set1_ps(1.0);
+    let eps = _mm512_set1_ps(EPSILON_F);
+    for i in (0..n).step_by(16) {
+        let mask: __mmask16 = if n - i >= 16 {
+            0xffff
+        } else {
+            ((1u32 << (n - i)) - 1) as __mmask16
+        };
+        // SAFETY: the mask covers only values i..n of the slice.
+        unsafe {
+            let v = _mm512_maskz_loadu_ps(mask, ss.as_ptr().add(i));
+            let r = _mm512_div_ps(one, _mm512_add_ps(fast_sqrt16(v), eps));
+            _mm512_mask_storeu_ps(ss.as_mut_ptr().add(i), mask, r);
+        }
+    }
+}
+
+/// Loads descriptor `d` into eight registers.
+#[inline]
+#[target_feature(enable = "avx512f")]
+#[allow(unsafe_code)]
+fn load(d: &[f32; 128]) -> [__m512; 8] {
+    // SAFETY: d holds 128 values.
+    std::array::from_fn(|k| unsafe { _mm512_loadu_ps(d.as_ptr().add(16 * k)) })
+}
+
+/// Stores eight registers into descriptor `d`.
+#[inline]
+#[target_feature(enable = "avx512f")]
+#[allow(unsafe_code)]
+fn store(v: &[__m512; 8], d: &mut [f32; 128]) {
+    for (k, x) in v.iter().enumerate() {
+        // SAFETY: d holds 128 values, k < 8.
+        unsafe { _mm512_storeu_ps(d.as_mut_ptr().add(16 * k), *x) };
+    }
+}
+
+/// `lanes_sum` of eight registers through `f`.
+#[inline]
+#[target_feature(enable = "avx512f,avx512dq")]
+fn sum(v: &[__m512; 8], f: impl Fn(__m512) -> __m512) -> f32 {
+    let mut acc = _mm512_setzero_ps();
+    for x in v {
+        acc = _mm512_add_ps(acc, f(*x));
+    }
+    reduce(acc)
+}
+
+/// A row of descriptors from their bins' orientation values, normalised as `finish_one`
+/// does: descriptor i's bin b (= bx + 4·by) at `pixels[rows[by] + cols[i][bx]]`, weighted by
+/// `weights`, into `out[i]`, its mass into `mass[i]`. Each step runs over the whole row
+/// before the next, so that one descriptor's chain of sums, square roots and divisions
+/// overlaps the others' instead of stalling.
 ///
 /// # Safety
 /// The processor must have AVX-512F and DQ ([`available`]).
-#[inline]
 #[target_feature(enable = "avx512f,avx512dq")]
 #[allow(unsafe_code)]
-pub(super) unsafe fn describe(
-    bins: [&[f32; ORIENTATIONS]; 16],
+pub(super) unsafe fn describe_row(
+    pixels: &[[f32; ORIENTATIONS]],
+    rows: &[usize; 4],
+    cols: &[[usize; 4]],
     weights: &[__m512; 8],
-    d: &mut [f32; 128],
-) -> f32 {
-    let mut v = [_mm512_setzero_ps(); 8];
-    for k in 0..8 {
-        // SAFETY: each bin holds 8 values.
-        let (lo, hi) = unsafe {
-            (
-                _mm256_loadu_ps(bins[2 * k].as_ptr()),
-                _mm256_loadu_ps(bins[2 * k + 1].as_ptr()),
+    out: &mut [[f32; 128]],
+    mass: &mut Vec<f32>,
+    scratch: &mut Vec<f32>,
+) {
+    let n = cols.len().min(out.len());
+    mass.clear();
+    scratch.clear();
+    for (c, d) in cols.iter().zip(out.iter_mut()) {
+        let v: [__m512; 8] = std::array::from_fn(|k| {
+            let (b0, b1) = (2 * k, 2 * k + 1);
+            let lo = &pixels[rows[b0 / 4] + c[b0 % 4]];
+            let hi = &pixels[rows[b1 / 4] + c[b1 % 4]];
+            // SAFETY: each pixel holds 8 values.
+            let (lo, hi) = unsafe { (_mm256_loadu_ps(lo.as_ptr()), _mm256_loadu_ps(hi.as_ptr())) };
+            _mm512_mul_ps(
+                weights[k],
+                _mm512_insertf32x8::<1>(_mm512_castps256_ps512(lo), hi),
             )
-        };
-        v[k] = _mm512_mul_ps(
-            weights[k],
-            _mm512_insertf32x8::<1>(_mm512_castps256_ps512(lo), hi),
-        );
+        });
+        mass.push(sum(&v, |x| x));
+        scratch.push(sum(&v, |x| _mm512_mul_ps(x, x)));
+        store(&v, d);
     }
-    let sum = |f: &dyn Fn(__m512) -> __m512, v: &[__m512; 8]| {
-        let mut acc = _mm512_setzero_ps();
-        for x in v {
-            acc = _mm512_add_ps(acc, f(*x));
+    inverse_norms(scratch);
+    for (d, &inv) in out[..n].iter_mut().zip(scratch.iter()) {
+        let inv = _mm512_set1_ps(inv);
+        let mut v = load(d);
+        for x in &mut v {
+            *x = _mm512_min_ps(_mm512_mul_ps(*x, inv), _mm512_set1_ps(0.2));
         }
-        reduce(acc)
-    };
-    let mass = sum(&|x| x, &v);
-    let inv = _mm512_set1_ps(1.0 / (fast_sqrt(sum(&|x| _mm512_mul_ps(x, x), &v)) + EPSILON_F));
-    for x in &mut v {
-        *x = _mm512_min_ps(_mm512_mul_ps(*x, inv), _mm512_set1_ps(0.2));
+        store(&v, d);
     }
-    let inv = _mm512_set1_ps(1.0 / (fast_sqrt(sum(&|x| _mm512_mul_ps(x, x), &v)) + EPSILON_F));
-    for (k, x) in v.iter().enumerate() {
-        let y = _mm512_min_ps(
-            _mm512_mul_ps(_mm512_set1_ps(512.0), _mm512_mul_ps(*x, inv)),
-            _mm512_set1_ps(255.0),
-        );
-        // SAFETY: d holds 128 values, k < 8.
-        unsafe { _mm512_storeu_ps(d.as_mut_ptr().add(16 * k), y) };
+    for (d, ss) in out[..n].iter().zip(scratch.iter_mut()) {
+        *ss = sum(&load(d), |x| _mm512_mul_ps(x, x));
     }
-    mass
+    inverse_norms(scratch);
+    for (d, &inv) in out[..n].iter_mut().zip(scratch.iter()) {
+        let inv = _mm512_set1_ps(inv);
+        let mut v = load(d);
+        for x in &mut v {
+            *x = _mm512_min_ps(
+                _mm512_mul_ps(_mm512_set1_ps(512.0), _mm512_mul_ps(*x, inv)),
+                _mm512_set1_ps(255.0),
+            );
+        }
+        store(&v, d);
+    }
 }
 
-/// The weights of [`describe`]: register k holds bin 2k's weight eight times, then bin
+/// The weights of [`describe_row`]: register k holds bin 2k's weight eight times, then bin
 /// 2k + 1's.
 #[target_feature(enable = "avx512f,avx512dq")]
 pub(super) fn weights(w: &[f32; 16]) -> [__m512; 8] {
