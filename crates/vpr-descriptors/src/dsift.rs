@@ -221,6 +221,54 @@ fn gradient_planes(im: &GreyImage) -> Vec<Vec<f32>> {
 /// Columns of a strip binned together: 32 pixels of 8 orientations, 256 lanes of one row.
 const STRIP: usize = 32;
 
+/// The buffers of one dense SIFT pass, kept for the next pass and the next image (see
+/// [`with_workspace`]): at 640×480 they are some 10 MB, which fresh allocations would fault
+/// in and clear for every pass. Every buffer is written in full before it is read.
+#[derive(Debug, Default)]
+struct Workspace {
+    /// The smoothed image of PHOW's pass and the smoothing's intermediate rows.
+    smoothed: Vec<f32>,
+    smooth_y: Vec<f32>,
+    smooth_acc: Vec<f64>,
+    smooth_line: Vec<f64>,
+    /// A column strip's gradient, the running sums of the triangle filter, the rows binned
+    /// along y, and the binned pixels descriptors read.
+    strip: Vec<f32>,
+    sums: Vec<f32>,
+    ybinned: Vec<f32>,
+    pixels: Vec<f32>,
+    /// One row of descriptors and their sums.
+    raw: Vec<f32>,
+    masses: Vec<f32>,
+    norms: Vec<f32>,
+}
+
+/// `v` at least `n` long (new values zero, old ones kept), its first `n` values.
+fn at_least<T: Clone + Default>(v: &mut Vec<T>, n: usize) -> &mut [T] {
+    if v.len() < n {
+        v.resize(n, T::default());
+    }
+    &mut v[..n]
+}
+
+/// Runs `f` with a workspace from a small pool shared by all threads (one is made when the
+/// pool is empty, and at most [`POOL`] are kept).
+fn with_workspace<R>(f: impl FnOnce(&mut Workspace) -> R) -> R {
+    static WORKSPACES: std::sync::Mutex<Vec<Workspace>> = std::sync::Mutex::new(Vec::new());
+    let taken = WORKSPACES.lock().ok().and_then(|mut pool| pool.pop());
+    let mut ws = taken.unwrap_or_default();
+    let r = f(&mut ws);
+    if let Ok(mut pool) = WORKSPACES.lock()
+        && pool.len() < POOL
+    {
+        pool.push(ws);
+    }
+    r
+}
+
+/// Workspaces kept for reuse.
+const POOL: usize = 16;
+
 /// `vl_imconvcoltri_f` with step 1 and padding by continuity, on `L` independent lanes at
 /// once: `src` holds `n` rows of `L` values and every lane is convolved along the rows by the
 /// unit-sum triangle of half width `delta`. Each lane sees VLFeat's own f32 operations in
@@ -324,10 +372,10 @@ fn gradient_at(im: &GreyImage, x: usize, y: usize, out: &mut [f32; ORIENTATIONS]
     out[(b + 1) % ORIENTATIONS] = r * modulus;
 }
 
-/// The binned gradient of one pass at the pixels descriptors read: for every needed row `y`
-/// (`row_of[y]`) and column `x` (`col_of[x]`), the 8 orientation values side by side.
+/// Where the binned gradient of one pass lies in the workspace's `pixels`: for every needed
+/// row `y` (`row_of[y]`) and column `x` (`col_of[x]`), the 8 orientation values side by side
+/// at pixel `row_of[y]·cols + col_of[x]`.
 struct Binned {
-    data: Vec<f32>,
     cols: usize,
     row_of: Vec<usize>,
     col_of: Vec<usize>,
@@ -360,15 +408,16 @@ fn bin(
     rows_needed: &[bool],
     cols_needed: &[bool],
     simd: bool,
+    ws: &mut Workspace,
 ) -> Binned {
     let (w, h) = (image.width, image.height);
     let (row_of, nr) = index_of(rows_needed);
     let (col_of, nc) = index_of(cols_needed);
     const LANES: usize = STRIP * ORIENTATIONS;
     // Rows binned along y, full width: the input of the x pass.
-    let mut ybinned = vec![0f32; nr * w * ORIENTATIONS];
-    let mut strip = vec![0f32; h * LANES];
-    let mut buf = Vec::new();
+    let ybinned = at_least(&mut ws.ybinned, nr * w * ORIENTATIONS);
+    let strip = at_least(&mut ws.strip, h * LANES);
+    let buf = &mut ws.sums;
     for x0 in (0..w).step_by(STRIP) {
         let sw = STRIP.min(w - x0);
         // Interior columns sixteen at a time; the image's first and last columns (one-sided
@@ -405,21 +454,20 @@ fn bin(
                 }
             }
         }
-        conv_tri_lanes::<LANES>(&strip, h, bs, rows_needed, &mut buf, |y, out| {
+        conv_tri_lanes::<LANES>(strip, h, bs, rows_needed, buf, |y, out| {
             let at = (row_of[y] * w + x0) * ORIENTATIONS;
             ybinned[at..at + sw * ORIENTATIONS].copy_from_slice(&out[..sw * ORIENTATIONS]);
         });
     }
-    let mut data = vec![0f32; nr * nc * ORIENTATIONS];
+    let data = at_least(&mut ws.pixels, nr * nc * ORIENTATIONS);
     for (r, src) in ybinned.chunks_exact(w * ORIENTATIONS).enumerate() {
         let dst = &mut data[r * nc * ORIENTATIONS..(r + 1) * nc * ORIENTATIONS];
-        conv_tri_lanes::<ORIENTATIONS>(src, w, bs, cols_needed, &mut buf, |x, out| {
+        conv_tri_lanes::<ORIENTATIONS>(src, w, bs, cols_needed, buf, |x, out| {
             let at = col_of[x] * ORIENTATIONS;
             dst[at..at + ORIENTATIONS].copy_from_slice(out);
         });
     }
     Binned {
-        data,
         cols: nc,
         row_of,
         col_of,
@@ -526,16 +574,27 @@ pub fn dsift_rows(
     bounds: Bounds,
     mut sink: impl FnMut(&[Frame], &[f32]),
 ) {
+    with_workspace(|ws| dsift_rows_in(image, geom, bounds, &mut sink, ws));
+}
+
+/// [`dsift_rows`] with the buffers of `ws`, in AVX-512 where the processor has it.
+fn dsift_rows_in(
+    image: &GreyImage,
+    geom: &DsiftGeometry,
+    bounds: Bounds,
+    sink: &mut dyn FnMut(&[Frame], &[f32]),
+    ws: &mut Workspace,
+) {
     #[cfg(target_arch = "x86_64")]
     if avx512::available() {
         // SAFETY: the processor has AVX-512F and DQ, checked just above.
         #[allow(unsafe_code)]
         unsafe {
-            dsift_rows_avx512(image, geom, bounds, &mut sink)
+            dsift_rows_avx512(image, geom, bounds, sink, ws)
         };
         return;
     }
-    dsift_rows_body(image, geom, bounds, &mut sink, false);
+    dsift_rows_body(image, geom, bounds, sink, false, ws);
 }
 
 /// [`dsift_rows_body`] compiled for AVX-512 (the same operations on wider registers).
@@ -546,8 +605,9 @@ fn dsift_rows_avx512(
     geom: &DsiftGeometry,
     bounds: Bounds,
     sink: &mut dyn FnMut(&[Frame], &[f32]),
+    ws: &mut Workspace,
 ) {
-    dsift_rows_body(image, geom, bounds, sink, true);
+    dsift_rows_body(image, geom, bounds, sink, true, ws);
 }
 
 /// The work of [`dsift_rows`].
@@ -558,6 +618,7 @@ fn dsift_rows_body(
     bounds: Bounds,
     sink: &mut dyn FnMut(&[Frame], &[f32]),
     simd: bool,
+    ws: &mut Workspace,
 ) {
     let (w, h) = (image.width, image.height);
     let (xs, ys) = frame_corners(geom, bounds);
@@ -582,7 +643,7 @@ fn dsift_rows_body(
         ys.iter().for_each(|&y| rows_needed[y + b * bs] = true);
         xs.iter().for_each(|&x| cols_needed[x + b * bs] = true);
     }
-    let binned = bin(image, bs, &rows_needed, &cols_needed, simd);
+    let binned = bin(image, bs, &rows_needed, &cols_needed, simd, ws);
     #[cfg(target_arch = "x86_64")]
     // SAFETY: `simd` is set only when `avx512::available()` holds.
     #[allow(unsafe_code)]
@@ -591,14 +652,14 @@ fn dsift_rows_body(
     let side = (bs * (SPATIAL - 1) + 1) as f32;
     let area = side * side;
     let mut frames = Vec::with_capacity(xs.len());
-    let mut raw = vec![0f32; xs.len() * DIM];
+    let raw = at_least(&mut ws.raw, xs.len() * DIM);
     // Where each frame column's four bins lie in a row of the binned pixels.
     let cols_at: Vec<[usize; SPATIAL]> = xs
         .iter()
         .map(|&fx| std::array::from_fn(|bx| binned.col_of[fx + bx * bs]))
         .collect();
-    let (pixels, _) = binned.data.as_chunks::<ORIENTATIONS>();
-    let (mut masses, mut scratch) = (Vec::new(), Vec::new());
+    let (pixels, _) = ws.pixels.as_chunks::<ORIENTATIONS>();
+    let (masses, scratch) = (&mut ws.masses, &mut ws.norms);
     for &fy in &ys {
         frames.clear();
         let rows_at: [usize; SPATIAL] =
@@ -615,16 +676,16 @@ fn dsift_rows_body(
                     &cols_at,
                     w512,
                     descriptors,
-                    &mut masses,
-                    &mut scratch,
+                    masses,
+                    scratch,
                 )
             };
-            frames.extend(xs.iter().zip(&masses).map(|(&fx, &mass)| Frame {
+            frames.extend(xs.iter().zip(masses.iter()).map(|(&fx, &mass)| Frame {
                 x: fx as f32 + half,
                 y: fy as f32 + half,
                 norm: mass / area,
             }));
-            sink(&frames, &raw);
+            sink(&frames, raw);
             continue;
         }
         for ((&fx, cols), d) in xs.iter().zip(&cols_at).zip(descriptors) {
@@ -645,7 +706,7 @@ fn dsift_rows_body(
                 norm: mass / area,
             });
         }
-        sink(&frames, &raw);
+        sink(&frames, raw);
     }
 }
 
@@ -653,37 +714,62 @@ fn dsift_rows_body(
 /// `⌊4σ + 0.5⌋` normalised in f64, `reflect` borders, along y then x, each pass summed in f64
 /// as scipy's symmetric correlation does and rounded to f32.
 pub fn gaussian_smooth(image: &GreyImage, sigma: f64) -> GreyImage {
-    let (w, h) = (image.width, image.height);
-    if sigma <= 0.0 || w == 0 || h == 0 {
-        return image.clone();
+    let mut ws = Workspace::default();
+    let data = smooth_in(image, sigma, &mut ws).to_vec();
+    GreyImage {
+        width: image.width,
+        height: image.height,
+        data,
     }
+}
+
+/// The kernel half (centre first) of [`gaussian_smooth`]: radius `⌊4σ + 0.5⌋`, normalised
+/// in f64.
+fn gaussian_kernel(sigma: f64) -> Vec<f64> {
     let radius = (4.0 * sigma + 0.5) as usize;
     let mut k: Vec<f64> = (0..=radius)
         .map(|i| (-0.5 / (sigma * sigma) * (i * i) as f64).exp())
         .collect();
     let sum = k[0] + 2.0 * k[1..].iter().sum::<f64>();
     k.iter_mut().for_each(|v| *v /= sum);
+    k
+}
+
+/// [`gaussian_smooth`] into the workspace's `smoothed` buffer (returned).
+fn smooth_in<'w>(image: &GreyImage, sigma: f64, ws: &'w mut Workspace) -> &'w [f32] {
+    let (w, h) = (image.width, image.height);
+    if sigma <= 0.0 || w == 0 || h == 0 {
+        let out = at_least(&mut ws.smoothed, w * h);
+        out.copy_from_slice(&image.data);
+        return out;
+    }
+    let k = gaussian_kernel(sigma);
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") {
         // SAFETY: the processor has AVX-512F, checked just above.
         #[allow(unsafe_code)]
-        return unsafe { smooth_avx512(image, &k) };
+        unsafe {
+            smooth_avx512(image, &k, ws)
+        };
+        return &ws.smoothed[..w * h];
     }
-    smooth_body(image, &k)
+    smooth_body(image, &k, ws);
+    &ws.smoothed[..w * h]
 }
 
 /// [`smooth_body`] compiled for AVX-512.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-fn smooth_avx512(image: &GreyImage, k: &[f64]) -> GreyImage {
-    smooth_body(image, k)
+fn smooth_avx512(image: &GreyImage, k: &[f64], ws: &mut Workspace) {
+    smooth_body(image, k, ws)
 }
 
-/// The two passes of [`gaussian_smooth`] with kernel half `k` (centre first). Each output
-/// value is summed exactly as scipy sums it (centre times `k[0]`, then each symmetric pair's
-/// sum times `k[j]`, j rising); the loops run across pixels so that they vectorise.
+/// The two passes of [`gaussian_smooth`] with kernel half `k` (centre first), into
+/// `ws.smoothed`. Each output value is summed exactly as scipy sums it (centre times `k[0]`,
+/// then each symmetric pair's sum times `k[j]`, j rising); the loops run across pixels so
+/// that they vectorise.
 #[inline(always)]
-fn smooth_body(image: &GreyImage, k: &[f64]) -> GreyImage {
+fn smooth_body(image: &GreyImage, k: &[f64], ws: &mut Workspace) {
     let (w, h) = (image.width, image.height);
     let radius = k.len() - 1;
     let reflect = |i: isize, n: usize| -> usize {
@@ -697,8 +783,8 @@ fn smooth_body(image: &GreyImage, k: &[f64]) -> GreyImage {
     };
     // Along y: whole rows at a time.
     let row = |y: usize| &image.data[y * w..(y + 1) * w];
-    let mut ys = vec![0f32; w * h];
-    let mut acc = vec![0f64; w];
+    let ys = at_least(&mut ws.smooth_y, w * h);
+    let acc = at_least(&mut ws.smooth_acc, w);
     for y in 0..h {
         for (a, &v) in acc.iter_mut().zip(row(y)) {
             *a = f64::from(v) * k[0];
@@ -710,13 +796,13 @@ fn smooth_body(image: &GreyImage, k: &[f64]) -> GreyImage {
                 *a += (f64::from(d) + f64::from(u)) * kj;
             }
         }
-        for (o, &a) in ys[y * w..(y + 1) * w].iter_mut().zip(&acc) {
+        for (o, &a) in ys[y * w..(y + 1) * w].iter_mut().zip(acc.iter()) {
             *o = a as f32;
         }
     }
     // Along x: each row padded by reflection, then every output at once per tap.
-    let mut xs = vec![0f32; w * h];
-    let mut line = vec![0f64; w + 2 * radius];
+    let xs = at_least(&mut ws.smoothed, w * h);
+    let line = at_least(&mut ws.smooth_line, w + 2 * radius);
     for y in 0..h {
         let src = &ys[y * w..(y + 1) * w];
         for (j, v) in line.iter_mut().enumerate() {
@@ -732,14 +818,9 @@ fn smooth_body(image: &GreyImage, k: &[f64]) -> GreyImage {
                 *a += (r + l) * kj;
             }
         }
-        for (o, &a) in xs[y * w..(y + 1) * w].iter_mut().zip(&acc) {
+        for (o, &a) in xs[y * w..(y + 1) * w].iter_mut().zip(acc.iter()) {
             *o = a as f32;
         }
-    }
-    GreyImage {
-        width: w,
-        height: h,
-        data: xs,
     }
 }
 
@@ -788,21 +869,36 @@ pub fn phow_rows(
     mut sink: impl FnMut(usize, &[Frame], &[f32]),
 ) {
     let max = options.sizes.iter().copied().max().unwrap_or(0);
-    for (pass, &s) in options.sizes.iter().enumerate() {
-        let off = phow_offset(max, s);
-        let smoothed = gaussian_smooth(image, s as f64 / options.magnif);
-        let mut bounds = Bounds::whole(image);
-        bounds.min_x = off;
-        bounds.min_y = off;
-        let geom = DsiftGeometry {
-            bin_size: s,
-            step: options.step,
-            window_size: options.window_size,
-        };
-        dsift_rows(&smoothed, &geom, bounds, |frames, descriptors| {
-            sink(pass, frames, descriptors)
-        });
-    }
+    with_workspace(|ws| {
+        for (pass, &s) in options.sizes.iter().enumerate() {
+            let off = phow_offset(max, s);
+            smooth_in(image, s as f64 / options.magnif, ws);
+            // The smoothed image leaves the workspace while dense SIFT uses the rest of it.
+            let mut data = std::mem::take(&mut ws.smoothed);
+            data.truncate(image.width * image.height);
+            let smoothed = GreyImage {
+                width: image.width,
+                height: image.height,
+                data,
+            };
+            let mut bounds = Bounds::whole(image);
+            bounds.min_x = off;
+            bounds.min_y = off;
+            let geom = DsiftGeometry {
+                bin_size: s,
+                step: options.step,
+                window_size: options.window_size,
+            };
+            dsift_rows_in(
+                &smoothed,
+                &geom,
+                bounds,
+                &mut |frames, descriptors| sink(pass, frames, descriptors),
+                ws,
+            );
+            ws.smoothed = smoothed.data;
+        }
+    });
 }
 
 /// `vl_phow`'s frame offset for bin size `s` when the largest is `max`, 0-based.
@@ -955,18 +1051,15 @@ mod tests {
                     plain.descriptors.extend_from_slice(d);
                 },
                 false,
+                &mut Workspace::default(),
             );
             assert!(!fast.frames.is_empty());
             assert_eq!(fast, plain, "bin size {bin_size}");
         }
         let sm = gaussian_smooth(&im, 1.3);
-        let radius = (4.0 * 1.3 + 0.5) as usize;
-        let mut k: Vec<f64> = (0..=radius)
-            .map(|i| (-0.5 / (1.3f64 * 1.3) * (i * i) as f64).exp())
-            .collect();
-        let sum = k[0] + 2.0 * k[1..].iter().sum::<f64>();
-        k.iter_mut().for_each(|v| *v /= sum);
-        assert_eq!(sm, smooth_body(&im, &k));
+        let mut ws = Workspace::default();
+        smooth_body(&im, &gaussian_kernel(1.3), &mut ws);
+        assert_eq!(sm.data, ws.smoothed);
     }
 
     #[test]

@@ -258,8 +258,8 @@ impl NearestCentre {
         candidates.resize(k + LANES, 0);
         for block in rows.axis_chunks_iter(Axis(0), BLOCK) {
             let block = block.as_standard_layout();
-            let stride = self.screen(block.view(), scores, tiles);
-            for (x, s) in block.outer_iter().zip(scores.chunks_exact(stride)) {
+            let (screened, stride) = self.screen(block.view(), scores, tiles);
+            for (x, s) in block.outer_iter().zip(screened.chunks_exact(stride)) {
                 let x = x.as_slice().expect("standard layout");
                 let s = &s[..k];
                 let xn = exact_dot(x, x).sqrt();
@@ -289,22 +289,22 @@ impl NearestCentre {
 
     /// Screened scores `‖c_j‖² − 2·x·c_j` of every row of `block` (standard layout) into
     /// `scores`, row after row; returns the row stride (at least the number of centres).
-    fn screen(
+    fn screen<'s>(
         &self,
         block: ArrayView2<'_, f32>,
-        scores: &mut Vec<f32>,
+        scores: &'s mut Vec<f32>,
         rows_bf16: &mut Vec<u16>,
-    ) -> usize {
+    ) -> (&'s [f32], usize) {
         let k = self.len();
         #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
         if let Some(tiles) = &self.amx {
-            let stride = tiles.dots(block, scores, rows_bf16);
-            for s in scores.chunks_exact_mut(stride).take(block.nrows()) {
+            let (out, stride) = tiles.dots(block, scores, rows_bf16);
+            for s in out.chunks_exact_mut(stride) {
                 for (v, &n) in s.iter_mut().zip(&self.norms_sq) {
                     *v = n - 2.0 * *v;
                 }
             }
-            return stride;
+            return (out, stride);
         }
         let _ = rows_bf16;
         scores.clear();
@@ -315,7 +315,7 @@ impl NearestCentre {
                 *v = n - 2.0 * *v;
             }
         }
-        k
+        (scores, k)
     }
 }
 
@@ -541,6 +541,18 @@ mod amx {
         })
     }
 
+    /// The 64-byte-aligned run of `n` values inside `v`, which grows to hold it (tile rows
+    /// that straddle cache lines load several times slower). What the run held before is
+    /// kept unless `v` had to grow.
+    fn aligned<T: Clone + Default>(v: &mut Vec<T>, n: usize) -> &mut [T] {
+        let slack = 64 / std::mem::size_of::<T>();
+        if v.len() < n + slack {
+            v.resize(n + slack, T::default());
+        }
+        let off = v.as_ptr().align_offset(64);
+        &mut v[off..off + n]
+    }
+
     /// f32 to bfloat16, rounding to nearest even (inputs finite).
     fn bf16(v: f32) -> u16 {
         let bits = v.to_bits();
@@ -598,9 +610,11 @@ mod amx {
         dp: usize,
         /// Padded number of centres.
         kp: usize,
-        /// Tile (centre block b, chunk q) at `(b·chunks + q)·512`: row r holds, for each of
-        /// the block's 16 centres n, values `32q + 2r` and `32q + 2r + 1` of centre `16b + n`.
+        /// Tile (centre block b, chunk q) at `at + (b·chunks + q)·512`: row r holds, for each
+        /// of the block's 16 centres n, values `32q + 2r` and `32q + 2r + 1` of centre
+        /// `16b + n`; `at` puts the tiles on 64-byte boundaries.
         data: Vec<u16>,
+        at: usize,
     }
 
     impl Tiles {
@@ -609,10 +623,11 @@ mod amx {
             let dp = d.div_ceil(PAIRS) * PAIRS;
             let kp = k.div_ceil(2 * TILE) * 2 * TILE;
             let chunks = dp / PAIRS;
-            let mut data = vec![0u16; kp * dp];
+            let mut data = Vec::new();
+            let tiles = aligned(&mut data, kp * dp);
             for b in 0..kp / TILE {
                 for q in 0..chunks {
-                    let tile = &mut data[(b * chunks + q) * TILE * PAIRS..][..TILE * PAIRS];
+                    let tile = &mut tiles[(b * chunks + q) * TILE * PAIRS..][..TILE * PAIRS];
                     for r in 0..TILE {
                         for n in 0..TILE {
                             for p in 0..2 {
@@ -625,35 +640,32 @@ mod amx {
                     }
                 }
             }
-            Tiles { dp, kp, data }
+            let at = data.as_ptr().align_offset(64);
+            Tiles { dp, kp, data, at }
         }
 
         /// Screened dot products of every row of `block` with every centre into `c`, row
         /// after row; returns the row stride (the padded number of centres, the first k
         /// meaningful).
-        pub(super) fn dots(
+        pub(super) fn dots<'c>(
             &self,
             block: ArrayView2<'_, f32>,
-            c: &mut Vec<f32>,
+            c: &'c mut Vec<f32>,
             a: &mut Vec<u16>,
-        ) -> usize {
+        ) -> (&'c mut [f32], usize) {
             let (n, d) = block.dim();
             let (dp, kp, chunks) = (self.dp, self.kp, self.dp / PAIRS);
             let np = n.div_ceil(2 * TILE) * 2 * TILE;
             // The buffers only grow: rows past n and their scores are never read, so what a
             // previous block left there does no harm, and nothing is cleared per block.
-            if a.len() < np * dp {
-                a.resize(np * dp, 0);
-            }
+            let a = aligned(a, np * dp);
             for (dst, row) in a.chunks_exact_mut(dp).zip(block.outer_iter()) {
                 let row = row.to_slice().expect("standard layout");
                 // SAFETY: AMX implies AVX-512F and BW (checked with it in `available`).
                 unsafe { bf16_row(row, &mut dst[..d]) };
                 dst[d..].fill(0);
             }
-            if c.len() < np * kp {
-                c.resize(np * kp, 0.0);
-            }
+            let c = aligned(c, np * kp);
             let config = Config::new();
             let (a_stride, c_stride) = (dp * 2, kp * 4);
             // SAFETY: `available` holds (a `Tiles` exists only then), so the processor has
@@ -676,7 +688,10 @@ mod amx {
                         for q in 0..chunks {
                             let a0 = a.as_ptr().add(r0 * dp + q * PAIRS);
                             let a1 = a0.add(TILE * dp);
-                            let b0p = self.data.as_ptr().add((b0 * chunks + q) * TILE * PAIRS);
+                            let b0p = self
+                                .data
+                                .as_ptr()
+                                .add(self.at + (b0 * chunks + q) * TILE * PAIRS);
                             let b1p = b0p.add(chunks * TILE * PAIRS);
                             asm!(
                                 "tileloadd tmm4, [{a0} + {sa}*1]",
@@ -712,7 +727,7 @@ mod amx {
                 }
                 asm!("tilerelease", options(nostack, nomem));
             }
-            kp
+            (&mut c[..n * kp], kp)
         }
     }
 }
@@ -801,10 +816,10 @@ mod tests {
             let nc = NearestCentre::with_kernel(c.view(), Kernel::Portable);
             let rows = random(50, 32, 6);
             let mut scores = Vec::new();
-            let stride = nc.screen(rows.view(), &mut scores, &mut Vec::new());
+            let (screened, stride) = nc.screen(rows.view(), &mut scores, &mut Vec::new());
             let (mut a, mut b) = (vec![0u32; k + LANES], vec![0u32; k + LANES]);
             let mut several = 0;
-            for (x, s) in rows.outer_iter().zip(scores.chunks_exact(stride)) {
+            for (x, s) in rows.outer_iter().zip(screened.chunks_exact(stride)) {
                 let xn = x.dot(&x).sqrt();
                 // Widened bounds give several candidates per row.
                 let alpha: Vec<f32> = nc.alpha.iter().map(|v| v * 1e4).collect();
