@@ -265,7 +265,7 @@ impl NearestCentre {
                 let xn = exact_dot(x, x).sqrt();
                 // A row too large for the bounds is scored exactly against every centre.
                 let n = if xn.is_finite() && xn < 1e18 {
-                    select(s, &self.alpha, &self.beta, xn, candidates)
+                    select(s, &self.norms_sq, &self.alpha, &self.beta, xn, candidates)
                 } else {
                     candidates.iter_mut().zip(0..).for_each(|(c, j)| *c = j);
                     k
@@ -287,8 +287,8 @@ impl NearestCentre {
         }
     }
 
-    /// Screened scores `‖c_j‖² − 2·x·c_j` of every row of `block` (standard layout) into
-    /// `scores`, row after row; returns the row stride (at least the number of centres).
+    /// Screened dot products `x·c_j` of every row of `block` (standard layout), row after row,
+    /// and the row stride (at least the number of centres).
     fn screen<'s>(
         &self,
         block: ArrayView2<'_, f32>,
@@ -299,22 +299,12 @@ impl NearestCentre {
         #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
         if let Some(tiles) = &self.amx {
             let (out, stride) = tiles.dots(block, scores, rows_bf16);
-            for s in out.chunks_exact_mut(stride) {
-                for (v, &n) in s.iter_mut().zip(&self.norms_sq) {
-                    *v = n - 2.0 * *v;
-                }
-            }
             return (out, stride);
         }
         let _ = rows_bf16;
         scores.clear();
         let dots = crate::matching::dot_products(block, self.centres.view());
         scores.extend(dots.iter().copied());
-        for s in scores.chunks_exact_mut(k) {
-            for (v, &n) in s.iter_mut().zip(&self.norms_sq) {
-                *v = n - 2.0 * *v;
-            }
-        }
         (scores, k)
     }
 }
@@ -332,28 +322,25 @@ pub struct Scratch {
 /// Sixteen lanes, the width of one AVX-512 register of f32.
 const LANES: usize = 16;
 
-/// One row's screen: the centres `j` with `s_j − M_j ≤ min_i(s_i + M_i)` (`M_j = xn·alpha_j +
-/// beta_j`) written in increasing order to `candidates` (one slot per centre); returns how
-/// many. Lane by lane, so that the compiler vectorises it; the reference of
-/// [`select_avx512`].
+/// One row's screen: with its screened scores `s_j = ‖c_j‖² − 2·dots_j`, the centres `j` with
+/// `s_j − M_j ≤ min_i(s_i + M_i)` (`M_j = xn·alpha_j + beta_j`) written in increasing order to `candidates` (one slot per centre); returns how
+/// many. The plain version of [`select_avx512`].
 #[inline(always)]
-fn select_body(s: &[f32], alpha: &[f32], beta: &[f32], xn: f32, candidates: &mut [u32]) -> usize {
-    let k = s.len();
+fn select_body(
+    dots: &[f32],
+    norms_sq: &[f32],
+    alpha: &[f32],
+    beta: &[f32],
+    xn: f32,
+    candidates: &mut [u32],
+) -> usize {
+    let k = dots.len();
+    let score = |j: usize| norms_sq[j] - 2.0 * dots[j];
+    let bound = |j: usize| xn * alpha[j] + beta[j];
     let mut best = [f32::INFINITY; LANES];
-    let full = k / LANES * LANES;
-    let chunks = s[..full]
-        .chunks_exact(LANES)
-        .zip(alpha[..full].chunks_exact(LANES))
-        .zip(beta[..full].chunks_exact(LANES));
-    for ((sc, ac), bc) in chunks {
-        for i in 0..LANES {
-            let up = sc[i] + (xn * ac[i] + bc[i]);
-            best[i] = if up < best[i] { up } else { best[i] };
-        }
-    }
-    for j in full..k {
-        let up = s[j] + (xn * alpha[j] + beta[j]);
-        let i = j - full;
+    for j in 0..k {
+        let up = score(j) + bound(j);
+        let i = j % LANES;
         best[i] = if up < best[i] { up } else { best[i] };
     }
     let upper = best
@@ -361,7 +348,7 @@ fn select_body(s: &[f32], alpha: &[f32], beta: &[f32], xn: f32, candidates: &mut
         .fold(f32::INFINITY, |m, &v| if v < m { v } else { m });
     let mut n = 0;
     for j in 0..k {
-        if s[j] - (xn * alpha[j] + beta[j]) <= upper {
+        if score(j) - bound(j) <= upper {
             candidates[n] = j as u32;
             n += 1;
         }
@@ -379,21 +366,31 @@ fn select_body(s: &[f32], alpha: &[f32], beta: &[f32], xn: f32, candidates: &mut
 #[target_feature(enable = "avx512f")]
 #[allow(unsafe_code)]
 unsafe fn select_avx512(
-    s: &[f32],
+    dots: &[f32],
+    norms_sq: &[f32],
     alpha: &[f32],
     beta: &[f32],
     xn: f32,
     candidates: &mut [u32],
 ) -> usize {
     use std::arch::x86_64::*;
-    let k = s.len();
+    let k = dots.len();
     assert!(
         k.is_multiple_of(LANES)
+            && norms_sq.len() >= k
             && alpha.len() >= k
             && beta.len() >= k
             && candidates.len() >= k + 16
     );
     let xnv = _mm512_set1_ps(xn);
+    let two = _mm512_set1_ps(2.0);
+    // SAFETY (the caller's lengths): j + 16 ≤ k.
+    let score = |j: usize| unsafe {
+        _mm512_sub_ps(
+            _mm512_loadu_ps(norms_sq.as_ptr().add(j)),
+            _mm512_mul_ps(two, _mm512_loadu_ps(dots.as_ptr().add(j))),
+        )
+    };
     // Up to 128 centres stay in eight registers: lower bounds kept, upper bounds reduced by
     // a tree of minima, candidates read off the comparison masks.
     const MAX: usize = 8;
@@ -408,7 +405,7 @@ unsafe fn select_avx512(
                     _mm512_mul_ps(xnv, _mm512_loadu_ps(alpha.as_ptr().add(LANES * c))),
                     _mm512_loadu_ps(beta.as_ptr().add(LANES * c)),
                 );
-                (_mm512_loadu_ps(s.as_ptr().add(LANES * c)), m)
+                (score(LANES * c), m)
             };
             lower[c] = _mm512_sub_ps(sv, m);
             upper[c] = _mm512_add_ps(sv, m);
@@ -440,7 +437,7 @@ unsafe fn select_avx512(
             _mm512_mul_ps(xnv, _mm512_loadu_ps(alpha.as_ptr().add(j))),
             _mm512_loadu_ps(beta.as_ptr().add(j)),
         );
-        (_mm512_loadu_ps(s.as_ptr().add(j)), m)
+        (score(j), m)
     };
     let mut best = _mm512_set1_ps(f32::INFINITY);
     for j in (0..k).step_by(LANES) {
@@ -472,15 +469,22 @@ unsafe fn select_avx512(
 }
 
 /// [`select_body`] with the widest vectors this processor has.
-fn select(s: &[f32], alpha: &[f32], beta: &[f32], xn: f32, candidates: &mut [u32]) -> usize {
+fn select(
+    dots: &[f32],
+    norms_sq: &[f32],
+    alpha: &[f32],
+    beta: &[f32],
+    xn: f32,
+    candidates: &mut [u32],
+) -> usize {
     #[cfg(target_arch = "x86_64")]
-    if s.len().is_multiple_of(LANES) && std::arch::is_x86_feature_detected!("avx512f") {
+    if dots.len().is_multiple_of(LANES) && std::arch::is_x86_feature_detected!("avx512f") {
         // SAFETY: the processor has AVX-512F, checked just above; the caller's slices all
-        // have one value per centre.
+        // have one value per centre, and `candidates` 16 more.
         #[allow(unsafe_code)]
-        return unsafe { select_avx512(s, alpha, beta, xn, candidates) };
+        return unsafe { select_avx512(dots, norms_sq, alpha, beta, xn, candidates) };
     }
-    select_body(s, alpha, beta, xn, candidates)
+    select_body(dots, norms_sq, alpha, beta, xn, candidates)
 }
 
 /// Whether this process can use AMX tiles in bfloat16 (asking the kernel once).
@@ -823,8 +827,8 @@ mod tests {
                 let xn = x.dot(&x).sqrt();
                 // Widened bounds give several candidates per row.
                 let alpha: Vec<f32> = nc.alpha.iter().map(|v| v * 1e4).collect();
-                let n = select_body(&s[..k], &alpha, &nc.beta, xn, &mut a);
-                let m = select(&s[..k], &alpha, &nc.beta, xn, &mut b);
+                let n = select_body(&s[..k], &nc.norms_sq, &alpha, &nc.beta, xn, &mut a);
+                let m = select(&s[..k], &nc.norms_sq, &alpha, &nc.beta, xn, &mut b);
                 assert_eq!(a[..n], b[..m]);
                 assert!(n >= 1);
                 several += usize::from(n > 1);
