@@ -264,16 +264,14 @@ pub(super) unsafe fn describe_row(
         store(&v, d);
     }
     inverse_norms(scratch);
-    for (d, &inv) in out[..n].iter_mut().zip(scratch.iter()) {
-        let inv = _mm512_set1_ps(inv);
+    for (d, ss) in out[..n].iter_mut().zip(scratch.iter_mut()) {
+        let inv = _mm512_set1_ps(*ss);
         let mut v = load(d);
         for x in &mut v {
             *x = _mm512_min_ps(_mm512_mul_ps(*x, inv), _mm512_set1_ps(0.2));
         }
         store(&v, d);
-    }
-    for (d, ss) in out[..n].iter().zip(scratch.iter_mut()) {
-        *ss = sum(&load(d), |x| _mm512_mul_ps(x, x));
+        *ss = sum(&v, |x| _mm512_mul_ps(x, x));
     }
     inverse_norms(scratch);
     for (d, &inv) in out[..n].iter_mut().zip(scratch.iter()) {
