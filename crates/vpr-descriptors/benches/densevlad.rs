@@ -1,6 +1,7 @@
 //! DenseVLAD benchmarks on seeded inputs: describing one 640×480 image (dense SIFT at four
-//! scales, VLAD with 128 words, with and without a 4096-row PCA-whitening), and learning the
-//! 128-word vocabulary from 100 000 RootSIFT descriptors. Run on one thread with
+//! scales, VLAD with 128 words, with and without a 4096-row PCA-whitening), sixteen at once as
+//! the pipeline does (the PCA one matrix product), and learning the 128-word vocabulary from
+//! 100 000 RootSIFT descriptors. Run on one thread with
 //! `RAYON_NUM_THREADS=1 cargo bench -p vpr-descriptors --bench densevlad`.
 
 use std::hint::black_box;
@@ -88,6 +89,17 @@ fn bench(c: &mut Criterion) {
             format!("{w}x{h}/sizes=4,6,8,10/step=2/k={words}/pca=4096"),
         ),
         |b| b.iter(|| t.describe_into(black_box(&img), out.view_mut()).unwrap()),
+    );
+    // How the pipeline describes: images in blocks, the PCA one matrix product per block.
+    let batch = 16;
+    let load = |_: usize| Ok::<_, vpr_descriptors::DescriptorError>(img.clone());
+    g.throughput(criterion::Throughput::Elements(batch as u64));
+    g.bench_function(
+        BenchmarkId::new(
+            "describe_all",
+            format!("{batch}x{w}x{h}/sizes=4,6,8,10/step=2/k={words}/pca=4096"),
+        ),
+        |b| b.iter(|| black_box(vpr_descriptors::describe_all(&t, batch, load, &|| {}).unwrap())),
     );
     println!("local descriptors of one {w}x{h} image: {}", local.nrows());
     g.finish();

@@ -19,7 +19,7 @@
 
 use image::DynamicImage;
 use image::imageops::FilterType;
-use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut1, Axis};
+use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut1, ArrayViewMut2, Axis};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
@@ -425,6 +425,54 @@ impl Technique for DenseVlad {
         check_dims(KIND, queries, refs, self.dim())?;
         Ok(crate::matching::cosine_similarity(queries, refs))
     }
+
+    /// With a PCA, the VLAD vector is the first stage and the whitening, one matrix product
+    /// per block of images, the second.
+    fn stage_dim(&self) -> Option<usize> {
+        self.pca.as_ref().map(|_| self.vocabulary.vlad_dim())
+    }
+
+    fn describe_stage_into(
+        &self,
+        image: &DynamicImage,
+        mut out: ArrayViewMut1<'_, f32>,
+    ) -> Result<()> {
+        if self.pca.is_none() {
+            return self.describe_into(image, out);
+        }
+        if out.len() != self.vocabulary.vlad_dim() {
+            return Err(DescriptorError::Dim {
+                technique: KIND,
+                found: out.len(),
+                expected: self.vocabulary.vlad_dim(),
+            });
+        }
+        out.assign(&self.spec.vlad(image, &self.vocabulary)?);
+        Ok(())
+    }
+
+    fn finish_rows(
+        &self,
+        rows: ArrayView2<'_, f32>,
+        mut out: ArrayViewMut2<'_, f32>,
+    ) -> Result<()> {
+        let Some(p) = &self.pca else {
+            out.assign(&rows);
+            return Ok(());
+        };
+        if rows.ncols() != p.input_dim() || out.dim() != (rows.nrows(), p.output_dim()) {
+            return Err(DescriptorError::Dim {
+                technique: KIND,
+                found: rows.ncols(),
+                expected: p.input_dim(),
+            });
+        }
+        out.assign(&p.apply_rows(rows));
+        for row in out.outer_iter_mut() {
+            vlad::l2_normalise(row);
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -492,6 +540,21 @@ mod tests {
         // The learned state is part of the fingerprint.
         let f = t.fingerprint();
         assert_eq!(f["vocabulary"], json!(t.vocabulary().checksum()));
+    }
+
+    #[test]
+    fn described_together_equals_one_by_one() {
+        let t = trained();
+        let images: Vec<DynamicImage> = (10..14).map(|s| textured(80, 60, s)).collect();
+        let load = |i: usize| Ok::<_, DescriptorError>(images[i].clone());
+        let together = crate::describe_all(&t, images.len(), load, &|| {}).unwrap();
+        assert_eq!(t.stage_dim(), Some(t.vocabulary().vlad_dim()));
+        for (img, row) in images.iter().zip(together.outer_iter()) {
+            let one = t.describe(img).unwrap();
+            for (a, b) in one.iter().zip(row.iter()) {
+                assert!((a - b).abs() < 1e-5, "{a} {b}");
+            }
+        }
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! pipeline decides where images come from and where descriptors are cached.
 
 use image::DynamicImage;
-use ndarray::{Array2, ArrayView2, ArrayViewMut1};
+use ndarray::{Array2, ArrayView2, ArrayViewMut1, ArrayViewMut2};
 use rayon::prelude::*;
 use serde_json::Value;
 
@@ -39,6 +39,34 @@ pub trait Technique: Send + Sync {
         self.describe_into(image, row.view_mut())?;
         Ok(row.to_vec())
     }
+
+    /// The length of a first-stage row, for a technique whose last step is better run over
+    /// many images at once (a projection: one matrix product instead of a matrix–vector
+    /// product per image, which reads the whole matrix each time); `None` (the default) for
+    /// one stage. [`describe_all`] and [`describe_blocks`] then describe
+    /// [`describe_stage_into`](Self::describe_stage_into) per image and
+    /// [`finish_rows`](Self::finish_rows) per block; the rows equal
+    /// [`describe_into`](Self::describe_into)'s up to rounding.
+    fn stage_dim(&self) -> Option<usize> {
+        None
+    }
+
+    /// The first stage of one image's description into `out` (of length
+    /// [`stage_dim`](Self::stage_dim)); by default the whole description.
+    fn describe_stage_into(&self, image: &DynamicImage, out: ArrayViewMut1<'_, f32>) -> Result<()> {
+        self.describe_into(image, out)
+    }
+
+    /// The last stage of many first-stage rows at once, into `out` (rows × [`dim`](Self::dim));
+    /// by default a copy.
+    fn finish_rows(
+        &self,
+        rows: ArrayView2<'_, f32>,
+        mut out: ArrayViewMut2<'_, f32>,
+    ) -> Result<()> {
+        out.assign(&rows);
+        Ok(())
+    }
 }
 
 /// A shared technique is the technique (so one loaded with large learned state can be handed
@@ -67,6 +95,70 @@ impl<T: Technique + ?Sized> Technique for std::sync::Arc<T> {
     ) -> Result<Array2<f32>> {
         (**self).similarity(queries, refs)
     }
+
+    fn stage_dim(&self) -> Option<usize> {
+        (**self).stage_dim()
+    }
+
+    fn describe_stage_into(&self, image: &DynamicImage, out: ArrayViewMut1<'_, f32>) -> Result<()> {
+        (**self).describe_stage_into(image, out)
+    }
+
+    fn finish_rows(&self, rows: ArrayView2<'_, f32>, out: ArrayViewMut2<'_, f32>) -> Result<()> {
+        (**self).finish_rows(rows, out)
+    }
+}
+
+/// Images described together when a technique has two stages: the first-stage rows of a
+/// block (64 × 16,384 values for DenseVLAD, 4 MiB) then go through one matrix product.
+const STAGE_BLOCK: usize = 64;
+
+/// Describes images `start..start + out.nrows()` into `out`, in parallel, through the
+/// technique's two stages when it has them.
+fn describe_into_rows<E>(
+    technique: &dyn Technique,
+    start: usize,
+    mut out: ArrayViewMut2<'_, f32>,
+    load: &(impl Fn(usize) -> std::result::Result<DynamicImage, E> + Sync),
+    tick: &(dyn Fn() + Sync),
+) -> std::result::Result<(), E>
+where
+    E: From<DescriptorError> + Send,
+{
+    let one = |(i, row): (usize, ArrayViewMut1<'_, f32>), first: bool| {
+        let image = load(start + i)?;
+        if first {
+            technique.describe_stage_into(&image, row)?;
+        } else {
+            technique.describe_into(&image, row)?;
+        }
+        tick();
+        Ok(())
+    };
+    let Some(stage) = technique.stage_dim() else {
+        return out
+            .outer_iter_mut()
+            .into_par_iter()
+            .enumerate()
+            .try_for_each(|r| one(r, false));
+    };
+    let n = out.nrows();
+    let mut rows = Array2::<f32>::zeros((STAGE_BLOCK.min(n), stage));
+    let mut at = 0;
+    while at < n {
+        let len = STAGE_BLOCK.min(n - at);
+        let mut part = rows.slice_mut(ndarray::s![..len, ..]);
+        part.outer_iter_mut()
+            .into_par_iter()
+            .enumerate()
+            .try_for_each(|(i, row)| one((at + i, row), true))?;
+        technique.finish_rows(
+            rows.slice(ndarray::s![..len, ..]),
+            out.slice_mut(ndarray::s![at..at + len, ..]),
+        )?;
+        at += len;
+    }
+    Ok(())
 }
 
 /// Describes `n` images in parallel into an `n × dim` matrix; `load(i)` decodes image `i` (the
@@ -81,15 +173,7 @@ where
     E: From<DescriptorError> + Send,
 {
     let mut out = Array2::<f32>::zeros((n, technique.dim()));
-    out.outer_iter_mut()
-        .into_par_iter()
-        .enumerate()
-        .try_for_each(|(i, row)| -> std::result::Result<(), E> {
-            let image = load(i)?;
-            technique.describe_into(&image, row)?;
-            tick();
-            Ok(())
-        })?;
+    describe_into_rows(technique, 0, out.view_mut(), &load, tick)?;
     Ok(out)
 }
 
@@ -113,16 +197,13 @@ where
     let mut start = 0;
     while start < n {
         let len = block.min(n - start);
-        let mut part = rows.slice_mut(ndarray::s![..len, ..]);
-        part.outer_iter_mut()
-            .into_par_iter()
-            .enumerate()
-            .try_for_each(|(i, row)| -> std::result::Result<(), E> {
-                let image = load(start + i)?;
-                technique.describe_into(&image, row)?;
-                tick();
-                Ok(())
-            })?;
+        describe_into_rows(
+            technique,
+            start,
+            rows.slice_mut(ndarray::s![..len, ..]),
+            &load,
+            tick,
+        )?;
         sink(start, rows.slice(ndarray::s![..len, ..]))?;
         start += len;
     }
