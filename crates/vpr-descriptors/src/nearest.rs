@@ -94,6 +94,16 @@ fn exact_dot_avx512(a: &[f32], b: &[f32]) -> f32 {
         };
         acc = _mm512_mask_add_ps(acc, mask, acc, _mm512_mul_ps(x, y));
     }
+    reduce16(acc)
+}
+
+/// Sixteen lanes added by halves (i and i + 8, then i and i + 4, …): [`exact_dot_body`]'s
+/// reduction.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512dq")]
+fn reduce16(acc: std::arch::x86_64::__m512) -> f32 {
+    use std::arch::x86_64::*;
     let h = _mm256_add_ps(
         _mm512_castps512_ps256(acc),
         _mm512_extractf32x8_ps::<1>(acc),
@@ -253,16 +263,21 @@ impl NearestCentre {
             scores,
             candidates,
             tiles,
+            norms_sq,
         } = scratch;
         // Room for a whole register of candidates past the last centre.
         candidates.resize(k + LANES, 0);
         for block in rows.axis_chunks_iter(Axis(0), BLOCK) {
             let block = block.as_standard_layout();
-            let (screened, stride) = self.screen(block.view(), scores, tiles);
-            for (x, s) in block.outer_iter().zip(screened.chunks_exact(stride)) {
+            let (screened, stride) = self.screen(block.view(), scores, tiles, norms_sq);
+            for ((x, s), &xx) in block
+                .outer_iter()
+                .zip(screened.chunks_exact(stride))
+                .zip(norms_sq.iter())
+            {
                 let x = x.as_slice().expect("standard layout");
                 let s = &s[..k];
-                let xn = exact_dot(x, x).sqrt();
+                let xn = xx.sqrt();
                 // A row too large for the bounds is scored exactly against every centre.
                 let n = if xn.is_finite() && xn < 1e18 {
                     select(s, &self.norms_sq, &self.alpha, &self.beta, xn, candidates)
@@ -289,19 +304,26 @@ impl NearestCentre {
 
     /// Screened dot products `x·c_j` of every row of `block` (standard layout), row after row,
     /// and the row stride (at least the number of centres).
+    /// Also the rows' squared norms ([`exact_dot`]) into `norms_sq`.
     fn screen<'s>(
         &self,
         block: ArrayView2<'_, f32>,
         scores: &'s mut Vec<f32>,
         rows_bf16: &mut Vec<u16>,
+        norms_sq: &mut Vec<f32>,
     ) -> (&'s [f32], usize) {
         let k = self.len();
         #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
         if let Some(tiles) = &self.amx {
-            let (out, stride) = tiles.dots(block, scores, rows_bf16);
+            let (out, stride) = tiles.dots(block, scores, rows_bf16, norms_sq);
             return (out, stride);
         }
         let _ = rows_bf16;
+        norms_sq.clear();
+        norms_sq.extend(block.outer_iter().map(|x| {
+            let x = x.to_slice().expect("standard layout");
+            exact_dot(x, x)
+        }));
         scores.clear();
         let dots = crate::matching::dot_products(block, self.centres.view());
         scores.extend(dots.iter().copied());
@@ -317,6 +339,8 @@ pub struct Scratch {
     candidates: Vec<u32>,
     /// Rows in bfloat16 for AMX.
     tiles: Vec<u16>,
+    /// The block's rows' squared norms.
+    norms_sq: Vec<f32>,
 }
 
 /// Sixteen lanes, the width of one AVX-512 register of f32.
@@ -529,7 +553,11 @@ mod amx {
                 return false;
             }
             let edx = std::arch::x86_64::__cpuid_count(7, 0).edx;
-            if edx & (1 << 22) == 0 || edx & (1 << 24) == 0 || !is_x86_feature_detected!("avx512f")
+            if edx & (1 << 22) == 0
+                || edx & (1 << 24) == 0
+                || !is_x86_feature_detected!("avx512f")
+                || !is_x86_feature_detected!("avx512bw")
+                || !is_x86_feature_detected!("avx512dq")
             {
                 return false;
             }
@@ -564,29 +592,42 @@ mod amx {
         (bits.wrapping_add(round) >> 16) as u16
     }
 
-    /// [`bf16`] of every value of `src` into `dst` (same length), sixteen at a time.
+    /// [`bf16`] of every value of `src` into `dst` (same length), sixteen at a time; returns
+    /// `exact_dot(src, src)`, summed on the way in the same order (the same bits).
     ///
     /// # Safety
-    /// The processor must have AVX-512F.
-    #[target_feature(enable = "avx512f")]
-    unsafe fn bf16_row(src: &[f32], dst: &mut [u16]) {
+    /// The processor must have AVX-512F, BW and DQ.
+    #[target_feature(enable = "avx512f,avx512bw,avx512dq")]
+    unsafe fn bf16_row(src: &[f32], dst: &mut [u16]) -> f32 {
         use std::arch::x86_64::*;
-        let n = src.len() / 16 * 16;
+        let n = src.len().min(dst.len());
         let one = _mm512_set1_epi32(1);
         let bias = _mm512_set1_epi32(0x7fff);
-        for i in (0..n).step_by(16) {
-            // SAFETY: i + 16 ≤ n ≤ both lengths.
+        let mut acc = _mm512_setzero_ps();
+        let mut i = 0;
+        while i < n {
+            let mask: __mmask16 = if n - i >= 16 {
+                0xffff
+            } else {
+                ((1u32 << (n - i)) - 1) as __mmask16
+            };
+            // SAFETY: the mask covers only values i..n of both slices.
             unsafe {
-                let bits = _mm512_castps_si512(_mm512_loadu_ps(src.as_ptr().add(i)));
+                let x = _mm512_maskz_loadu_ps(mask, src.as_ptr().add(i));
+                acc = _mm512_mask_add_ps(acc, mask, acc, _mm512_mul_ps(x, x));
+                let bits = _mm512_castps_si512(x);
                 let odd = _mm512_and_si512(_mm512_srli_epi32::<16>(bits), one);
                 let r =
                     _mm512_srli_epi32::<16>(_mm512_add_epi32(bits, _mm512_add_epi32(bias, odd)));
-                _mm256_storeu_si256(dst.as_mut_ptr().add(i).cast(), _mm512_cvtepi32_epi16(r));
+                _mm256_mask_storeu_epi16(
+                    dst.as_mut_ptr().add(i).cast(),
+                    mask,
+                    _mm512_cvtepi32_epi16(r),
+                );
             }
+            i += 16;
         }
-        for (o, &v) in dst[n..].iter_mut().zip(&src[n..]) {
-            *o = bf16(v);
-        }
+        super::reduce16(acc)
     }
 
     /// The tile configuration: palette 1, tiles 0–3 accumulators (16 rows of 16 f32), 4–5 rows
@@ -656,6 +697,7 @@ mod amx {
             block: ArrayView2<'_, f32>,
             c: &'c mut Vec<f32>,
             a: &mut Vec<u16>,
+            norms_sq: &mut Vec<f32>,
         ) -> (&'c mut [f32], usize) {
             let (n, d) = block.dim();
             let (dp, kp, chunks) = (self.dp, self.kp, self.dp / PAIRS);
@@ -663,10 +705,11 @@ mod amx {
             // The buffers only grow: rows past n and their scores are never read, so what a
             // previous block left there does no harm, and nothing is cleared per block.
             let a = aligned(a, np * dp);
+            norms_sq.clear();
             for (dst, row) in a.chunks_exact_mut(dp).zip(block.outer_iter()) {
                 let row = row.to_slice().expect("standard layout");
-                // SAFETY: AMX implies AVX-512F and BW (checked with it in `available`).
-                unsafe { bf16_row(row, &mut dst[..d]) };
+                // SAFETY: AMX implies AVX-512F, BW and DQ (checked with it in `available`).
+                norms_sq.push(unsafe { bf16_row(row, &mut dst[..d]) });
                 dst[d..].fill(0);
             }
             let c = aligned(c, np * kp);
@@ -820,7 +863,8 @@ mod tests {
             let nc = NearestCentre::with_kernel(c.view(), Kernel::Portable);
             let rows = random(50, 32, 6);
             let mut scores = Vec::new();
-            let (screened, stride) = nc.screen(rows.view(), &mut scores, &mut Vec::new());
+            let (screened, stride) =
+                nc.screen(rows.view(), &mut scores, &mut Vec::new(), &mut Vec::new());
             let (mut a, mut b) = (vec![0u32; k + LANES], vec![0u32; k + LANES]);
             let mut several = 0;
             for (x, s) in rows.outer_iter().zip(screened.chunks_exact(stride)) {
@@ -834,6 +878,22 @@ mod tests {
                 several += usize::from(n > 1);
             }
             assert!(several > 10, "{several} rows with several candidates");
+        }
+    }
+
+    #[test]
+    fn screens_give_the_exact_squared_norms() {
+        for d in [37, 128] {
+            let rows = random(40, d, 8);
+            for kernel in [Kernel::Portable, Kernel::Amx] {
+                let nc = NearestCentre::with_kernel(random(20, d, 7).view(), kernel);
+                let mut norms = Vec::new();
+                nc.screen(rows.view(), &mut Vec::new(), &mut Vec::new(), &mut norms);
+                for (x, n) in rows.outer_iter().zip(&norms) {
+                    let x = x.to_vec();
+                    assert_eq!(n.to_bits(), exact_dot(&x, &x).to_bits(), "{kernel:?} d={d}");
+                }
+            }
         }
     }
 
