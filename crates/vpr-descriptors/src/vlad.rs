@@ -447,10 +447,16 @@ impl PcaWhitening {
         self.projection.view()
     }
 
-    /// Whitens `x` into `out` (of [`output_dim`](Self::output_dim)).
+    /// Whitens `x` into `out` (of [`output_dim`](Self::output_dim)). One row through the
+    /// GEMM: reading the projection is the whole cost, and its kernels stream it faster than
+    /// a plain matrix–vector product.
     pub fn apply(&self, x: ArrayView1<'_, f32>, mut out: ArrayViewMut1<'_, f32>) {
         let centred = &x - &self.mean;
-        out.assign(&self.projection.dot(&centred));
+        let y = crate::matching::dot_products(
+            centred.view().insert_axis(Axis(0)),
+            self.projection.view(),
+        );
+        out.assign(&y.row(0));
     }
 
     /// Whitens every row of `x` (n × [`input_dim`](Self::input_dim)) as one GEMM:
