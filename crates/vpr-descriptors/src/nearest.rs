@@ -581,8 +581,15 @@ mod amx {
         if v.len() < n + slack {
             v.resize(n + slack, T::default());
         }
-        let off = v.as_ptr().align_offset(64);
+        let off = offset(v.as_ptr(), slack);
         &mut v[off..off + n]
+    }
+
+    /// Elements from `ptr` to the next 64-byte boundary, or 0 where that is not within
+    /// `slack` (`align_offset` may decline to say; alignment only changes the speed).
+    fn offset<T>(ptr: *const T, slack: usize) -> usize {
+        let off = ptr.align_offset(64);
+        if off < slack { off } else { 0 }
     }
 
     /// f32 to bfloat16, rounding to nearest even (inputs finite).
@@ -685,7 +692,7 @@ mod amx {
                     }
                 }
             }
-            let at = data.as_ptr().align_offset(64);
+            let at = offset(data.as_ptr(), 64 / std::mem::size_of::<u16>());
             Tiles { dp, kp, data, at }
         }
 
