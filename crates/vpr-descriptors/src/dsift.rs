@@ -183,36 +183,13 @@ fn mod_2pi(mut x: f32) -> f32 {
 fn gradient_planes(im: &GreyImage) -> Vec<Vec<f32>> {
     let (w, h) = (im.width, im.height);
     let mut planes = vec![vec![0f32; w * h]; ORIENTATIONS];
-    let at = |x: usize, y: usize| im.data[y * w + x];
-    let scale = ORIENTATIONS as f64 / std::f64::consts::TAU;
+    let mut px = [0f32; ORIENTATIONS];
     for y in 0..h {
         for x in 0..w {
-            let gy = if h == 1 {
-                0.0
-            } else if y == 0 {
-                at(x, 1) - at(x, 0)
-            } else if y == h - 1 {
-                at(x, y) - at(x, y - 1)
-            } else {
-                0.5 * (at(x, y + 1) - at(x, y - 1))
-            };
-            let gx = if w == 1 {
-                0.0
-            } else if x == 0 {
-                at(1, y) - at(0, y)
-            } else if x == w - 1 {
-                at(x, y) - at(x - 1, y)
-            } else {
-                0.5 * (at(x + 1, y) - at(x - 1, y))
-            };
-            let angle = fast_atan2(gy, gx);
-            let modulus = fast_sqrt(gx * gx + gy * gy);
-            let nt = (f64::from(mod_2pi(angle)) * scale) as f32;
-            let bint = nt.floor();
-            let r = nt - bint;
-            let b = bint as usize;
-            planes[b % ORIENTATIONS][y * w + x] = (1.0 - r) * modulus;
-            planes[(b + 1) % ORIENTATIONS][y * w + x] = r * modulus;
+            gradient_at(im, x, y, &mut px);
+            for (plane, &v) in planes.iter_mut().zip(&px) {
+                plane[y * w + x] = v;
+            }
         }
     }
     planes
@@ -484,14 +461,7 @@ fn lanes_sum(d: &[f32; DIM], f: impl Fn(f32) -> f32) -> f32 {
             acc[i] += f(c[i]);
         }
     }
-    let mut n = 16;
-    while n > 1 {
-        n /= 2;
-        for i in 0..n {
-            acc[i] += acc[i + n];
-        }
-    }
-    acc[0]
+    crate::lanes::sum_halves(acc)
 }
 
 /// [`finish`] of one descriptor with vectorised sums (the order of the additions differs

@@ -10,6 +10,7 @@ pub mod dsift;
 mod error;
 pub mod hog;
 pub mod kmeans;
+mod lanes;
 pub mod matching;
 pub mod nearest;
 #[cfg(feature = "onnx")]

@@ -84,7 +84,7 @@ fn exact_dot_avx512(a: &[f32], b: &[f32]) -> f32 {
         i += 16;
     }
     if i < n {
-        let mask: __mmask16 = (1u32 << (n - i)).wrapping_sub(1) as __mmask16;
+        let mask = crate::lanes::tail_mask(n - i);
         // SAFETY: the mask loads only the n − i < 16 values left in both slices.
         let (x, y) = unsafe {
             (
@@ -94,23 +94,7 @@ fn exact_dot_avx512(a: &[f32], b: &[f32]) -> f32 {
         };
         acc = _mm512_mask_add_ps(acc, mask, acc, _mm512_mul_ps(x, y));
     }
-    reduce16(acc)
-}
-
-/// Sixteen lanes added by halves (i and i + 8, then i and i + 4, …): [`exact_dot_body`]'s
-/// reduction.
-#[cfg(target_arch = "x86_64")]
-#[inline]
-#[target_feature(enable = "avx512f,avx512dq")]
-fn reduce16(acc: std::arch::x86_64::__m512) -> f32 {
-    use std::arch::x86_64::*;
-    let h = _mm256_add_ps(
-        _mm512_castps512_ps256(acc),
-        _mm512_extractf32x8_ps::<1>(acc),
-    );
-    let q = _mm_add_ps(_mm256_castps256_ps128(h), _mm256_extractf128_ps::<1>(h));
-    let p = _mm_add_ps(q, _mm_movehl_ps(q, q));
-    _mm_cvtss_f32(_mm_add_ss(p, _mm_movehdup_ps(p)))
+    crate::lanes::reduce16(acc)
 }
 
 /// The sums of [`exact_dot`].
@@ -127,14 +111,7 @@ fn exact_dot_body(a: &[f32], b: &[f32]) -> f32 {
     for (i, (x, y)) in ra.iter().zip(rb).enumerate() {
         acc[i] += x * y;
     }
-    let mut n = 16;
-    while n > 1 {
-        n /= 2;
-        for i in 0..n {
-            acc[i] += acc[i + n];
-        }
-    }
-    acc[0]
+    crate::lanes::sum_halves(acc)
 }
 
 /// The unit roundoff of f32.
@@ -347,8 +324,9 @@ pub struct Scratch {
 const LANES: usize = 16;
 
 /// One row's screen: with its screened scores `s_j = ‖c_j‖² − 2·dots_j`, the centres `j` with
-/// `s_j − M_j ≤ min_i(s_i + M_i)` (`M_j = xn·alpha_j + beta_j`) written in increasing order to `candidates` (one slot per centre); returns how
-/// many. The plain version of [`select_avx512`].
+/// `s_j − M_j ≤ min_i(s_i + M_i)` (`M_j = xn·alpha_j + beta_j`) written in increasing order
+/// to `candidates` (one slot per centre); returns how many. The plain version of
+/// [`select_avx512`].
 #[inline(always)]
 fn select_body(
     dots: &[f32],
@@ -613,11 +591,7 @@ mod amx {
         let mut acc = _mm512_setzero_ps();
         let mut i = 0;
         while i < n {
-            let mask: __mmask16 = if n - i >= 16 {
-                0xffff
-            } else {
-                ((1u32 << (n - i)) - 1) as __mmask16
-            };
+            let mask = crate::lanes::tail_mask(n - i);
             // SAFETY: the mask covers only values i..n of both slices.
             unsafe {
                 let x = _mm512_maskz_loadu_ps(mask, src.as_ptr().add(i));
@@ -634,7 +608,7 @@ mod amx {
             }
             i += 16;
         }
-        super::reduce16(acc)
+        crate::lanes::reduce16(acc)
     }
 
     /// The tile configuration: palette 1, tiles 0–3 accumulators (16 rows of 16 f32), 4–5 rows

@@ -12,17 +12,6 @@ pub(super) fn available() -> bool {
     is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512dq")
 }
 
-/// Sixteen lanes added pairwise by halves (lanes i and i + 8, then i and i + 4, …): the
-/// reduction of `lanes_sum`.
-#[inline]
-#[target_feature(enable = "avx512f,avx512dq")]
-fn reduce(v: __m512) -> f32 {
-    let h = _mm256_add_ps(_mm512_castps512_ps256(v), _mm512_extractf32x8_ps::<1>(v));
-    let q = _mm_add_ps(_mm256_castps256_ps128(h), _mm256_extractf128_ps::<1>(h));
-    let p = _mm_add_ps(q, _mm_movehl_ps(q, q));
-    _mm_cvtss_f32(_mm_add_ss(p, _mm_movehdup_ps(p)))
-}
-
 /// The gradient of row `y`'s pixels `x0..x0 + 16·n` into `out` (one 8-value pixel each), for
 /// interior columns: `row[x − 1]` and `row[x + 1]` exist for every x. `prev` and `next` are
 /// the rows differenced along y, `ky` 0.5 for central differences and 1 for one-sided ones.
@@ -180,11 +169,7 @@ fn inverse_norms(ss: &mut [f32]) {
     let one = _mm512_set1_ps(1.0);
     let eps = _mm512_set1_ps(EPSILON_F);
     for i in (0..n).step_by(16) {
-        let mask: __mmask16 = if n - i >= 16 {
-            0xffff
-        } else {
-            ((1u32 << (n - i)) - 1) as __mmask16
-        };
+        let mask = crate::lanes::tail_mask(n - i);
         // SAFETY: the mask covers only values i..n of the slice.
         unsafe {
             let v = _mm512_maskz_loadu_ps(mask, ss.as_ptr().add(i));
@@ -222,7 +207,7 @@ fn sum(v: &[__m512; 8], f: impl Fn(__m512) -> __m512) -> f32 {
     for x in v {
         acc = _mm512_add_ps(acc, f(*x));
     }
-    reduce(acc)
+    crate::lanes::reduce16(acc)
 }
 
 /// A row of descriptors from their bins' orientation values, normalised as `finish_one`
