@@ -249,18 +249,33 @@ impl DenseVladSpec {
     /// The VLAD vector before PCA, for learning the PCA. Descriptors stream from dense SIFT
     /// into the aggregate a block at a time.
     pub fn vlad(&self, image: &DynamicImage, vocabulary: &Vocabulary) -> Result<Array1<f32>> {
+        let mut out = Array1::<f32>::zeros(vocabulary.vlad_dim());
+        self.vlad_into(image, vocabulary, out.view_mut())?;
+        Ok(out)
+    }
+
+    /// [`vlad`](Self::vlad) into `out` (of the vocabulary's VLAD length).
+    pub fn vlad_into(
+        &self,
+        image: &DynamicImage,
+        vocabulary: &Vocabulary,
+        out: ArrayViewMut1<'_, f32>,
+    ) -> Result<()> {
+        let dim_error = |found, expected| DescriptorError::Dim {
+            technique: KIND,
+            found,
+            expected,
+        };
         if vocabulary.descriptor_dim() != dsift::DIM {
-            return Err(DescriptorError::Dim {
-                technique: KIND,
-                found: vocabulary.descriptor_dim(),
-                expected: dsift::DIM,
-            });
+            return Err(dim_error(vocabulary.descriptor_dim(), dsift::DIM));
+        }
+        if out.len() != vocabulary.vlad_dim() {
+            return Err(dim_error(out.len(), vocabulary.vlad_dim()));
         }
         let mut hard = HardVlad::new(vocabulary);
         self.for_each_rootsift(image, |fill| hard.push_with(fill))?;
-        let mut out = Array1::<f32>::zeros(vocabulary.vlad_dim());
-        hard.finish(true, out.view_mut());
-        Ok(out)
+        hard.finish(true, out);
+        Ok(())
     }
 
     /// Learns the PCA-whitening from VLAD vectors of training images (rows); `None` when the
@@ -406,13 +421,13 @@ impl Technique for DenseVlad {
                 expected: self.dim(),
             });
         }
-        let v = self.spec.vlad(image, &self.vocabulary)?;
         match &self.pca {
             Some(p) => {
+                let v = self.spec.vlad(image, &self.vocabulary)?;
                 p.apply(v.view(), out.view_mut());
                 vlad::l2_normalise(out);
             }
-            None => out.assign(&v),
+            None => self.spec.vlad_into(image, &self.vocabulary, out)?,
         }
         Ok(())
     }
@@ -435,20 +450,12 @@ impl Technique for DenseVlad {
     fn describe_stage_into(
         &self,
         image: &DynamicImage,
-        mut out: ArrayViewMut1<'_, f32>,
+        out: ArrayViewMut1<'_, f32>,
     ) -> Result<()> {
         if self.pca.is_none() {
             return self.describe_into(image, out);
         }
-        if out.len() != self.vocabulary.vlad_dim() {
-            return Err(DescriptorError::Dim {
-                technique: KIND,
-                found: out.len(),
-                expected: self.vocabulary.vlad_dim(),
-            });
-        }
-        out.assign(&self.spec.vlad(image, &self.vocabulary)?);
-        Ok(())
+        self.spec.vlad_into(image, &self.vocabulary, out)
     }
 
     fn finish_rows(
