@@ -1,7 +1,8 @@
 //! DenseVLAD benchmarks on seeded inputs: describing one 640×480 image (dense SIFT at four
 //! scales, VLAD with 128 words, with and without a 4096-row PCA-whitening), sixteen at once as
-//! the pipeline does (the PCA one matrix product), and learning the 128-word vocabulary from
-//! 100 000 RootSIFT descriptors. Run on one thread with
+//! the pipeline does (the PCA one matrix product), assigning 65 536 of its RootSIFT descriptors
+//! to the nearest word (AMX screen, f32 GEMM screen, plain GEMM argmin), and learning the
+//! 128-word vocabulary from 100 000 RootSIFT descriptors. Run on one thread with
 //! `RAYON_NUM_THREADS=1 cargo bench -p vpr-descriptors --bench densevlad`.
 
 use std::hint::black_box;
@@ -11,6 +12,8 @@ use image::{DynamicImage, RgbImage};
 use ndarray::{Array1, Array2, Axis};
 use vpr_descriptors::Technique;
 use vpr_descriptors::densevlad::{DenseVlad, DenseVladParams};
+use vpr_descriptors::kmeans;
+use vpr_descriptors::nearest::{Kernel, NearestCentre, Scratch};
 use vpr_descriptors::vlad::PcaWhitening;
 
 /// A deterministic xorshift generator, so inputs are the same every run.
@@ -60,6 +63,31 @@ fn bench(c: &mut Criterion) {
         |b, train| b.iter(|| black_box(spec.train_vocabulary(train.view()).unwrap())),
     );
     let voc = spec.train_vocabulary(train.view()).unwrap();
+    // Word assignment alone: the exact nearest word screened by AMX or by the f32 GEMM, and
+    // the plain GEMM argmin k-means uses (which is not exact at near ties).
+    let rows = local.slice(ndarray::s![..65_536, ..]);
+    for kernel in [Kernel::Amx, Kernel::Portable] {
+        let nc = NearestCentre::with_kernel(voc.centres(), kernel);
+        let name = format!("{:?}", nc.kernel()).to_lowercase();
+        let mut labels = Vec::with_capacity(rows.nrows());
+        let mut scratch = Scratch::default();
+        g.bench_function(
+            BenchmarkId::new("assign", format!("n=65536/d=128/k={words}/screen={name}")),
+            |b| {
+                b.iter(|| {
+                    labels.clear();
+                    for block in rows.axis_chunks_iter(Axis(0), 256) {
+                        nc.assign_with(block, &mut labels, &mut scratch);
+                    }
+                    black_box(labels.len())
+                })
+            },
+        );
+    }
+    g.bench_function(
+        BenchmarkId::new("assign", format!("n=65536/d=128/k={words}/gemm-argmin")),
+        |b| b.iter(|| black_box(kmeans::assign(rows, voc.centres()).len())),
+    );
     let plain = DenseVladParams {
         longer_side: 640,
         pca_dims: 0,

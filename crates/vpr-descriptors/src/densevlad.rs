@@ -447,11 +447,7 @@ impl Technique for DenseVlad {
         self.pca.as_ref().map(|_| self.vocabulary.vlad_dim())
     }
 
-    fn describe_stage_into(
-        &self,
-        image: &DynamicImage,
-        out: ArrayViewMut1<'_, f32>,
-    ) -> Result<()> {
+    fn describe_stage_into(&self, image: &DynamicImage, out: ArrayViewMut1<'_, f32>) -> Result<()> {
         if self.pca.is_none() {
             return self.describe_into(image, out);
         }
