@@ -8,7 +8,7 @@
 //! product summed in a fixed order ([`exact_dot`]). A centre `j` stays a candidate while its
 //! screened score less its error bound `M_j` is at most the smallest screened score plus that
 //! centre's bound; the exact minimiser always stays (proof in the comments of
-//! [`NearestCentre::assign`]), so the screen only decides how many centres are re-scored,
+//! [`NearestCentre::with_kernel`]), so the screen only decides how many centres are re-scored,
 //! never the answer. The kernels therefore agree label for label, on every machine.
 //!
 //! Bounds, for `d`-long rows with `γ = d·2⁻²⁴/(1 − d·2⁻²⁴)` (any f32 summation order, with or
@@ -39,8 +39,8 @@ pub struct NearestCentre {
     centres: Array2<f32>,
     /// `‖c_j‖²`, summed by [`exact_dot`].
     norms_sq: Vec<f32>,
-    /// Bound coefficients: centre j's screened score is within `‖x‖·alpha_j + beta_j` of the
-    /// exact one, and the exact one within the same of the true score.
+    /// Bound coefficients: for a row `x`, centre j's screened score and its exact score are
+    /// together within `‖x‖·alpha_j + beta_j` of the true score (the sum of their errors).
     alpha: Vec<f32>,
     beta: Vec<f32>,
     #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
@@ -359,7 +359,7 @@ fn select_body(
 }
 
 /// [`select_body`] in AVX-512 (every processor with AMX has it), for `k` a multiple of 16:
-/// the same f32 operations, the candidates gathered by compressed stores.
+/// the same f32 operations, the candidates read off comparison masks.
 ///
 /// # Safety
 /// The processor must have AVX-512F; `alpha` and `beta` at least as long as `s`, `candidates`
