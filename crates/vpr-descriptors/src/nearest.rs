@@ -512,7 +512,7 @@ mod amx {
 
     use ndarray::ArrayView2;
 
-    /// Rows (and bytes of 16-bit values per row) of every tile used.
+    /// Rows of every tile used, and f32 accumulators in a row of one (64 bytes).
     const TILE: usize = 16;
     /// bfloat16 values in a tile row.
     const PAIRS: usize = 32;
