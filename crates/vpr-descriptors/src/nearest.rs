@@ -301,9 +301,10 @@ impl NearestCentre {
             let x = x.to_slice().expect("standard layout");
             exact_dot(x, x)
         }));
-        scores.clear();
-        let dots = crate::matching::dot_products(block, self.centres.view());
-        scores.extend(dots.iter().copied());
+        // The product is a fresh standard-layout array: its buffer is the scores, row by row.
+        *scores = crate::matching::dot_products(block, self.centres.view())
+            .into_raw_vec_and_offset()
+            .0;
         (scores, k)
     }
 }

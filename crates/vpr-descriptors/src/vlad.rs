@@ -239,7 +239,7 @@ impl<'a> HardVlad<'a> {
             vocabulary,
             acc: vec![0.0; k * d],
             mass: vec![0.0; k],
-            block: Vec::with_capacity(HARD_BLOCK * d),
+            block: vec![0.0; HARD_BLOCK * d],
             rows: 0,
             labels: Vec::with_capacity(HARD_BLOCK),
             scratch: Scratch::default(),
@@ -264,9 +264,6 @@ impl<'a> HardVlad<'a> {
     pub fn push_with(&mut self, fill: &mut dyn FnMut(&mut [f32]) -> bool) {
         let d = self.vocabulary.descriptor_dim();
         // The block keeps its full length; `rows` says how much of it is held.
-        if self.block.len() < HARD_BLOCK * d {
-            self.block.resize(HARD_BLOCK * d, 0.0);
-        }
         let at = self.rows * d;
         if fill(&mut self.block[at..at + d]) {
             self.rows += 1;
