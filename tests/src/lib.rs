@@ -63,3 +63,97 @@ pub fn run_vpr(args: &[&str], cwd: &Path) -> Output {
     );
     out
 }
+
+/// How [`serve`] answers a request for a file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Serving {
+    /// The whole file.
+    Whole,
+    /// Status 404 for every file.
+    NotFound,
+    /// The file's first half, then nothing more for `secs` seconds (the connection held open),
+    /// then the end of the connection.
+    Stall {
+        /// How long the server holds the connection silent.
+        secs: u64,
+    },
+}
+
+/// An HTTP server on 127.0.0.1 serving the files of `dir` by name, until it is dropped.
+pub struct FileServer {
+    /// `http://127.0.0.1:PORT/`.
+    pub url: String,
+    server: std::sync::Arc<tiny_http::Server>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for FileServer {
+    fn drop(&mut self) {
+        self.server.unblock();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// A reader that gives `head`, then blocks for `secs` seconds before ending.
+struct Stalling {
+    head: std::io::Cursor<Vec<u8>>,
+    secs: u64,
+}
+
+impl std::io::Read for Stalling {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.head.read(buf)?;
+        if n == 0 && self.secs > 0 {
+            std::thread::sleep(std::time::Duration::from_secs(self.secs));
+            self.secs = 0;
+        }
+        Ok(n)
+    }
+}
+
+/// Starts a [`FileServer`] for `dir` answering as `how` says (one request at a time, which is
+/// all a fetch makes).
+pub fn serve(dir: &Path, how: Serving) -> FileServer {
+    let server =
+        std::sync::Arc::new(tiny_http::Server::http("127.0.0.1:0").expect("bind 127.0.0.1"));
+    let url = format!("http://{}/", server.server_addr());
+    let (srv, dir) = (server.clone(), dir.to_owned());
+    let thread = std::thread::spawn(move || {
+        for request in srv.incoming_requests() {
+            let name = request.url().trim_start_matches('/').to_owned();
+            let path = dir.join(&name);
+            let plain = !name.contains('/') && !name.contains("..") && path.is_file();
+            let result = match (how, plain) {
+                (Serving::Whole, true) => {
+                    let file = std::fs::File::open(&path).expect("open served file");
+                    request.respond(tiny_http::Response::from_file(file))
+                }
+                (Serving::Stall { secs }, true) => {
+                    let bytes = std::fs::read(&path).expect("read served file");
+                    let len = bytes.len();
+                    let head = bytes[..len / 2].to_vec();
+                    let reader = Stalling {
+                        head: std::io::Cursor::new(head),
+                        secs,
+                    };
+                    request.respond(tiny_http::Response::new(
+                        tiny_http::StatusCode(200),
+                        Vec::new(),
+                        reader,
+                        Some(len),
+                        None,
+                    ))
+                }
+                _ => request.respond(tiny_http::Response::empty(404)),
+            };
+            let _ = result;
+        }
+    });
+    FileServer {
+        url,
+        server,
+        thread: Some(thread),
+    }
+}

@@ -16,8 +16,15 @@ fn fetch_then_check_every_shared_dataset() {
             "--quiet",
             "data",
             "fetch",
+            "--from",
+            "mirror",
             "--mirror",
             mirror.to_str().unwrap(),
+            "corridor",
+            "gardens-point-thumbs",
+            "sped-thumbs",
+            "essex3in1-thumbs",
+            "nordland-trimmed",
         ],
         tmp.path(),
     );
@@ -29,7 +36,17 @@ fn fetch_then_check_every_shared_dataset() {
             .all(|l| l.contains("copied from") && l.ends_with("and verified"))
     );
     // A second fetch finds everything present and changes nothing.
-    let out = run_vpr(&["--data-root", data, "data", "fetch"], tmp.path());
+    let out = run_vpr(
+        &[
+            "--data-root",
+            data,
+            "data",
+            "fetch",
+            "--experiment",
+            "default",
+        ],
+        tmp.path(),
+    );
     assert_eq!(
         String::from_utf8(out.stdout)
             .unwrap()
@@ -40,7 +57,15 @@ fn fetch_then_check_every_shared_dataset() {
 
     // Image sizes as PIL reads them: the thumbnails were cut from figure panels of varying height.
     let out = run_vpr(
-        &["--data-root", data, "--quiet", "data", "check"],
+        &[
+            "--data-root",
+            data,
+            "--quiet",
+            "data",
+            "check",
+            "--experiment",
+            "default",
+        ],
         tmp.path(),
     );
     let lines: Vec<String> = String::from_utf8(out.stdout)
@@ -53,9 +78,9 @@ fn fetch_then_check_every_shared_dataset() {
         [
             "corridor: 111 queries, 111 references, images 160x120, ground truth ok (0 without a true match), checksum ok",
             "gardens-point-thumbs: 200 queries, 200 references, images 97x45 to 97x54, ground truth ok (0 without a true match; 3 reference indices past the last reference ignored in 2 rows), checksum ok",
+            "nordland-trimmed: 1192 queries, 1192 references, images 64x32, ground truth ok (0 without a true match), checksum ok",
             "sped-thumbs: 607 queries, 607 references, images 97x2 to 97x92, ground truth ok (0 without a true match), checksum ok",
             "essex3in1-thumbs: 210 queries, 210 references, images 97x50 to 97x104, ground truth ok (0 without a true match), checksum ok",
-            "nordland-trimmed: 1192 queries, 1192 references, images 64x32, ground truth ok (0 without a true match), checksum ok",
         ]
     );
 }

@@ -26,6 +26,8 @@ where
 #[derive(Debug, Clone, Default)]
 pub struct Env {
     vars: Vec<(String, OsString)>,
+    forced: Vec<(String, OsString)>,
+    removed: Vec<String>,
 }
 
 impl Env {
@@ -36,12 +38,34 @@ impl Env {
         }
     }
 
-    /// Sets each variable on `command` that is not already set in this process's environment.
+    /// Sets `name=value` whatever this process's environment says (a sandboxed run).
+    pub fn set(&mut self, name: &str, value: impl Into<OsString>) {
+        self.removed.retain(|n| n != name);
+        self.forced.retain(|(n, _)| n != name);
+        self.forced.push((name.to_owned(), value.into()));
+    }
+
+    /// Leaves `name` out of a child's environment, even if this process has it.
+    pub fn remove(&mut self, name: &str) {
+        self.forced.retain(|(n, _)| n != name);
+        self.removed.push(name.to_owned());
+    }
+
+    /// Sets each default variable on `command` that is not already set in this process's
+    /// environment (nor removed), then the forced ones, and removes the removed ones.
     pub fn apply(&self, command: &mut Command) {
         for (name, value) in &self.vars {
-            if std::env::var_os(name).is_none() {
+            let overridden =
+                self.forced.iter().any(|(n, _)| n == name) || self.removed.contains(name);
+            if std::env::var_os(name).is_none() && !overridden {
                 command.env(name, value);
             }
+        }
+        for (name, value) in &self.forced {
+            command.env(name, value);
+        }
+        for name in &self.removed {
+            command.env_remove(name);
         }
     }
 }

@@ -8,6 +8,7 @@ mod reproduce;
 mod setup;
 mod stages;
 mod test;
+mod upstream;
 mod util;
 
 use std::path::{Path, PathBuf};
@@ -38,6 +39,9 @@ enum Command {
     Test(test::TestArgs),
     /// Reproduce an experiment end to end with the release `vpr` binary.
     Reproduce(reproduce::ReproduceArgs),
+    /// Reproduce `default` from the shared mirror and from the public archives served on
+    /// 127.0.0.1, in sandboxes, and require byte-identical reports.
+    UpstreamCheck,
 }
 
 fn main() -> ExitCode {
@@ -58,9 +62,33 @@ fn run() -> Result<()> {
         .with_context(|| format!("cannot change directory to {}", root.display()))?;
     match cli.command {
         Command::Setup(args) => setup::run(&args).map(|_| ()),
-        Command::Test(args) => test::run(&args),
+        Command::Test(args) => test::run(&root, &args),
         Command::Reproduce(args) => reproduce::run(&root, &args),
+        Command::UpstreamCheck => match shared_dir(&root)? {
+            Some(shared) => upstream::run(&root, &shared),
+            None => {
+                anyhow::bail!("no shared fixtures (set VPR_SHARED to the folder holding upstream/)")
+            }
+        },
     }
+}
+
+/// The shared fixtures folder (`$VPR_SHARED`, else `../shared`) if it holds `upstream/`; under
+/// CI its absence is an error, elsewhere `None`.
+pub fn shared_dir(root: &Path) -> Result<Option<PathBuf>> {
+    let dir = std::env::var_os("VPR_SHARED")
+        .filter(|v| !v.is_empty())
+        .map_or_else(|| root.join("../shared"), PathBuf::from);
+    if dir.join("upstream").is_dir() {
+        return Ok(Some(reproduce::absolute(&dir)));
+    }
+    if std::env::var_os("CI").is_some() {
+        anyhow::bail!(
+            "shared fixtures not found at {} (set VPR_SHARED)",
+            dir.display()
+        );
+    }
+    Ok(None)
 }
 
 /// The project root: the parent of this crate's manifest directory, fixed at compile time.

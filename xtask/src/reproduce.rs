@@ -27,32 +27,16 @@ pub struct ReproduceArgs {
 pub fn run(root: &Path, args: &ReproduceArgs) -> Result<()> {
     // Fail on an unknown name before spending time on setup and the build.
     let stages = stages::experiment(&args.experiment)?;
-
-    let mut env = setup::run(&SetupArgs {
-        skip_torch: SKIP_TORCH,
-    })
-    .context("setup failed")?;
+    let mut env = setup_and_build()?;
     let mirror = root.join("../shared/datasets");
     if mirror.is_dir() {
         env.set_default("VPR_DATA_MIRROR", OsString::from(absolute(&mirror)));
     }
-
-    println!("reproduce: building vpr (cargo build --release -p vpr-cli)");
-    cmd::run(&mut cmd::cargo(
-        ["build", "--release", "-p", "vpr-cli"],
-        &env,
-    ))
-    .context("building vpr failed")?;
-
-    let target_dir = std::env::var_os("CARGO_TARGET_DIR")
-        .filter(|dir| !dir.is_empty())
-        .map_or_else(|| root.join("target"), PathBuf::from);
     let ctx = Context {
         experiment: args.experiment.clone(),
-        vpr: absolute(&target_dir.join("release").join("vpr")),
+        vpr: vpr_binary(root),
         data_root: env_path("VPR_DATA_ROOT").unwrap_or_else(|| PathBuf::from("data")),
-        bench_dir: env_path("VPR_BENCH_DIR")
-            .unwrap_or_else(|| absolute(&root.join("../shared/vpr-bench"))),
+        bench_dir: env_path("VPR_BENCH_DIR"),
         results: PathBuf::from("results").join(&args.experiment),
         env,
     };
@@ -65,6 +49,30 @@ pub fn run(root: &Path, args: &ReproduceArgs) -> Result<()> {
     Ok(())
 }
 
+/// Runs setup (libtorch included: `vpr train` links it) and builds the release `vpr`;
+/// returns the environment setup provides.
+pub fn setup_and_build() -> Result<crate::cmd::Env> {
+    let env = setup::run(&SetupArgs {
+        skip_torch: SKIP_TORCH,
+    })
+    .context("setup failed")?;
+    println!("reproduce: building vpr (cargo build --release -p vpr-cli)");
+    cmd::run(&mut cmd::cargo(
+        ["build", "--release", "-p", "vpr-cli"],
+        &env,
+    ))
+    .context("building vpr failed")?;
+    Ok(env)
+}
+
+/// The release `vpr` binary in cargo's target folder.
+pub fn vpr_binary(root: &Path) -> PathBuf {
+    let target_dir = std::env::var_os("CARGO_TARGET_DIR")
+        .filter(|dir| !dir.is_empty())
+        .map_or_else(|| root.join("target"), PathBuf::from);
+    absolute(&target_dir.join("release").join("vpr"))
+}
+
 /// A path from the environment, if set and non-empty.
 fn env_path(name: &str) -> Option<PathBuf> {
     std::env::var_os(name)
@@ -74,7 +82,7 @@ fn env_path(name: &str) -> Option<PathBuf> {
 
 /// `path` made absolute against the current folder (the project root), with `..` resolved when
 /// the path exists.
-fn absolute(path: &Path) -> PathBuf {
+pub fn absolute(path: &Path) -> PathBuf {
     std::fs::canonicalize(path)
         .or_else(|_| std::path::absolute(path))
         .unwrap_or_else(|_| path.to_path_buf())

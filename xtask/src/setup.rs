@@ -258,8 +258,56 @@ const PIP_TARGET_FLAGS: &[&str] = &[
     "manylinux2014_x86_64",
 ];
 
+/// Programs the build needs beyond cargo and a C compiler, with the Debian package of each:
+/// libjpeg-turbo (the JPEG decoder OpenCV and Pillow use) is built from the `turbojpeg-sys`
+/// crate's bundled source with cmake, and its SIMD code with nasm.
+const BUILD_TOOLS: &[(&str, &str, &str)] =
+    &[("cmake", "--version", "cmake"), ("nasm", "-v", "nasm")];
+
+/// Installs the missing [`BUILD_TOOLS`] with apt-get when running as root on a Debian-like
+/// system; otherwise fails naming what to install.
+fn ensure_build_tools() -> Result<()> {
+    let present = |(tool, flag, _): &&(&str, &str, &str)| {
+        Command::new(tool)
+            .arg(flag)
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    let missing: Vec<&str> = BUILD_TOOLS
+        .iter()
+        .filter(|t| !present(t))
+        .map(|(_, _, package)| *package)
+        .collect();
+    if missing.is_empty() {
+        return Ok(());
+    }
+    let is_root = Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|o| o.stdout.trim_ascii() == b"0");
+    let has_apt = Command::new("apt-get").arg("--version").output().is_ok();
+    if !(is_root && has_apt) {
+        bail!(
+            "the build needs {} (libjpeg-turbo is built from source): install them, e.g. `apt-get install {}`",
+            missing.join(" and "),
+            missing.join(" ")
+        );
+    }
+    println!("setup: installing {} with apt-get", missing.join(", "));
+    crate::cmd::run(Command::new("apt-get").arg("update").arg("-q"))
+        .context("apt-get update failed")?;
+    crate::cmd::run(
+        Command::new("apt-get")
+            .args(["install", "-y", "-q", "--no-install-recommends"])
+            .args(&missing)
+            .env("DEBIAN_FRONTEND", "noninteractive"),
+    )
+    .with_context(|| format!("cannot install {}", missing.join(" ")))
+}
+
 /// Runs setup and returns the environment it provides (the variables of [`ENV_VARS`]).
 pub fn run(args: &SetupArgs) -> Result<Env> {
+    ensure_build_tools()?;
     let cache = cache_dir()?;
     let changed = ensure(&cache, args.skip_torch)?;
     let torch_ready = !args.skip_torch || torch_present(&cache);

@@ -1,5 +1,5 @@
-//! `cargo xtask test`: setup, then the checks CI runs (format, clippy, tests), stopping at the
-//! first failure.
+//! `cargo xtask test`: setup, then the checks CI runs (format, clippy, tests, the upstream
+//! check), stopping at the first failure.
 
 use anyhow::{Context as _, Result};
 
@@ -38,14 +38,24 @@ fn steps(skip_torch: bool) -> Vec<(&'static str, Vec<&'static str>)> {
     ]
 }
 
-/// Runs setup and then each step of [`steps`] through `$CARGO`.
-pub fn run(args: &TestArgs) -> Result<()> {
+/// Runs setup, then each step of [`steps`] through `$CARGO`, then (unless `--skip-torch`, which
+/// leaves out what `vpr train` needs) the upstream check of [`crate::upstream`].
+pub fn run(root: &std::path::Path, args: &TestArgs) -> Result<()> {
     println!("xtask test: step setup");
     let env = setup::run(&args.setup).context("step setup failed")?;
     for (name, cargo_args) in steps(args.setup.skip_torch) {
         println!("xtask test: step {name}: cargo {}", cargo_args.join(" "));
         cmd::run(&mut cmd::cargo(&cargo_args, &env))
             .with_context(|| format!("step {name} failed"))?;
+    }
+    if !args.setup.skip_torch {
+        match crate::shared_dir(root)? {
+            Some(shared) => {
+                println!("xtask test: step upstream-check");
+                crate::upstream::run(root, &shared).context("step upstream-check failed")?;
+            }
+            None => println!("xtask test: step upstream-check not run: no ../shared/upstream"),
+        }
     }
     println!("xtask test: all steps passed");
     Ok(())

@@ -3,7 +3,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result};
-use vpr_data::Manifests;
+use vpr_data::{Manifests, Upstream};
+
+/// The `[[source]]` holding VPR-Bench's ground truth and precomputed matrices.
+pub const VPR_BENCH_SOURCE: &str = "vpr-bench";
 
 /// Settings common to all commands.
 #[derive(Debug)]
@@ -51,6 +54,39 @@ impl Context {
         let dir = self.manifests_dir();
         Manifests::read(&dir)
             .with_context(|| format!("cannot read the manifests in {}", dir.display()))
+    }
+
+    /// The folder of VPR-Bench's files: `given` (`--vpr-bench-dir`, `VPR_BENCH_DIR`), else where
+    /// `vpr data source vpr-bench` unpacks VPR-Bench's archive in the cache.
+    pub fn vpr_bench_dir(&self, given: Option<&Path>) -> PathBuf {
+        if let Some(dir) = given {
+            return dir.to_owned();
+        }
+        let cached = self.manifests().ok().and_then(|m| {
+            let source = m.source(VPR_BENCH_SOURCE).ok()?.clone();
+            Some(self.upstream()?.unpacked_dir(&source))
+        });
+        cached.unwrap_or_else(|| PathBuf::from("vpr-bench"))
+    }
+
+    /// Where public sources are downloaded and unpacked (the cache), the mirror of their
+    /// archives (`VPR_UPSTREAM_MIRROR`) and how long a download may stall
+    /// (`VPR_DOWNLOAD_TIMEOUT`, seconds, 60 by default); `None` when there is no cache folder.
+    pub fn upstream(&self) -> Option<Upstream> {
+        let var = |name: &str| std::env::var(name).ok().filter(|v| !v.is_empty());
+        let mut options = vpr_data::download::DownloadOptions::default();
+        if let Some(secs) = var("VPR_DOWNLOAD_TIMEOUT").and_then(|v| v.parse::<f64>().ok())
+            && secs.is_finite()
+            && secs > 0.0
+        {
+            options.stall_timeout = std::time::Duration::from_secs_f64(secs.min(86_400.0));
+            options.connect_timeout = options.stall_timeout;
+        }
+        Some(Upstream {
+            cache: vpr_data::upstream::cache_dir()?,
+            mirror: var("VPR_UPSTREAM_MIRROR"),
+            options,
+        })
     }
 
     /// Prints a summary line on stderr unless quiet.

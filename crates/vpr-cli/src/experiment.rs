@@ -20,12 +20,18 @@ pub struct ExperimentArgs {
     /// The experiment: a name under data-manifests/experiments/ or a path to its TOML.
     #[arg(long)]
     pub experiment: String,
-    /// VPR-Bench's files, for techniques of kind `vpr-bench-precomputed`.
-    #[arg(long, env = "VPR_BENCH_DIR", default_value = "../shared/vpr-bench")]
-    pub vpr_bench_dir: std::path::PathBuf,
+    /// VPR-Bench's files, for techniques of kind `vpr-bench-precomputed` (default: VPR-Bench's
+    /// archive unpacked in the cache by `vpr data source vpr-bench`).
+    #[arg(long = "vpr-bench-dir", env = "VPR_BENCH_DIR")]
+    pub vpr_bench: Option<std::path::PathBuf>,
 }
 
 impl ExperimentArgs {
+    /// The folder of VPR-Bench's files.
+    pub fn vpr_bench_dir(&self, ctx: &Context) -> std::path::PathBuf {
+        ctx.vpr_bench_dir(self.vpr_bench.as_deref())
+    }
+
     /// Reads and validates the experiment.
     pub fn read(&self, ctx: &Context) -> Result<Experiment> {
         Ok(ctx.manifests()?.experiment(&self.experiment)?)

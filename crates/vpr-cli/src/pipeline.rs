@@ -161,8 +161,9 @@ const DEFAULT_MODEL_HOW: &str =
     "put the onnx model there (see the technique's entry in data-manifests/)";
 
 /// How to get VPR-Bench's precomputed matrices.
-const PRECOMPUTED_HOW: &str = "set VPR_BENCH_DIR (or --vpr-bench-dir) to VPR-Bench's files \
-    (precomputed_matches/ as VPR-Bench ships them)";
+const PRECOMPUTED_HOW: &str = "run `vpr data source vpr-bench` (VPR-Bench's archive into the \
+    cache), or set VPR_BENCH_DIR (or --vpr-bench-dir) to VPR-Bench's files (precomputed_matches/ \
+    as VPR-Bench ships them)";
 
 /// Where a `vpr-bench-precomputed` technique's matrix lies.
 fn precomputed_path(vpr_bench_dir: &Path, dataset: &str, folder: &str) -> std::path::PathBuf {

@@ -276,7 +276,12 @@ fn tampered_dataset_fails_its_checksum() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    fs::write(data.join("corridor/query/0000005.jpg"), b"tampered").unwrap();
+    // Another valid image in its place: decodes, but not to the pinned content.
+    fs::copy(
+        data.join("corridor/query/0000006.jpg"),
+        data.join("corridor/query/0000005.jpg"),
+    )
+    .unwrap();
     let err = fails(
         &[
             "--data-root",
@@ -289,7 +294,33 @@ fn tampered_dataset_fails_its_checksum() {
     );
     assert!(err.contains("dataset `corridor` at"), "{err}");
     assert!(
-        err.contains("does not match the manifest's df66145997cf812c"),
+        err.contains("does not match the manifest's b0fe2fb160a93552"),
+        "{err}"
+    );
+    // Bytes that are no image at all: the file is named.
+    fs::write(data.join("corridor/query/0000005.jpg"), b"tampered").unwrap();
+    let args = [
+        "--data-root",
+        data.to_str().unwrap(),
+        "data",
+        "check",
+        "corridor",
+    ];
+    let err = fails(&args, tmp.path());
+    assert!(
+        err.contains("corridor/query/0000005.jpg: cannot decode image"),
+        "{err}"
+    );
+    // A truncated JPEG is refused as libjpeg-turbo reports it, never filled in with grey.
+    let whole = fs::read(mirror.join("corridor/query/0000005.jpg")).unwrap();
+    fs::write(
+        data.join("corridor/query/0000005.jpg"),
+        &whole[..whole.len() / 2],
+    )
+    .unwrap();
+    let err = fails(&args, tmp.path());
+    assert!(
+        err.contains("corridor/query/0000005.jpg: cannot decode jpeg"),
         "{err}"
     );
 }

@@ -146,6 +146,8 @@ fn shared_experiments_are_ready_once_fetched() {
             "--quiet",
             "data",
             "fetch",
+            "--experiment",
+            "default",
             "--mirror",
             mirror.to_str().unwrap(),
         ],

@@ -68,7 +68,7 @@ fn folder_error(dir: &Path, e: io::Error) -> DataError {
 /// Between creating the file and locking it, a cleaner in another process may lock and remove
 /// it (it looked abandoned); the file is then checked to still be the one at its path, and made
 /// again if not.
-fn locked_temp_file(dir: &Path) -> Result<tempfile::NamedTempFile> {
+pub(crate) fn locked_temp_file(dir: &Path) -> Result<tempfile::NamedTempFile> {
     let mut builder = tempfile::Builder::new();
     builder.prefix(TEMP_PREFIX).suffix(TEMP_SUFFIX);
     #[cfg(unix)]

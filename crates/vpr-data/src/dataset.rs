@@ -53,15 +53,8 @@ impl Dataset {
         }
         let queries = list_images(&root.join("query"), "query")?;
         let refs = list_images(&root.join("ref"), "ref")?;
-        let gt_path = GROUND_TRUTH_FILES
-            .iter()
-            .map(|f| root.join(f))
-            .find(|p| p.is_file())
-            .ok_or_else(|| DataError::MissingGroundTruth {
-                path: root.join(GROUND_TRUTH_FILES[0]),
-            })?;
         let (ground_truth, bind_report) =
-            GroundTruth::read(&gt_path)?.bind(queries.len(), refs.len())?;
+            GroundTruth::read(&ground_truth_path(root)?)?.bind(queries.len(), refs.len())?;
         let name = root.file_name().map_or_else(
             || root.display().to_string(),
             |n| n.to_string_lossy().into_owned(),
@@ -164,16 +157,38 @@ impl Dataset {
     }
 }
 
-/// Decodes one image file.
+/// The ground-truth file of the dataset in `root`: the first of [`GROUND_TRUTH_FILES`] there.
+pub fn ground_truth_path(root: &Path) -> Result<PathBuf> {
+    GROUND_TRUTH_FILES
+        .iter()
+        .map(|f| root.join(f))
+        .find(|p| p.is_file())
+        .ok_or_else(|| DataError::MissingGroundTruth {
+            path: root.join(GROUND_TRUTH_FILES[0]),
+        })
+}
+
+/// Decodes one image file: JPEG (recognised by its first bytes, whatever the extension) with
+/// libjpeg-turbo (see [`crate::jpeg`]), every other format with the `image` crate, both within
+/// the `image` crate's default memory limit.
 pub fn load_image(path: &Path) -> Result<DynamicImage> {
-    let reader = image::ImageReader::open(path)
-        .map_err(|e| DataError::io(path, e))?
+    let bytes = fs::read(path).map_err(|e| DataError::io(path, e))?;
+    if bytes.is_empty() {
+        let empty =
+            std::io::Error::new(std::io::ErrorKind::InvalidData, "empty file, not an image");
+        return Err(DataError::io(path, empty));
+    }
+    if crate::jpeg::is_jpeg(&bytes) {
+        return crate::jpeg::decode(path, &bytes);
+    }
+    image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
-        .map_err(|e| DataError::io(path, e))?;
-    reader.decode().map_err(|error| DataError::Image {
-        path: path.to_owned(),
-        error,
-    })
+        .map_err(|e| DataError::io(path, e))?
+        .decode()
+        .map_err(|error| DataError::Image {
+            path: path.to_owned(),
+            error,
+        })
 }
 
 /// Lists the images of one folder, ordered by the integer in each file name.
@@ -237,35 +252,64 @@ fn index_in_name(path: &Path) -> Option<u64> {
     stem[start..end].parse().ok()
 }
 
-/// The content checksum of a folder: sha256 over the sorted list of
-/// `relative/path<TAB>sha256-of-file<LF>` lines of every file below it (hidden files included,
-/// so that nothing can change unseen).
+/// The first line of the text [`content_checksum`] hashes; it changes whenever the definition
+/// of a dataset's identity does.
+pub const CONTENT_CHECKSUM_VERSION: &str = "vpr-dataset-content 1";
+
+/// A dataset's identity: sha256 over its decoded content, not over its files' bytes, so that a
+/// dataset re-encoded by another PNG encoder, renamed (`1.png` to `0000001.png`) or derived
+/// again from its public source keeps its identity while any changed pixel or ground-truth row
+/// changes it.
+///
+/// The hashed text is [`CONTENT_CHECKSUM_VERSION`] on a line, then for `query` and `ref` in turn
+/// a line `SIDE COUNT` and one line per image in the dataset's order, `WIDTH HEIGHT COLOUR
+/// SHA256` (the colour type as the `image` crate names it, e.g. `Rgb8`, and the sha256 of the
+/// decoded pixel bytes, rows top to bottom, channels interleaved), then `ground-truth ROWS` and
+/// one line per query `QUERY:` followed by ` REF` for each correct reference in ascending order,
+/// as read from the ground-truth file (before fitting it to the dataset). Every line ends with
+/// `\n`. JPEGs are decoded by libjpeg-turbo ([`load_image`]), so the identity is that of the
+/// pixels OpenCV and Pillow see; other files in the folder (a `ReadMe.txt`) are not part of it.
 pub fn content_checksum(root: &Path) -> Result<String> {
-    let mut files = Vec::new();
-    for entry in walkdir::WalkDir::new(root).follow_links(true) {
-        let entry = entry.map_err(|e| {
-            let path = e.path().unwrap_or(root).to_owned();
-            DataError::io(path, e.into())
-        })?;
-        if entry.file_type().is_file() {
-            let rel = entry.path().strip_prefix(root).unwrap_or(entry.path());
-            let rel = rel
-                .components()
-                .map(|c| c.as_os_str().to_string_lossy())
-                .collect::<Vec<_>>();
-            files.push((rel.join("/"), entry.into_path()));
+    let queries = list_images(&root.join("query"), "query")?;
+    let refs = list_images(&root.join("ref"), "ref")?;
+    let ground_truth = GroundTruth::read(&ground_truth_path(root)?)?;
+    let mut text = format!("{CONTENT_CHECKSUM_VERSION}\n");
+    for (side, paths) in [("query", &queries), ("ref", &refs)] {
+        let lines = paths
+            .par_iter()
+            .map(|p| image_line(p))
+            .collect::<Result<Vec<_>>>()?;
+        text.push_str(&format!("{side} {}\n", paths.len()));
+        text.extend(lines);
+    }
+    text.push_str(&ground_truth_lines(&ground_truth));
+    Ok(hex::encode(Sha256::digest(text.as_bytes())))
+}
+
+/// One image's line of [`content_checksum`]'s text.
+fn image_line(path: &Path) -> Result<String> {
+    let image = load_image(path)?;
+    Ok(format!(
+        "{} {} {:?} {}\n",
+        image.width(),
+        image.height(),
+        image.color(),
+        hex::encode(Sha256::digest(image.as_bytes()))
+    ))
+}
+
+/// The ground-truth part of [`content_checksum`]'s text.
+fn ground_truth_lines(ground_truth: &GroundTruth) -> String {
+    use std::fmt::Write as _;
+    let mut text = format!("ground-truth {}\n", ground_truth.n_queries());
+    for q in 0..ground_truth.n_queries() {
+        let _ = write!(text, "{q}:");
+        for r in ground_truth.correct(q) {
+            let _ = write!(text, " {r}");
         }
+        text.push('\n');
     }
-    files.sort();
-    let hashes = files
-        .par_iter()
-        .map(|(rel, path)| Ok(format!("{rel}\t{}\n", file_sha256(path)?)))
-        .collect::<Result<Vec<_>>>()?;
-    let mut total = Sha256::new();
-    for line in hashes {
-        total.update(line.as_bytes());
-    }
-    Ok(hex::encode(total.finalize()))
+    text
 }
 
 /// The sha256 of one file, as lower-case hex.
@@ -312,18 +356,52 @@ mod tests {
         assert!(msg.contains("index 2 is also used by"), "{msg}");
     }
 
+    /// Writes a 2x1 RGB PNG with the given pixel values at the given compression.
+    fn png(path: &Path, pixels: [u8; 6], fast: bool) {
+        use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+        let file = fs::File::create(path).unwrap();
+        let compression = if fast {
+            CompressionType::Fast
+        } else {
+            CompressionType::Best
+        };
+        let encoder = PngEncoder::new_with_quality(file, compression, FilterType::NoFilter);
+        image::ImageEncoder::write_image(encoder, &pixels, 2, 1, image::ExtendedColorType::Rgb8)
+            .unwrap();
+    }
+
     #[test]
-    fn checksum_changes_with_content_and_name() {
+    fn checksum_is_of_decoded_content_not_of_files() {
         let dir = tempfile::tempdir().unwrap();
-        fs::create_dir(dir.path().join("query")).unwrap();
-        fs::write(dir.path().join("query/0.png"), b"a").unwrap();
-        let a = content_checksum(dir.path()).unwrap();
-        // sha256("query/0.png\t" + sha256("a") + "\n"), computed with Python's hashlib.
-        assert_eq!(
-            a,
-            "5ca40ff2503135203b2346776f1f86137896fa7379bda1a1e383bd17b7461937"
+        let root = dir.path();
+        for sub in ["query", "ref"] {
+            fs::create_dir(root.join(sub)).unwrap();
+        }
+        let pixels = [1, 2, 3, 4, 5, 6];
+        png(&root.join("query/0.png"), pixels, true);
+        png(&root.join("ref/0.png"), [9; 6], true);
+        fs::write(root.join("ground_truth.csv"), "query,refs\n0,0\n").unwrap();
+        let a = content_checksum(root).unwrap();
+        // The documented text, hashed here independently of the implementation.
+        let hash = |b: &[u8]| hex::encode(Sha256::digest(b));
+        let text = format!(
+            "vpr-dataset-content 1\nquery 1\n2 1 Rgb8 {}\nref 1\n2 1 Rgb8 {}\nground-truth 1\n0: 0\n",
+            hash(&pixels),
+            hash(&[9; 6])
         );
-        fs::write(dir.path().join("query/0.png"), b"b").unwrap();
-        assert_ne!(content_checksum(dir.path()).unwrap(), a);
+        assert_eq!(a, hash(text.as_bytes()));
+
+        // Another encoding of the same pixels, another file name, an extra file: same identity.
+        fs::remove_file(root.join("query/0.png")).unwrap();
+        png(&root.join("query/0000000.png"), pixels, false);
+        fs::write(root.join("ReadMe.txt"), "about").unwrap();
+        assert_eq!(content_checksum(root).unwrap(), a);
+
+        // One pixel level, or one ground-truth row, changes it.
+        png(&root.join("query/0000000.png"), [1, 2, 3, 4, 5, 7], false);
+        assert_ne!(content_checksum(root).unwrap(), a);
+        png(&root.join("query/0000000.png"), pixels, false);
+        fs::write(root.join("ground_truth.csv"), "query,refs\n0,\n").unwrap();
+        assert_ne!(content_checksum(root).unwrap(), a);
     }
 }

@@ -7,13 +7,13 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
     /// A file or folder could not be read or written.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         /// The file or folder.
         path: PathBuf,
-        /// The operating system's error.
-        #[source]
-        source: io::Error,
+        /// The operating system's error, shown in the message (not as a source: an error chain
+        /// would print its text a second time).
+        error: io::Error,
     },
     /// A dataset lacks one of its folders.
     #[error(
@@ -69,6 +69,24 @@ pub enum DataError {
         /// The decoder's error, shown in the message (not as a source: its own `source()`
         /// repeats the same text, which an error chain would print twice).
         error: image::ImageError,
+    },
+    /// A JPEG could not be decoded by libjpeg-turbo (corrupt, truncated or too large).
+    #[error("{path}: cannot decode jpeg: {reason}")]
+    Jpeg {
+        /// The image file.
+        path: PathBuf,
+        /// What libjpeg-turbo (or the size check) said.
+        reason: String,
+    },
+    /// A dataset's recipe could not be applied to its source.
+    #[error("dataset `{dataset}`: cannot derive from {path}: {reason}")]
+    Derive {
+        /// The dataset being derived.
+        dataset: String,
+        /// The source file or folder the recipe was reading.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
     },
     /// A `.npy` file is malformed.
     #[error("{path}: not a valid .npy file: {reason}")]
@@ -261,6 +279,22 @@ pub enum DataError {
         /// What is wrong with it.
         reason: String,
     },
+    /// A file could not be downloaded.
+    #[error("download of {url} failed: {reason}")]
+    Download {
+        /// The URL asked for.
+        url: String,
+        /// What went wrong, with the attempts made and the bytes received where they matter.
+        reason: String,
+    },
+    /// An archive could not be unpacked.
+    #[error("archive {path} {reason}")]
+    Archive {
+        /// The archive file.
+        path: PathBuf,
+        /// What is wrong, said of the archive (`is truncated or corrupt: …`).
+        reason: String,
+    },
 }
 
 impl DataError {
@@ -268,7 +302,7 @@ impl DataError {
     pub fn io(path: impl Into<PathBuf>, source: io::Error) -> Self {
         Self::Io {
             path: path.into(),
-            source,
+            error: source,
         }
     }
 }

@@ -1,8 +1,13 @@
-//! Filling the data root: datasets come from a local mirror or, where the manifest names one,
-//! a URL; either way they are verified against the manifest's checksum before use.
+//! Filling the data root: datasets come from a local mirror, are derived from their public
+//! sources by their manifest recipe, or are downloaded from a URL; whichever way, they are
+//! verified against the manifest's content checksum before use.
 //!
-//! A user-supplied dataset (`source = "user"`) has no URL and usually no checksum: it is
-//! copied from the mirror when the mirror happens to hold it, otherwise [`fetch`] fails with
+//! The order is: present and verified under the data root, else the mirror (`VPR_DATA_MIRROR`),
+//! else the recipe (the public sources, downloaded into the cache by [`Upstream`]), else the
+//! entry's `url`. [`From`] narrows that to one way.
+//!
+//! A user-supplied dataset (`source = "user"`) has no recipe and no URL: it is copied from the
+//! mirror when the mirror happens to hold it, otherwise [`fetch`] fails with
 //! [`DataError::NotSupplied`], which names the folder it must be in and where to get it.
 //!
 //! A fetched dataset is assembled in a temp folder under the data root and renamed into place
@@ -14,7 +19,10 @@ use std::path::{Path, PathBuf};
 
 use crate::atomic::sync_dir;
 use crate::dataset::content_checksum;
-use crate::manifest::DatasetEntry;
+use crate::derive::Recipe;
+use crate::download::Progress;
+use crate::manifest::{DatasetEntry, Manifests};
+use crate::upstream::Upstream;
 use crate::{DataError, Result};
 
 /// How [`fetch`] obtained a dataset.
@@ -26,8 +34,36 @@ pub enum FetchOutcome {
     PresentUnpinned,
     /// It was copied from the mirror.
     FromMirror(PathBuf),
+    /// It was derived by its recipe from these public sources (their names).
+    Derived(Vec<String>),
     /// It was downloaded from this URL.
     Downloaded(String),
+}
+
+/// Which way a missing dataset may come.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum From {
+    /// The mirror, else the recipe, else the URL.
+    #[default]
+    Any,
+    /// The mirror only.
+    Mirror,
+    /// The recipe only (the public sources), even when the mirror has the dataset.
+    Upstream,
+}
+
+/// Where [`fetch`] may look, and whom it tells of download progress.
+pub struct FetchPlan<'a> {
+    /// The manifests (for the sources recipes name).
+    pub manifests: &'a Manifests,
+    /// A folder of datasets in VPR-Bench's layout.
+    pub mirror: Option<&'a Path>,
+    /// Where public sources are downloaded and unpacked; without it recipes are not applied.
+    pub upstream: Option<&'a Upstream>,
+    /// Which ways are allowed.
+    pub from: From,
+    /// Called with the archive's file name as each download makes progress.
+    pub progress: &'a (dyn Fn(&str, Progress) + Sync),
 }
 
 /// Verifies that the folder `dir` holds exactly the content `entry` records; returns whether
@@ -51,13 +87,10 @@ pub fn verify(entry: &DatasetEntry, dir: &Path) -> Result<bool> {
 /// Makes `entry` present and verified under `data_root`.
 ///
 /// An existing folder is verified and never overwritten (a mismatch is an error the user
-/// resolves); a missing one is copied from `mirror` if the mirror has it, or downloaded from
-/// the manifest's URL (a zip of the dataset folder).
-pub fn fetch(
-    entry: &DatasetEntry,
-    data_root: &Path,
-    mirror: Option<&Path>,
-) -> Result<FetchOutcome> {
+/// resolves); a missing one is copied from the mirror if it has it, derived by the entry's
+/// recipe from the public sources, or downloaded from the manifest's URL (a zip of the dataset
+/// folder), as `plan.from` allows.
+pub fn fetch(entry: &DatasetEntry, data_root: &Path, plan: &FetchPlan<'_>) -> Result<FetchOutcome> {
     let dest = data_root.join(&entry.folder);
     if dest.exists() {
         return Ok(if verify(entry, &dest)? {
@@ -66,47 +99,101 @@ pub fn fetch(
             FetchOutcome::PresentUnpinned
         });
     }
-    let in_mirror = mirror.is_some_and(|m| m.join(&entry.folder).is_dir());
-    if entry.is_user_supplied() && !in_mirror {
+    let in_mirror = plan
+        .mirror
+        .map(|m| m.join(&entry.folder))
+        .filter(|p| p.is_dir() && plan.from != From::Upstream);
+    if entry.is_user_supplied() && in_mirror.is_none() {
         return Err(DataError::NotSupplied {
             dataset: entry.name.clone(),
             path: dest,
             obtain: entry.how_to_get(),
         });
     }
+    let recipe = entry.recipe.as_ref().filter(|_| plan.from != From::Mirror);
+    let url = entry.url.as_ref().filter(|_| plan.from == From::Any);
+    let way = in_mirror
+        .map(Way::Mirror)
+        .or(recipe.map(Way::Recipe))
+        .or(url.map(Way::Url))
+        .ok_or_else(|| nowhere(entry, &dest, plan))?;
     fs::create_dir_all(data_root).map_err(|e| DataError::io(data_root, e))?;
     let staging = tempfile::Builder::new()
         .prefix(&format!(".fetch-{}-", entry.folder))
         .tempdir_in(data_root)
         .map_err(|e| DataError::io(data_root, e))?;
-    let outcome = match mirror.map(|m| m.join(&entry.folder)).filter(|p| p.is_dir()) {
-        Some(source) => {
-            copy_tree(&source, &staging.path().join("d"))?;
+    let assembled = staging.path().join("d");
+    let outcome = match way {
+        Way::Mirror(source) => {
+            copy_tree(&source, &assembled)?;
             FetchOutcome::FromMirror(source)
         }
-        None => {
-            let Some(url) = &entry.url else {
-                return Err(DataError::Fetch {
-                    dataset: entry.name.clone(),
-                    reason: format!(
-                        "not at {}, not in the mirror{} and the manifest names no url",
-                        dest.display(),
-                        mirror.map_or(" (VPR_DATA_MIRROR is not set)".into(), |m| format!(
-                            " {}",
-                            m.display()
-                        ))
-                    ),
-                });
-            };
+        Way::Recipe(recipe) => derive(entry, recipe, plan, &assembled)?,
+        Way::Url(url) => {
             download_zip(entry, url, staging.path())?;
             FetchOutcome::Downloaded(url.clone())
         }
     };
-    let assembled = staging.path().join("d");
     verify(entry, &assembled)?;
     fs::rename(&assembled, &dest).map_err(|e| DataError::io(&dest, e))?;
     sync_dir(data_root);
     Ok(outcome)
+}
+
+/// The way a missing dataset comes.
+enum Way<'a> {
+    Mirror(PathBuf),
+    Recipe(&'a Recipe),
+    Url(&'a String),
+}
+
+/// Applies `entry`'s recipe into `out`, unpacking the sources it reads first.
+fn derive(
+    entry: &DatasetEntry,
+    recipe: &Recipe,
+    plan: &FetchPlan<'_>,
+    out: &Path,
+) -> Result<FetchOutcome> {
+    let Some(upstream) = plan.upstream else {
+        return Err(DataError::Fetch {
+            dataset: entry.name.clone(),
+            reason:
+                "its recipe needs the public sources, but no cache folder is set (set VPR_CACHE)"
+                    .into(),
+        });
+    };
+    let root = |name: &str| -> Result<PathBuf> {
+        let source = plan.manifests.source(name)?;
+        let file = source.archive_name();
+        upstream.ensure(source, &|p| (plan.progress)(&file, p))
+    };
+    recipe.apply(&entry.name, &root, out)?;
+    Ok(FetchOutcome::Derived(
+        recipe.sources().into_iter().map(str::to_owned).collect(),
+    ))
+}
+
+/// The error for a dataset that no allowed way can supply.
+fn nowhere(entry: &DatasetEntry, dest: &Path, plan: &FetchPlan<'_>) -> DataError {
+    let mirror = match plan.mirror {
+        Some(m) => format!("not in the mirror {}", m.display()),
+        None => "not in the mirror (VPR_DATA_MIRROR is not set)".into(),
+    };
+    let reason = match plan.from {
+        From::Mirror => format!("not at {} and {mirror}", dest.display()),
+        From::Upstream => format!(
+            "not at {} and the manifest gives no recipe to derive it from public sources",
+            dest.display()
+        ),
+        From::Any => format!(
+            "not at {}, {mirror} and the manifest names no recipe or url",
+            dest.display()
+        ),
+    };
+    DataError::Fetch {
+        dataset: entry.name.clone(),
+        reason,
+    }
 }
 
 /// Copies a folder tree (files and folders; links are followed).

@@ -162,6 +162,15 @@ impl GroundTruth {
         write_atomic(path, |w| w.write_all(text.as_bytes()))
     }
 
+    /// Writes VPR-Bench's format atomically: an `.npy` file holding a pickled (N, 2) numpy
+    /// object array of rows `[query, [correct refs]]`, `[-1]` for a query without a true match,
+    /// as `np.save(path, np.array(rows, dtype=object))` writes it (pickle protocol 3, loadable
+    /// with `np.load(path, allow_pickle=True)` by numpy 1 and 2).
+    pub fn write_vpr_bench(&self, path: &Path) -> Result<()> {
+        let bytes = vpr_bench_bytes(&self.rows);
+        write_atomic(path, |w| w.write_all(&bytes))
+    }
+
     /// Orders `(query index, raw refs)` pairs by query, checking the indices are 0..N once each.
     fn from_pairs(path: &Path, pairs: Vec<(i64, Vec<i64>)>) -> Result<Self> {
         let n = pairs.len();
@@ -276,9 +285,80 @@ fn ref_list(value: &Value) -> Option<Vec<i64>> {
     }
 }
 
+/// The `.npy` bytes of [`GroundTruth::write_vpr_bench`].
+fn vpr_bench_bytes(rows: &[Vec<usize>]) -> Vec<u8> {
+    let n = rows.len();
+    let dict = format!("{{'descr': '|O', 'fortran_order': False, 'shape': ({n}, 2), }}");
+    // numpy pads the header with spaces to a multiple of 64 bytes, ending it with a newline.
+    let unpadded = 10 + dict.len() + 1;
+    let header_len = dict.len() + 1 + (64 - unpadded % 64) % 64;
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend_from_slice(&(header_len as u16).to_le_bytes());
+    out.extend_from_slice(dict.as_bytes());
+    out.resize(10 + header_len - 1, b' ');
+    out.push(b'\n');
+
+    // numpy.core.multiarray._reconstruct(numpy.ndarray, (0,), b'b'), then __setstate__ with
+    // (1, (n, 2), dtype('O8'), False, [items]): the stream np.save pickles an object array to.
+    let p = &mut out;
+    p.extend_from_slice(b"\x80\x03cnumpy.core.multiarray\n_reconstruct\ncnumpy\nndarray\n");
+    p.extend_from_slice(b"K\x00\x85C\x01b\x87R(K\x01");
+    pickle_int(p, n as i64);
+    p.extend_from_slice(b"K\x02\x86cnumpy\ndtype\nX\x02\x00\x00\x00O8\x89\x88\x87R");
+    p.extend_from_slice(b"(K\x03X\x01\x00\x00\x00|NNNJ\xff\xff\xff\xffJ\xff\xff\xff\xffK?tb");
+    p.extend_from_slice(b"\x89](");
+    for (q, refs) in rows.iter().enumerate() {
+        pickle_int(p, q as i64);
+        p.extend_from_slice(b"](");
+        if refs.is_empty() {
+            pickle_int(p, -1);
+        }
+        for &r in refs {
+            pickle_int(p, r as i64);
+        }
+        p.push(b'e');
+    }
+    p.extend_from_slice(b"etb.");
+    out
+}
+
+/// Appends the shortest pickle opcode for an integer (BININT1, BININT2, BININT or LONG1).
+fn pickle_int(out: &mut Vec<u8>, v: i64) {
+    if let Ok(b) = u8::try_from(v) {
+        out.extend_from_slice(&[b'K', b]);
+    } else if let Ok(w) = u16::try_from(v) {
+        out.push(b'M');
+        out.extend_from_slice(&w.to_le_bytes());
+    } else if let Ok(d) = i32::try_from(v) {
+        out.push(b'J');
+        out.extend_from_slice(&d.to_le_bytes());
+    } else {
+        out.extend_from_slice(&[0x8a, 8]);
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn vpr_bench_pickle_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ground_truth_new.npy");
+        // Indices of every pickle integer width, and a query without a true match.
+        let rows = vec![vec![0, 1], vec![], vec![255, 256, 70_000]];
+        GroundTruth::from_rows(&path, rows.clone())
+            .write_vpr_bench(&path)
+            .unwrap();
+        let back = GroundTruth::read(&path).unwrap();
+        assert_eq!(back.rows, rows);
+        let bytes = fs::read(&path).unwrap();
+        // The .npy header is padded to 64 bytes as numpy pads it.
+        let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+        assert_eq!((10 + header_len) % 64, 0);
+        assert!(bytes[..10 + header_len].ends_with(b" \n"));
+    }
 
     #[test]
     fn csv_round_trip_and_no_match_rows() {

@@ -17,7 +17,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::derive::Recipe;
 use crate::split::{DatasetRole, SplitParams, SplitSpec};
+use crate::upstream::SourceEntry;
 use crate::{DataError, Result};
 
 /// Where a dataset's content comes from.
@@ -69,6 +71,10 @@ pub struct DatasetEntry {
     /// A zip archive of the dataset folder to download when no mirror has it (pinned only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub url: Option<String>,
+    /// How to derive the dataset from public sources (`[[source]]` tables) when neither the
+    /// data root nor the mirror has it (pinned only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recipe: Option<Recipe>,
 }
 
 fn is_pinned(source: &DatasetSource) -> bool {
@@ -97,6 +103,11 @@ impl DatasetEntry {
         {
             return Err(format!("dataset `{name}`: checksum is not 64 hex digits"));
         }
+        if let Some(recipe) = &self.recipe {
+            recipe
+                .check()
+                .map_err(|r| format!("dataset `{name}`: {r}"))?;
+        }
         match self.source {
             DatasetSource::Pinned => {
                 if self.checksum.is_none() {
@@ -116,9 +127,9 @@ impl DatasetEntry {
                         "dataset `{name}`: a user-supplied dataset needs `obtain` (where to get it)"
                     ));
                 }
-                if self.url.is_some() {
+                if self.url.is_some() || self.recipe.is_some() {
                     return Err(format!(
-                        "dataset `{name}`: a user-supplied dataset has no url (pin it with a checksum instead)"
+                        "dataset `{name}`: a user-supplied dataset has no url or recipe (pin it with a checksum instead)"
                     ));
                 }
             }
@@ -385,6 +396,7 @@ impl Experiment {
 #[derive(Debug, Clone)]
 pub struct Manifests {
     dir: PathBuf,
+    sources: Vec<SourceEntry>,
     datasets: Vec<DatasetEntry>,
     techniques: Vec<TechniqueEntry>,
 }
@@ -392,6 +404,8 @@ pub struct Manifests {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct DatasetsFile {
+    #[serde(default)]
+    source: Vec<SourceEntry>,
     #[serde(default)]
     dataset: Vec<DatasetEntry>,
 }
@@ -422,15 +436,29 @@ fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result
 /// Parses a `datasets.toml`-style file's text (`[[dataset]]` tables), checking each entry;
 /// `path` names the file in errors.
 pub fn parse_datasets(path: &Path, text: &str) -> Result<Vec<DatasetEntry>> {
-    let file = parse_toml::<DatasetsFile>(path, text)?.dataset;
-    for d in &file {
-        d.check().map_err(|reason| DataError::Manifest {
-            path: path.to_owned(),
-            reason,
-        })?;
+    Ok(parse_datasets_file(path, text)?.1)
+}
+
+/// Parses a `datasets.toml`-style file's text into its `[[source]]` and `[[dataset]]` tables,
+/// checking each entry; `path` names the file in errors.
+pub fn parse_datasets_file(
+    path: &Path,
+    text: &str,
+) -> Result<(Vec<SourceEntry>, Vec<DatasetEntry>)> {
+    let file = parse_toml::<DatasetsFile>(path, text)?;
+    let invalid = |reason| DataError::Manifest {
+        path: path.to_owned(),
+        reason,
+    };
+    for s in &file.source {
+        s.check().map_err(invalid)?;
     }
-    check_unique(path, file.iter().map(|d| d.name.as_str()))?;
-    Ok(file)
+    for d in &file.dataset {
+        d.check().map_err(invalid)?;
+    }
+    check_unique(path, file.source.iter().map(|s| s.name.as_str()))?;
+    check_unique(path, file.dataset.iter().map(|d| d.name.as_str()))?;
+    Ok((file.source, file.dataset))
 }
 
 /// Parses a `techniques.toml`-style file's text (`[[technique]]` tables); `path` names the
@@ -447,6 +475,22 @@ impl ExperimentParams {
     pub fn from_toml(path: &Path, text: &str) -> Result<Self> {
         parse_toml(path, text)
     }
+}
+
+/// Errors if a recipe of a file read so far names a source no file has defined (sources come
+/// before the datasets that use them, in the same file or an earlier one).
+fn check_recipes(path: &Path, sources: &[SourceEntry], datasets: &[DatasetEntry]) -> Result<()> {
+    for d in datasets {
+        for name in d.recipe.iter().flat_map(Recipe::sources) {
+            if !sources.iter().any(|s| s.name == name) {
+                return Err(DataError::Manifest {
+                    path: path.to_owned(),
+                    reason: format!("dataset `{}`: recipe names unknown source `{name}`", d.name),
+                });
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Errors if two entries share a name.
@@ -467,11 +511,15 @@ impl Manifests {
     /// Reads `datasets.toml`, `datasets-*.toml`, `techniques.toml` and `techniques-*.toml` from
     /// `dir` (the families in name order).
     pub fn read(dir: &Path) -> Result<Self> {
-        let mut datasets = Vec::new();
+        let (mut sources, mut datasets) = (Vec::new(), Vec::new());
         for path in &family_files(dir, "datasets")? {
             let text = fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
-            datasets.extend(parse_datasets(path, &text)?);
+            let (s, d) = parse_datasets_file(path, &text)?;
+            sources.extend(s);
+            datasets.extend(d);
+            check_unique(path, sources.iter().map(|s| s.name.as_str()))?;
             check_unique(path, datasets.iter().map(|d| d.name.as_str()))?;
+            check_recipes(path, &sources, &datasets)?;
         }
         let mut techniques = Vec::new();
         for path in &family_files(dir, "techniques")? {
@@ -481,6 +529,7 @@ impl Manifests {
         }
         Ok(Manifests {
             dir: dir.to_owned(),
+            sources,
             datasets,
             techniques,
         })
@@ -497,9 +546,27 @@ impl Manifests {
         check_unique(dir, techniques.iter().map(|t| t.name.as_str()))?;
         Ok(Manifests {
             dir: dir.to_owned(),
+            sources: Vec::new(),
             datasets,
             techniques,
         })
+    }
+
+    /// Every public source (`[[source]]` tables).
+    pub fn sources(&self) -> &[SourceEntry] {
+        &self.sources
+    }
+
+    /// The source called `name`.
+    pub fn source(&self, name: &str) -> Result<&SourceEntry> {
+        self.sources
+            .iter()
+            .find(|s| s.name == name)
+            .ok_or_else(|| DataError::Unknown {
+                kind: "source",
+                name: name.to_owned(),
+                known: join(self.sources.iter().map(|s| s.name.as_str())),
+            })
     }
 
     /// Every dataset entry.
@@ -752,8 +819,91 @@ mod tests {
         // The pinned datasets keep their checksums.
         assert_eq!(
             m.dataset("corridor").unwrap().checksum.as_deref(),
-            Some("df66145997cf812cc0adc0a0e8f03cdf583ba2b6ec4d874ee77b17ab4cef8177")
+            Some("b0fe2fb160a93552ef1808782222e454eccdf66cbb2664f3955cfb4e5d8036fd")
         );
+    }
+
+    #[test]
+    fn every_pinned_dataset_has_a_recipe_from_the_three_sources() {
+        let m = repo();
+        let sources: Vec<&str> = m.sources().iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(sources, ["vpr-bench", "cohog-results", "seqslam"]);
+        assert_eq!(
+            m.source("seqslam").unwrap().archive_name(),
+            "seqslam-38311ace3bec3f4acec10c684fd81e28d02143fd.tar.gz"
+        );
+        let pinned: Vec<(&str, Vec<&str>)> = m
+            .datasets()
+            .iter()
+            .filter(|d| !d.is_user_supplied())
+            .map(|d| (d.name.as_str(), d.recipe.as_ref().unwrap().sources()))
+            .collect();
+        assert_eq!(
+            pinned,
+            [
+                ("corridor", vec!["vpr-bench"]),
+                ("gardens-point-thumbs", vec!["cohog-results", "vpr-bench"]),
+                ("sped-thumbs", vec!["cohog-results", "vpr-bench"]),
+                ("essex3in1-thumbs", vec!["cohog-results", "vpr-bench"]),
+                ("nordland-trimmed", vec!["seqslam"]),
+                ("nordland-trimmed-all", vec!["seqslam"]),
+            ]
+        );
+        let all = m.dataset("nordland-trimmed-all").unwrap();
+        assert_eq!(
+            all.recipe,
+            Some(Recipe::PairedFrames {
+                queries: crate::SourcePath {
+                    source: "seqslam".into(),
+                    path: "datasets/nordland_trimmed/winter".into()
+                },
+                refs: crate::SourcePath {
+                    source: "seqslam".into(),
+                    path: "datasets/nordland_trimmed/summer".into()
+                },
+                every: 1,
+                tolerance: 3,
+            })
+        );
+    }
+
+    #[test]
+    fn recipes_and_sources_are_checked() {
+        let path = Path::new("datasets.toml");
+        let source = r#"
+[[source]]
+name = "s"
+repository = "o/r"
+commit = "38311ace3bec3f4acec10c684fd81e28d02143fd"
+url = "https://example.invalid/r.tar.gz"
+licence = "MIT"
+paths = ["a/**"]
+"#;
+        let dataset = |recipe: &str| {
+            format!(
+                "{source}\n[[dataset]]\nname = \"d\"\nfolder = \"d\"\ndescription = \"\"\nprovenance = \"\"\nlicence = \"\"\ncondition = \"\"\nn_queries = 1\nn_refs = 1\nchecksum = \"{}\"\n[dataset.recipe]\n{recipe}\n",
+                "0".repeat(64)
+            )
+        };
+        let ok = dataset("kind = \"copy\"\nfrom = { source = \"s\", path = \"a\" }");
+        let (sources, datasets) = parse_datasets_file(path, &ok).unwrap();
+        assert_eq!(
+            sources[0].prefix(),
+            "r-38311ace3bec3f4acec10c684fd81e28d02143fd"
+        );
+        assert!(check_recipes(path, &sources, &datasets).is_ok());
+        assert!(
+            check_recipes(path, &[], &datasets)
+                .unwrap_err()
+                .to_string()
+                .contains("recipe names unknown source `s`")
+        );
+        let err = |text: &str| parse_datasets_file(path, text).unwrap_err().to_string();
+        assert!(err(&dataset("kind = \"bake\"")).contains("unknown variant `bake`"));
+        let zero = "kind = \"paired-frames\"\nqueries = { source = \"s\", path = \"q\" }\nrefs = { source = \"s\", path = \"r\" }\nevery = 0\ntolerance = 1";
+        assert!(err(&dataset(zero)).contains("`every` must be at least 1"));
+        let bad_commit = ok.replace("38311ace", "zz");
+        assert!(err(&bad_commit).contains("commit is not 40 hex digits"));
     }
 
     #[test]

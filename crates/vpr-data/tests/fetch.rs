@@ -6,18 +6,43 @@ use std::io::Write;
 use std::path::Path;
 use std::thread;
 
-use vpr_data::fetch::{FetchOutcome, fetch};
-use vpr_data::{DatasetEntry, content_checksum};
+use vpr_data::fetch::{FetchOutcome, FetchPlan, From};
+use vpr_data::{DatasetEntry, Manifests, content_checksum};
+
+/// Writes a 2x2 grey PNG whose pixels are all `level`.
+fn png(path: &Path, level: u8) {
+    image::GrayImage::from_pixel(2, 2, image::Luma([level]))
+        .save(path)
+        .unwrap();
+}
 
 /// A small dataset folder in VPR-Bench's layout.
 fn make_dataset(dir: &Path) {
-    for sub in ["query", "ref"] {
+    for (s, sub) in ["query", "ref"].iter().enumerate() {
         fs::create_dir_all(dir.join(sub)).unwrap();
         for i in 0..2 {
-            fs::write(dir.join(sub).join(format!("{i}.png")), format!("{sub} {i}")).unwrap();
+            png(&dir.join(sub).join(format!("{i}.png")), (10 * s + i) as u8);
         }
     }
     fs::write(dir.join("ground_truth.csv"), "query,refs\n0,0\n1,1\n").unwrap();
+}
+
+/// No manifests beyond the entry under test: recipes play no part here.
+fn no_manifests() -> Manifests {
+    Manifests::from_entries(Path::new("data-manifests"), Vec::new(), Vec::new()).unwrap()
+}
+
+/// Fetches `e` into `root` from `mirror` (or a URL), as `vpr data fetch` does by default.
+fn fetch(e: &DatasetEntry, root: &Path, mirror: Option<&Path>) -> vpr_data::Result<FetchOutcome> {
+    let manifests = no_manifests();
+    let plan = FetchPlan {
+        manifests: &manifests,
+        mirror,
+        upstream: None,
+        from: From::Any,
+        progress: &|_, _| {},
+    };
+    vpr_data::fetch::fetch(e, root, &plan)
 }
 
 fn entry(checksum: String, url: Option<String>) -> DatasetEntry {
@@ -34,6 +59,7 @@ fn entry(checksum: String, url: Option<String>) -> DatasetEntry {
         checksum: Some(checksum),
         obtain: None,
         url,
+        recipe: None,
     }
 }
 
@@ -139,7 +165,7 @@ fn bad_downloads_leave_nothing_under_the_data_root() {
     make_dataset(&src);
     let checksum = content_checksum(&src).unwrap();
     // The archive holds the dataset's files directly (no folder), but one file differs.
-    fs::write(src.join("ref/1.png"), "tampered").unwrap();
+    png(&src.join("ref/1.png"), 99);
     let (base, server) = serve(zip_folder(&src, ""), 3);
     let root = tmp.path().join("data");
 
@@ -162,7 +188,7 @@ fn bad_downloads_leave_nothing_under_the_data_root() {
     let msg = fetch(&e, &root, None).unwrap_err().to_string();
     assert!(
         msg.contains(
-            "not in the mirror (VPR_DATA_MIRROR is not set) and the manifest names no url"
+            "not in the mirror (VPR_DATA_MIRROR is not set) and the manifest names no recipe or url"
         ),
         "{msg}"
     );
@@ -177,13 +203,11 @@ fn an_existing_folder_that_differs_is_never_overwritten() {
     let e = entry(content_checksum(&mirror.join("mini")).unwrap(), None);
     let root = tmp.path().join("data");
     make_dataset(&root.join("mini"));
-    fs::write(root.join("mini/query/0.png"), "mine").unwrap();
+    png(&root.join("mini/query/0.png"), 200);
+    let before = fs::read(root.join("mini/query/0.png")).unwrap();
     let msg = fetch(&e, &root, Some(&mirror)).unwrap_err().to_string();
     assert!(msg.contains("content checksum"), "{msg}");
-    assert_eq!(
-        fs::read_to_string(root.join("mini/query/0.png")).unwrap(),
-        "mine"
-    );
+    assert_eq!(fs::read(root.join("mini/query/0.png")).unwrap(), before);
 }
 
 #[test]

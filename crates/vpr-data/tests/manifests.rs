@@ -21,6 +21,7 @@ fn repository_manifests_are_valid() {
             "sped-thumbs",
             "essex3in1-thumbs",
             "nordland-trimmed",
+            "nordland-trimmed-all",
             "gardens-point-walking",
             "nordland",
             "pittsburgh",
@@ -58,12 +59,26 @@ fn broken_manifests_name_the_file_and_the_problem() {
 
     fs::write(
         dir.join("datasets.toml"),
-        datasets.replace("df66145997cf812c", "zz"),
+        datasets.replace("b0fe2fb160a93552", "zz"),
     )
     .unwrap();
     let msg = Manifests::read(dir).unwrap_err().to_string();
     assert!(
         msg.ends_with("dataset `corridor`: checksum is not 64 hex digits"),
+        "{msg}"
+    );
+
+    fs::write(
+        dir.join("datasets.toml"),
+        datasets.replace(
+            "source = \"vpr-bench\", path = \"datasets/corridor\"",
+            "source = \"vpr-benc\", path = \"datasets/corridor\"",
+        ),
+    )
+    .unwrap();
+    let msg = Manifests::read(dir).unwrap_err().to_string();
+    assert!(
+        msg.ends_with("dataset `corridor`: recipe names unknown source `vpr-benc`"),
         "{msg}"
     );
 

@@ -46,7 +46,10 @@ fn corridor(c: &mut Criterion) {
             .map(|e| e.unwrap().path())
             .collect();
         paths.sort();
-        paths.iter().map(|p| image::open(p).unwrap()).collect()
+        paths
+            .iter()
+            .map(|p| vpr_data::dataset::load_image(p).unwrap())
+            .collect()
     };
     let (queries, refs) = (load("query"), load("ref"));
     let techniques: Vec<(&str, Box<dyn Technique>)> = vec![

@@ -110,7 +110,7 @@ fn matches_the_python_pipeline() {
     // The decoded path: PNGs decode exactly; the JPEGs within a few grey levels.
     let mut decoded = Vec::new();
     for (name, rel) in IMAGES {
-        let img = image::open(shared.join(rel)).unwrap();
+        let img = vpr_data::dataset::load_image(&shared.join(rel)).unwrap();
         let gray = CoHog::to_gray(&img);
         let want = gray_fixture(name);
         let px = max_diff(gray.as_raw(), want.as_raw());
@@ -142,7 +142,7 @@ fn describe_is_through_the_technique_too() {
         return;
     };
     let t = CoHogParams::default().validate().unwrap();
-    let img = image::open(shared.join(IMAGES[2].1)).unwrap();
+    let img = vpr_data::dataset::load_image(&shared.join(IMAGES[2].1)).unwrap();
     let row = t.describe(&img).unwrap();
     let f = t.describe_gray(&CoHog::to_gray(&img)).unwrap();
     assert_eq!(row, [&f.regions[..], &f.goodness[..]].concat());

@@ -52,7 +52,7 @@ fn png_images_match_opencv() {
         if !rel.ends_with(".png") {
             continue;
         }
-        let image = image::open(shared.join(rel)).unwrap();
+        let image = vpr_data::dataset::load_image(&shared.join(rel)).unwrap();
         let d = t.describe(&image).unwrap();
         let diff = max_abs_diff(&d, expected.row(i).as_slice().unwrap());
         eprintln!("{rel}: max abs diff vs OpenCV {diff:e}");
@@ -63,12 +63,10 @@ fn png_images_match_opencv() {
     }
 }
 
-/// The JPEG: decoders may differ (libjpeg-turbo in OpenCV, the `image` crate here), so the
-/// strict check feeds the HOG the very pixels `cv2.imread` decoded (`decoded0.npy`); the
-/// descriptor of the `image`-crate decoding is held to a looser bound that such ±1 pixel
-/// differences stay within.
+/// The JPEG: `load_image` decodes with libjpeg-turbo, as `cv2.imread` does, so the pixels are
+/// `cv2.imread`'s (`decoded0.npy`) exactly and the descriptor is OpenCV's.
 #[test]
-fn jpeg_matches_opencv_from_the_same_pixels() {
+fn jpeg_decodes_and_describes_as_opencv() {
     let t = hog();
     let expected = opencv_descriptors();
     let rel = &images()[0];
@@ -79,7 +77,6 @@ fn jpeg_matches_opencv_from_the_same_pixels() {
     t.describe_bgr(bgr.as_slice().unwrap(), w as u32, h as u32, &mut d)
         .unwrap();
     let diff = max_abs_diff(&d, expected.row(0).as_slice().unwrap());
-    eprintln!("{rel} (cv2-decoded pixels): max abs diff vs OpenCV {diff:e}");
     assert!(
         diff <= TOLERANCE,
         "{rel}: max abs diff {diff} > {TOLERANCE}"
@@ -88,42 +85,47 @@ fn jpeg_matches_opencv_from_the_same_pixels() {
     let Some(shared) = vpr_data::testing::shared_dir() else {
         return;
     };
-    let image = image::open(shared.join(rel)).unwrap();
+    let image = vpr_data::dataset::load_image(&shared.join(rel)).unwrap();
     let ours = image.to_rgb8();
-    let decode_diff = bgr
+    assert_eq!(ours.dimensions(), (w as u32, h as u32));
+    let mismatched = bgr
         .indexed_iter()
-        .map(|((y, x, c), &v)| (v as i32 - ours.get_pixel(x as u32, y as u32)[2 - c] as i32).abs())
-        .max()
-        .unwrap();
-    let d = t.describe(&image).unwrap();
-    let e = expected.row(0);
-    let e = e.as_slice().unwrap();
-    let diff = max_abs_diff(&d, e);
-    let mean = d.iter().zip(e).map(|(a, b)| (a - b).abs()).sum::<f32>() / d.len() as f32;
-    let dot = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f32>();
-    let cosine = dot(&d, e) / (dot(&d, &d) * dot(e, e)).sqrt();
-    eprintln!(
-        "{rel} (image-crate decoding, pixels differ by up to {decode_diff}): max abs diff vs \
-         OpenCV {diff:e}, mean abs diff {mean:e}, cosine {cosine}"
+        .filter(|&((y, x, c), &v)| v != ours.get_pixel(x as u32, y as u32)[2 - c])
+        .count();
+    assert_eq!(mismatched, 0, "{rel}: pixels differ from cv2.imread's");
+    let from_file = t.describe(&image).unwrap();
+    assert_eq!(from_file, d, "{rel}: same pixels, same descriptor");
+}
+
+/// Corridor's whole HOG similarity matrix from its JPEGs equals VPR-Bench's (OpenCV's
+/// `HOGDescriptor.compute` of `cv2.resize(cv2.imread(p), (512, 512))`, cosine) to 1e-5
+/// (`corridor_similarity.npy`, written by `generate.py`).
+#[test]
+fn corridor_similarity_from_jpegs_matches_opencv() {
+    let Some(shared) = vpr_data::testing::shared_dir() else {
+        return;
+    };
+    let expected =
+        vpr_data::npy::read_array::<f32, Ix2>(&fixtures().join("corridor_similarity.npy")).unwrap();
+    let ds = vpr_data::Dataset::open(&shared.join("datasets/corridor")).unwrap();
+    let t = hog();
+    let describe = |paths: &[PathBuf]| {
+        let mut out = Array2::<f32>::zeros((paths.len(), t.dim()));
+        for (row, path) in out.rows_mut().into_iter().zip(paths) {
+            let image = vpr_data::dataset::load_image(path).unwrap();
+            t.describe_into(&image, row).unwrap();
+        }
+        out
+    };
+    let (q, r) = (describe(ds.queries()), describe(ds.refs()));
+    let ours = t.similarity(q.view(), r.view()).unwrap();
+    assert_eq!(ours.dim(), expected.dim());
+    let diff = max_abs_diff(
+        ours.as_slice().unwrap(),
+        expected.as_standard_layout().as_slice().unwrap(),
     );
-    if decode_diff == 0 {
-        assert!(
-            diff <= TOLERANCE,
-            "{rel}: max abs diff {diff} > {TOLERANCE}"
-        );
-    } else {
-        // Single values of nearly flat blocks can move a lot with a grey level; the
-        // descriptor as a whole (what matching sees) stays put.
-        assert!(
-            decode_diff <= 4,
-            "{rel}: decoders differ by {decode_diff} grey levels"
-        );
-        assert!(
-            cosine >= 0.99,
-            "{rel}: cosine {cosine} with OpenCV's descriptor"
-        );
-        assert!(mean <= 0.03, "{rel}: mean abs diff {mean}");
-    }
+    eprintln!("corridor HOG similarity: max abs diff vs OpenCV {diff:e}");
+    assert!(diff <= 1e-5, "max abs diff {diff} > 1e-5");
 }
 
 #[test]
@@ -138,7 +140,7 @@ fn resize_is_bit_exact_with_opencv() {
     });
     let ours = t.resized_bgr(&image::DynamicImage::ImageRgb8(rgb)).unwrap();
     // resized0.png holds cv2.resize's BGR output (written by cv2.imwrite, so stored as RGB).
-    let cv = image::open(fixtures().join("resized0.png"))
+    let cv = vpr_data::dataset::load_image(&fixtures().join("resized0.png"))
         .unwrap()
         .to_rgb8();
     let size = t.params().size as usize;

@@ -38,7 +38,9 @@ fn read(path: &Path) -> Vec<u8> {
 
 /// Decodes `STEM.png`, checks its size and returns how many pixels have each colour.
 fn pixel_counts(stem: &Path, colours: &[(u8, u8, u8)]) -> (Vec<usize>, usize) {
-    let img = image::open(stem.with_extension("png")).unwrap().to_rgb8();
+    let img = vpr_data::dataset::load_image(&stem.with_extension("png"))
+        .unwrap()
+        .to_rgb8();
     assert_eq!(img.dimensions(), SIZE);
     let mut counts = vec![0; colours.len()];
     // Anti-aliased glyph edges are greys strictly between black and white.

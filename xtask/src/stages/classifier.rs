@@ -13,9 +13,10 @@ fn experiment_command(ctx: &Context, subcommand: &str) -> std::process::Command 
     let mut command = ctx.vpr();
     command
         .args(subcommand.split(' '))
-        .args(["--experiment", &ctx.experiment])
-        .arg("--vpr-bench-dir")
-        .arg(&ctx.bench_dir);
+        .args(["--experiment", &ctx.experiment]);
+    if let Some(dir) = &ctx.bench_dir {
+        command.arg("--vpr-bench-dir").arg(dir);
+    }
     command
 }
 

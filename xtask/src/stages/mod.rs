@@ -26,8 +26,9 @@ pub struct Context {
     pub vpr: PathBuf,
     /// Where datasets live (`$VPR_DATA_ROOT`, else `data`), passed to `vpr --data-root`.
     pub data_root: PathBuf,
-    /// VPR-Bench's files (`$VPR_BENCH_DIR`, else `../shared/vpr-bench`).
-    pub bench_dir: PathBuf,
+    /// VPR-Bench's files (`$VPR_BENCH_DIR`); `None`: VPR-Bench's archive unpacked in the cache
+    /// (`vpr data source vpr-bench`).
+    pub bench_dir: Option<PathBuf>,
     /// This experiment's results folder, `results/<experiment>`.
     pub results: PathBuf,
     /// Environment given to child processes unless already set.
@@ -75,7 +76,7 @@ pub const EXPERIMENTS: &[&str] = &["default", "paper", "vpr-bench-spedtest"];
 pub fn experiment(name: &str) -> Result<Vec<Stage>> {
     match name {
         "vpr-bench-spedtest" => Ok(vec![
-            Stage::new("data", vpr_bench::data),
+            Stage::new("data", vpr_bench::data_and_source),
             Stage::new("check", classifier::check),
             Stage::new("import", vpr_bench::import),
             Stage::new("recall", vpr_bench::recall),
@@ -152,7 +153,7 @@ mod tests {
             experiment: "x".into(),
             vpr: PathBuf::from("/nonexistent/vpr"),
             data_root: PathBuf::from("data"),
-            bench_dir: PathBuf::from("bench"),
+            bench_dir: Some(PathBuf::from("bench")),
             results: PathBuf::from("results/x"),
             env: Env::default(),
         }

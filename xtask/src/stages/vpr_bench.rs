@@ -33,10 +33,38 @@ const BENCH_DATASET: &str = "SPEDTEST";
 /// Our dataset with the same queries and references.
 const DATASET: &str = "sped-thumbs";
 
-/// Stage `data`: `vpr data fetch`, then `vpr data check`.
+/// Stage `data`: `vpr data fetch`, then `vpr data check`, of the experiment's datasets.
 pub fn data(ctx: &Context) -> Result<()> {
-    cmd::run(ctx.vpr().args(["data", "fetch"]))?;
-    cmd::run(ctx.vpr().args(["data", "check"]))
+    let experiment = ["--experiment", ctx.experiment.as_str()];
+    cmd::run(ctx.vpr().args(["data", "fetch"]).args(experiment))?;
+    cmd::run(ctx.vpr().args(["data", "check"]).args(experiment))
+}
+
+/// Stage `data` of an experiment on VPR-Bench's files: [`data`], and unless `VPR_BENCH_DIR`
+/// names them, VPR-Bench's archive unpacked into the cache (`vpr data source vpr-bench`).
+pub fn data_and_source(ctx: &Context) -> Result<()> {
+    data(ctx)?;
+    if ctx.bench_dir.is_none() {
+        bench_dir(ctx)?;
+    }
+    Ok(())
+}
+
+/// VPR-Bench's files: `VPR_BENCH_DIR`, else the folder `vpr data source vpr-bench` unpacks
+/// VPR-Bench's archive to (and prints as `vpr-bench: DIR`).
+fn bench_dir(ctx: &Context) -> Result<PathBuf> {
+    if let Some(dir) = &ctx.bench_dir {
+        return Ok(dir.clone());
+    }
+    let mut command = ctx.vpr();
+    command.args(["data", "source", "vpr-bench"]);
+    let output = cmd::output(&mut command)?;
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("vpr-bench: "))
+        .map(PathBuf::from)
+        .with_context(|| format!("`{}` printed no folder", cmd::describe(&command)))
 }
 
 /// Stage `import`: each technique's `precomputed_data_corrected.npy` to `similarity/<T>.npy`,
@@ -45,8 +73,7 @@ pub fn import(ctx: &Context) -> Result<()> {
     let out_dir = ctx.results.join("similarity");
     std::fs::create_dir_all(&out_dir)
         .with_context(|| format!("cannot create {}", out_dir.display()))?;
-    let matches = ctx
-        .bench_dir
+    let matches = bench_dir(ctx)?
         .join("precomputed_matches")
         .join(BENCH_DATASET);
     if !matches.is_dir() {
@@ -197,7 +224,7 @@ esac
             experiment: "vpr-bench-spedtest".into(),
             vpr,
             data_root: dir.join("data"),
-            bench_dir: bench,
+            bench_dir: Some(bench),
             results: dir.join("results/vpr-bench-spedtest"),
             env,
         }
@@ -220,8 +247,8 @@ esac
         assert_eq!(
             log_lines(dir.path()),
             [
-                format!("--data-root {data_root} data fetch"),
-                format!("--data-root {data_root} data check")
+                format!("--data-root {data_root} data fetch --experiment vpr-bench-spedtest"),
+                format!("--data-root {data_root} data check --experiment vpr-bench-spedtest")
             ]
         );
 
@@ -272,7 +299,7 @@ esac
     fn missing_bench_dir_is_named() {
         let dir = tempfile::tempdir().unwrap();
         let mut ctx = fake_context(dir.path());
-        ctx.bench_dir = dir.path().join("nowhere");
+        ctx.bench_dir = Some(dir.path().join("nowhere"));
         let message = format!("{:#}", import(&ctx).unwrap_err());
         assert!(
             message.starts_with("VPR-Bench matches not found at "),

@@ -4,8 +4,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result, bail};
 use clap::{Args, Subcommand};
-use vpr_data::fetch::{FetchOutcome, fetch, verify};
-use vpr_data::{Dataset, DatasetEntry, GroundTruth};
+use vpr_data::fetch::{FetchOutcome, FetchPlan, From, fetch, verify};
+use vpr_data::{Dataset, DatasetEntry, GroundTruth, SourceEntry};
 
 use crate::context::Context;
 use crate::progress;
@@ -15,8 +15,11 @@ use crate::progress;
 pub enum DataCommand {
     /// Check datasets' layout, images and ground truth, and print their counts.
     Check(CheckArgs),
-    /// Fill in missing datasets from the mirror or the manifest's URL, verifying checksums.
+    /// Fill in missing datasets from the mirror, or derive them from their public sources,
+    /// verifying their content checksums.
     Fetch(FetchArgs),
+    /// Download and unpack public sources (`[[source]]` tables) into the cache; print where.
+    Source(SourceArgs),
 }
 
 /// Arguments of `vpr data check`.
@@ -25,6 +28,9 @@ pub struct CheckArgs {
     /// Dataset names from the manifest, dataset folders, or ground-truth files (.npy, .csv);
     /// none: every pinned dataset in the manifest (user-supplied ones only by name).
     targets: Vec<String>,
+    /// Check the datasets of this experiment (a name or a path to its TOML) instead.
+    #[arg(long, conflicts_with = "targets")]
+    experiment: Option<String>,
 }
 
 /// Arguments of `vpr data fetch`.
@@ -33,9 +39,34 @@ pub struct FetchArgs {
     /// Dataset names from the manifest; none: every pinned dataset in the manifest
     /// (user-supplied ones only by name).
     names: Vec<String>,
+    /// Fetch the datasets of this experiment (a name or a path to its TOML) instead.
+    #[arg(long, conflicts_with = "names")]
+    experiment: Option<String>,
     /// A folder of datasets in VPR-Bench's layout to copy from.
     #[arg(long, env = "VPR_DATA_MIRROR")]
     mirror: Option<PathBuf>,
+    /// Which way a missing dataset may come: the mirror, else its recipe, else its url (`any`);
+    /// the mirror only; or its recipe from the public sources only (`upstream`).
+    #[arg(long, value_enum, default_value_t = FromArg::Any)]
+    from: FromArg,
+}
+
+/// `vpr data fetch --from`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum FromArg {
+    /// The mirror, else the recipe, else the url.
+    Any,
+    /// The mirror only.
+    Mirror,
+    /// The recipe only, from the public sources (`VPR_UPSTREAM_MIRROR` serves their archives).
+    Upstream,
+}
+
+/// Arguments of `vpr data source`.
+#[derive(Debug, Args)]
+pub struct SourceArgs {
+    /// Source names from the manifest; none: every source.
+    names: Vec<String>,
 }
 
 /// Runs a dataset command.
@@ -43,19 +74,32 @@ pub fn run(ctx: &Context, command: DataCommand) -> Result<()> {
     match command {
         DataCommand::Check(args) => check(ctx, args),
         DataCommand::Fetch(args) => fetch_all(ctx, args),
+        DataCommand::Source(args) => sources(ctx, args),
     }
 }
 
 /// The pinned datasets, after saying which user-supplied ones are left out.
 fn pinned_datasets<'a>(ctx: &Context, manifests: &'a vpr_data::Manifests) -> Vec<&'a DatasetEntry> {
-    let (user, pinned): (Vec<&DatasetEntry>, Vec<&DatasetEntry>) = manifests
-        .datasets()
-        .iter()
-        .partition(|d| d.is_user_supplied());
+    pinned_only(
+        ctx,
+        manifests.datasets().iter(),
+        "name them, or run `vpr experiment check --experiment NAME`",
+    )
+}
+
+/// The pinned ones of `datasets`, after saying which user-supplied ones are left out and what
+/// to do about them (`hint`).
+fn pinned_only<'a>(
+    ctx: &Context,
+    datasets: impl Iterator<Item = &'a DatasetEntry>,
+    hint: &str,
+) -> Vec<&'a DatasetEntry> {
+    let (user, pinned): (Vec<&DatasetEntry>, Vec<&DatasetEntry>) =
+        datasets.partition(|d| d.is_user_supplied());
     if !user.is_empty() {
         let names: Vec<&str> = user.iter().map(|d| d.name.as_str()).collect();
         ctx.say(format!(
-            "not included: {} user-supplied datasets ({}); name them, or run `vpr experiment check --experiment NAME`",
+            "not included: {} user-supplied datasets ({}); {hint}",
             names.len(),
             names.join(", ")
         ));
@@ -63,8 +107,22 @@ fn pinned_datasets<'a>(ctx: &Context, manifests: &'a vpr_data::Manifests) -> Vec
     pinned
 }
 
+/// The names of an experiment's pinned datasets, after saying which user-supplied ones are
+/// left out (`vpr experiment check` lists what they lack).
+fn experiment_datasets(ctx: &Context, experiment: &str) -> Result<Vec<String>> {
+    let experiment = ctx.manifests()?.experiment(experiment)?;
+    let pinned = pinned_only(
+        ctx,
+        experiment.datasets.iter().map(|(d, _)| d),
+        "`vpr experiment check` lists what they lack",
+    );
+    Ok(pinned.iter().map(|d| d.name.clone()).collect())
+}
+
 fn check(ctx: &Context, args: CheckArgs) -> Result<()> {
-    let targets = if args.targets.is_empty() {
+    let targets = if let Some(experiment) = &args.experiment {
+        experiment_datasets(ctx, experiment)?
+    } else if args.targets.is_empty() {
         let manifests = ctx.manifests()?;
         pinned_datasets(ctx, &manifests)
             .iter()
@@ -185,16 +243,34 @@ fn check_dataset(ctx: &Context, dir: &Path, entry: Option<&DatasetEntry>) -> Res
 
 fn fetch_all(ctx: &Context, args: FetchArgs) -> Result<()> {
     let manifests = ctx.manifests()?;
-    let entries: Vec<&DatasetEntry> = if args.names.is_empty() {
+    let names = match &args.experiment {
+        Some(experiment) => experiment_datasets(ctx, experiment)?,
+        None => args.names.clone(),
+    };
+    let entries: Vec<&DatasetEntry> = if names.is_empty() {
         pinned_datasets(ctx, &manifests)
     } else {
-        args.names
+        names
             .iter()
             .map(|n| manifests.dataset(n))
             .collect::<Result<_, _>>()?
     };
+    let upstream = ctx.upstream();
+    let bars = progress::Downloads::new(ctx.quiet);
+    let plan = FetchPlan {
+        manifests: &manifests,
+        mirror: args.mirror.as_deref(),
+        upstream: upstream.as_ref(),
+        from: match args.from {
+            FromArg::Any => From::Any,
+            FromArg::Mirror => From::Mirror,
+            FromArg::Upstream => From::Upstream,
+        },
+        progress: &|file, p| bars.update(file, p),
+    };
     for entry in entries {
-        let outcome = fetch(entry, &ctx.data_root, args.mirror.as_deref())?;
+        let outcome = fetch(entry, &ctx.data_root, &plan)?;
+        bars.finish();
         let how = match outcome {
             FetchOutcome::Present => "present and verified".to_owned(),
             FetchOutcome::PresentUnpinned => {
@@ -204,9 +280,36 @@ fn fetch_all(ctx: &Context, args: FetchArgs) -> Result<()> {
                 format!("copied from {} (no pinned checksum to verify)", p.display())
             }
             FetchOutcome::FromMirror(p) => format!("copied from {} and verified", p.display()),
+            FetchOutcome::Derived(sources) => {
+                format!("derived from {} and verified", sources.join(" and "))
+            }
             FetchOutcome::Downloaded(url) => format!("downloaded from {url} and verified"),
         };
         println!("{}: {how}", entry.name);
+    }
+    Ok(())
+}
+
+/// `vpr data source`: unpacks the named sources (all without names) and prints their folders.
+fn sources(ctx: &Context, args: SourceArgs) -> Result<()> {
+    let manifests = ctx.manifests()?;
+    let upstream = ctx
+        .upstream()
+        .context("no cache folder for the public sources (set VPR_CACHE)")?;
+    let chosen: Vec<&SourceEntry> = if args.names.is_empty() {
+        manifests.sources().iter().collect()
+    } else {
+        args.names
+            .iter()
+            .map(|n| manifests.source(n))
+            .collect::<Result<_, _>>()?
+    };
+    let bars = progress::Downloads::new(ctx.quiet);
+    for source in chosen {
+        let file = source.archive_name();
+        let dir = upstream.ensure(source, &|p| bars.update(&file, p))?;
+        bars.finish();
+        println!("{}: {}", source.name, dir.display());
     }
     Ok(())
 }

@@ -28,7 +28,7 @@ pub struct EvaluateArgs {
 /// Runs `vpr evaluate`.
 pub fn run(ctx: &Context, args: EvaluateArgs) -> Result<()> {
     let exp = args.exp.read(ctx)?;
-    let bench = &args.exp.vpr_bench_dir;
+    let bench = &args.exp.vpr_bench_dir(ctx);
     let data = experiment::load(ctx, &exp, bench)?;
     let model = evaluation::model(ctx, &exp, &data, &args.exp.experiment)?;
     let chosen = evaluation::load_predictions(ctx, &exp, &model, &data, &args.exp.experiment)?;

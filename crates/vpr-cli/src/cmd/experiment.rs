@@ -40,7 +40,7 @@ pub fn run(ctx: &Context, command: ExperimentCommand) -> Result<()> {
 /// Every technique's matrix on every dataset, and the features technique's descriptors.
 fn similarity(ctx: &Context, args: CheckArgs) -> Result<()> {
     let experiment = args.exp.read(ctx)?;
-    let bench = &args.exp.vpr_bench_dir;
+    let bench = &args.exp.vpr_bench_dir(ctx);
     let mut techniques = vec![&experiment.base];
     techniques.extend(&experiment.candidates);
     let training = pipeline::Training::Experiment(&experiment);
@@ -70,7 +70,7 @@ fn similarity(ctx: &Context, args: CheckArgs) -> Result<()> {
 /// Prints each missing item on stdout (`missing: …`), then fails; or prints `ready`.
 fn check(ctx: &Context, args: CheckArgs) -> Result<()> {
     let experiment = args.exp.read(ctx)?;
-    let bench = &args.exp.vpr_bench_dir;
+    let bench = &args.exp.vpr_bench_dir(ctx);
     let missing = experiment.missing(&ctx.data_root, |t| pipeline::needed_files(t, bench));
     if missing.is_empty() {
         println!("ready");

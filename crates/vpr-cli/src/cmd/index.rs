@@ -63,7 +63,7 @@ fn best_average_pair(data: &[DatasetData], n_candidates: usize) -> usize {
 
 fn build(ctx: &Context, args: BuildArgs) -> Result<()> {
     let exp = args.exp.read(ctx)?;
-    let data = experiment::load(ctx, &exp, &args.exp.vpr_bench_dir)?;
+    let data = experiment::load(ctx, &exp, &args.exp.vpr_bench_dir(ctx))?;
     let model = evaluation::model(ctx, &exp, &data, &args.exp.experiment)?;
     let entry = match &args.dataset {
         Some(name) => ctx.manifests()?.dataset(name)?.clone(),

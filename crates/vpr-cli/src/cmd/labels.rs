@@ -8,9 +8,7 @@ use clap::Args;
 use ndarray::Array2;
 use serde::Serialize;
 use serde_json::json;
-use vpr_data::{
-    ArtifactKey, DatasetRole, Experiment, Splits, TechniqueEntry, dataset::file_sha256,
-};
+use vpr_data::{ArtifactKey, DatasetRole, Experiment, Splits, TechniqueEntry};
 use vpr_labels::{Labels, Stats, TableOne, label};
 
 use crate::context::Context;
@@ -48,7 +46,7 @@ pub fn run(ctx: &Context, args: LabelsArgs) -> Result<()> {
     let mut reports = Vec::new();
     for (entry, role) in &experiment.datasets {
         let sd = StageDataset::open_entry(ctx, entry)?;
-        let labels = dataset_labels(ctx, &args.exp.vpr_bench_dir, &experiment, &sd)?;
+        let labels = dataset_labels(ctx, &args.exp.vpr_bench_dir(ctx), &experiment, &sd)?;
         let ds = &sd.ds;
         let splits = Splits::for_role(*role, ds.n_queries(), experiment.split);
         let all: Vec<usize> = (0..ds.n_queries()).collect();
@@ -101,7 +99,9 @@ pub(crate) fn dataset_labels(
         "version": LABELS_VERSION,
         "base": experiment.base.name,
         "candidates": labels.candidates,
-        "ground_truth": file_sha256(ds.ground_truth().path())?,
+        // The dataset's identity covers its ground truth's rows (not the file's bytes, which
+        // differ between a pickle numpy wrote and one the toolkit derived).
+        "dataset": sd.checksum,
     });
     let key = |kind: &str| ArtifactKey::new(ds.name(), "labels", kind, &determinants);
     ctx.store.save_array(&key("pairs"), &labels.pairs)?;

@@ -42,14 +42,14 @@ struct DatasetResult {
 /// Runs `vpr predict`.
 pub fn run(ctx: &Context, args: PredictArgs) -> Result<()> {
     let exp = args.exp.read(ctx)?;
-    let data = experiment::load(ctx, &exp, &args.exp.vpr_bench_dir)?;
+    let data = experiment::load(ctx, &exp, &args.exp.vpr_bench_dir(ctx))?;
     let model = evaluation::model(ctx, &exp, &data, &args.exp.experiment)?;
     let chosen = data
         .iter()
         .map(|d| evaluation::choose(&model.classifier, d))
         .collect::<Result<Vec<_>>>()?;
     evaluation::save_predictions(ctx, &exp, &model, &data, &chosen)?;
-    let table = evaluation::table(ctx, &exp, &data, &chosen, &args.exp.vpr_bench_dir)?;
+    let table = evaluation::table(ctx, &exp, &data, &chosen, &args.exp.vpr_bench_dir(ctx))?;
     let results = recall_at_1(&table);
     if args.json {
         println!("{}", serde_json::to_string_pretty(&results)?);

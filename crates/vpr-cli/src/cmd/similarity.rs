@@ -25,9 +25,10 @@ pub struct SimilarityArgs {
     /// Where to write the matrix (.npy, f32).
     #[arg(long)]
     out: PathBuf,
-    /// VPR-Bench's files, for techniques of kind `vpr-bench-precomputed`.
-    #[arg(long, env = "VPR_BENCH_DIR", default_value = "../shared/vpr-bench")]
-    vpr_bench_dir: PathBuf,
+    /// VPR-Bench's files, for techniques of kind `vpr-bench-precomputed` (default: VPR-Bench's
+    /// archive unpacked in the cache by `vpr data source vpr-bench`).
+    #[arg(long = "vpr-bench-dir", env = "VPR_BENCH_DIR")]
+    vpr_bench: Option<PathBuf>,
 }
 
 /// Runs `vpr similarity`.
@@ -39,7 +40,13 @@ pub fn run(ctx: &Context, args: SimilarityArgs) -> Result<()> {
     // Outside an experiment a learned technique learns from the dataset's references.
     let built = pipeline::build(ctx, entry, &overrides, &pipeline::Training::Dataset(&sd))?;
     // Overridden parameters change the fingerprint, so they get artifacts of their own.
-    let m = pipeline::similarity(ctx, &sd, &entry.name, &built, &args.vpr_bench_dir)?;
+    let m = pipeline::similarity(
+        ctx,
+        &sd,
+        &entry.name,
+        &built,
+        &ctx.vpr_bench_dir(args.vpr_bench.as_deref()),
+    )?;
     npy::write_array(&args.out, &m)?;
     ctx.say(format!(
         "wrote the {}x{} {} similarity matrix of {} to {}",

@@ -69,7 +69,7 @@ fn split_rows(
 /// Runs `vpr train`.
 pub fn run(ctx: &Context, args: TrainArgs) -> Result<()> {
     let exp = args.exp.read(ctx)?;
-    let data = experiment::load(ctx, &exp, &args.exp.vpr_bench_dir)?;
+    let data = experiment::load(ctx, &exp, &args.exp.vpr_bench_dir(ctx))?;
     let key = experiment::model_key(ctx, &exp, &data)?;
     if !args.force && args.sweep.is_none() && ctx.store.load_bytes(&key, "safetensors")?.is_some() {
         println!(

@@ -1,0 +1,166 @@
+//! The check that a machine without `../shared` reproduces the same results: `cargo xtask
+//! reproduce` of `default` run twice in sandboxes, once from the shared dataset mirror and once
+//! with nothing but the three public archives served on 127.0.0.1 (as GitHub would serve
+//! them), each with its own data root, artifact store and results; their `report.json` must be
+//! byte-identical. `vpr-bench-spedtest` then runs in the second sandbox from the VPR-Bench
+//! files unpacked into its cache.
+//!
+//! A step of `cargo xtask test` (it needs the release build and two cold runs, about ten
+//! minutes here), and `cargo xtask upstream-check` on its own.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::thread;
+
+use anyhow::{Context as _, Result, bail};
+
+use crate::cmd::Env;
+use crate::reproduce::{absolute, setup_and_build, vpr_binary};
+use crate::stages::{self, Context};
+
+/// The archives `../shared/upstream` holds, as GitHub names them (`<repo>-<commit>.tar.gz`).
+const ARCHIVES: &[&str] = &[
+    "VPR-Bench-77ad30f3684476717188c67d7f3f66be19f832af.tar.gz",
+    "CoHOG_Results_RAL2019-7c12fb185bfdd7ee6d310464093fc0202d130c57.tar.gz",
+    "seqslam-38311ace3bec3f4acec10c684fd81e28d02143fd.tar.gz",
+];
+
+/// Variables of the caller's environment that would let a sandbox see the shared data.
+const HIDDEN: &[&str] = &[
+    "VPR_DATA_ROOT",
+    "VPR_DATA_MIRROR",
+    "VPR_UPSTREAM_MIRROR",
+    "VPR_BENCH_DIR",
+    "VPR_SHARED",
+    "VPR_ARTIFACTS",
+];
+
+/// Runs the check; `shared` is the shared fixtures folder.
+pub fn run(root: &Path, shared: &Path) -> Result<()> {
+    let upstream = shared.join("upstream");
+    for archive in ARCHIVES {
+        if !upstream.join(archive).is_file() {
+            bail!("{} is missing", upstream.join(archive).display());
+        }
+    }
+    let env = setup_and_build()?;
+    let work = root.join("target").join("upstream-check");
+    if work.exists() {
+        std::fs::remove_dir_all(&work)
+            .with_context(|| format!("cannot clear {}", work.display()))?;
+    }
+    let server = ArchiveServer::start(&upstream)?;
+    println!(
+        "upstream-check: serving {} at {}",
+        upstream.display(),
+        server.url
+    );
+
+    let mirror = sandbox(root, &work.join("mirror"), "default", &env, |e| {
+        e.set("VPR_DATA_MIRROR", absolute(&shared.join("datasets")));
+    });
+    let from_upstream = |experiment: &str| {
+        sandbox(root, &work.join("upstream"), experiment, &env, |e| {
+            e.set("VPR_CACHE", work.join("upstream").join("cache"));
+            e.set("VPR_UPSTREAM_MIRROR", server.url.clone());
+        })
+    };
+    let upstream_run = from_upstream("default");
+    for (name, ctx) in [("mirror", &mirror), ("upstream", &upstream_run)] {
+        println!("upstream-check: reproduce default from the {name}");
+        stages::run_all(ctx, &stages::experiment("default")?)?;
+    }
+    let report = |ctx: &Context| {
+        let path = ctx.results.join("report.json");
+        std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))
+    };
+    if report(&mirror)? != report(&upstream_run)? {
+        bail!(
+            "{} and {} differ",
+            mirror.results.join("report.json").display(),
+            upstream_run.results.join("report.json").display()
+        );
+    }
+    println!("upstream-check: report.json is byte-identical from the mirror and from upstream");
+
+    let spedtest = from_upstream("vpr-bench-spedtest");
+    stages::run_all(&spedtest, &stages::experiment("vpr-bench-spedtest")?)?;
+    let recall = std::fs::read_to_string(spedtest.results.join("recall.json"))?;
+    if !recall.contains("\"recall@1\": 0.6787") {
+        bail!(
+            "vpr-bench-spedtest from the cached VPR-Bench files: NetVLAD's Recall@1 is not 0.6787"
+        );
+    }
+    println!("upstream-check: vpr-bench-spedtest ran from the VPR-Bench files in the cache");
+    Ok(())
+}
+
+/// A stage context that reads and writes only below `dir` (data root, artifact store,
+/// results), with the shared data hidden and `configure` adding what the sandbox may see.
+fn sandbox(
+    root: &Path,
+    dir: &Path,
+    experiment: &str,
+    env: &Env,
+    configure: impl FnOnce(&mut Env),
+) -> Context {
+    let mut env = env.clone();
+    for name in HIDDEN {
+        env.remove(name);
+    }
+    env.set("VPR_ARTIFACTS", dir.join("artifacts"));
+    env.set("VPR_MANIFESTS", root.join("data-manifests"));
+    configure(&mut env);
+    Context {
+        experiment: experiment.to_owned(),
+        vpr: vpr_binary(root),
+        data_root: dir.join("data"),
+        bench_dir: None,
+        results: dir.join("results").join(experiment),
+        env,
+    }
+}
+
+/// Serves the files of a folder by name over HTTP on 127.0.0.1 until dropped.
+struct ArchiveServer {
+    url: String,
+    server: Arc<tiny_http::Server>,
+    thread: Option<thread::JoinHandle<()>>,
+}
+
+impl ArchiveServer {
+    fn start(dir: &Path) -> Result<Self> {
+        let server = tiny_http::Server::http("127.0.0.1:0")
+            .map_err(|e| anyhow::anyhow!("cannot listen on 127.0.0.1: {e}"))?;
+        let server = Arc::new(server);
+        let url = format!("http://{}/", server.server_addr());
+        let (srv, dir): (_, PathBuf) = (server.clone(), dir.to_owned());
+        let thread = thread::spawn(move || {
+            for request in srv.incoming_requests() {
+                let name = request.url().trim_start_matches('/').to_owned();
+                let file = ARCHIVES
+                    .contains(&name.as_str())
+                    .then(|| std::fs::File::open(dir.join(&name)).ok())
+                    .flatten();
+                let _ = match file {
+                    Some(f) => request.respond(tiny_http::Response::from_file(f)),
+                    None => request.respond(tiny_http::Response::empty(404)),
+                };
+            }
+        });
+        Ok(ArchiveServer {
+            url,
+            server,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Drop for ArchiveServer {
+    fn drop(&mut self) {
+        self.server.unblock();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
