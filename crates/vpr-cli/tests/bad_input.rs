@@ -367,3 +367,76 @@ fn fusing_misfitting_matrices_names_the_file() {
     );
     assert!(!tmp.path().join("f.npy").exists());
 }
+
+/// `--out` never replaces what it names when that is not a regular file (as root, `--out
+/// /dev/null` once replaced the system's /dev/null with a file); through a symbolic link it
+/// writes the file the link points to and keeps the link.
+#[cfg(unix)]
+#[test]
+fn outputs_never_replace_devices_fifos_or_links() {
+    let Some(shared) = shared_dir() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let pre =
+        shared.join("vpr-bench/precomputed_matches/SPEDTEST/HOG/precomputed_data_corrected.npy");
+    let import = |out: &Path| {
+        vpr(
+            &[
+                "import",
+                "vpr-bench",
+                pre.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            tmp.path(),
+        )
+    };
+    let fifo = tmp.path().join("fifo.npy");
+    assert!(
+        Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let err = String::from_utf8_lossy(&import(&fifo).stderr).into_owned();
+    assert!(
+        err.contains(&format!(
+            "{}: is a fifo, not a regular file: refusing to replace it",
+            fifo.display()
+        )),
+        "{err}"
+    );
+    use std::os::unix::fs::FileTypeExt;
+    assert!(fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+    let err = String::from_utf8_lossy(&import(Path::new("/dev/null")).stderr).into_owned();
+    assert!(
+        err.contains("/dev/null: is a character device, not a regular file"),
+        "{err}"
+    );
+    assert!(
+        fs::symlink_metadata("/dev/null")
+            .unwrap()
+            .file_type()
+            .is_char_device()
+    );
+
+    let real = tmp.path().join("real.npy");
+    let link = tmp.path().join("link.npy");
+    std::os::unix::fs::symlink(&real, &link).unwrap();
+    let out = import(&link);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    assert_eq!(
+        vpr_data::npy::read_matrix_f32(&real).unwrap().dim(),
+        (607, 607)
+    );
+}

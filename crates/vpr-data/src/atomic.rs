@@ -32,6 +32,8 @@ pub fn write_atomic(
     path: &Path,
     write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
 ) -> Result<()> {
+    let target = write_target(path)?;
+    let path = target.as_path();
     let dir = parent_dir(path);
     fs::create_dir_all(dir).map_err(|e| folder_error(dir, e))?;
     let tmp = locked_temp_file(dir)?;
@@ -48,6 +50,65 @@ pub fn write_atomic(
     sync_dir(dir);
     remove_stale_temp_files(dir);
     Ok(())
+}
+
+/// The most symbolic links [`write_target`] follows (as the kernel's `ELOOP` limit).
+const MAX_LINKS: usize = 40;
+
+/// Where a write to `path` lands, so that the rename never replaces what the caller does not
+/// own: a symbolic link is followed to its final target (the link stays, the file it points to
+/// is replaced, as a plain `open` for writing would do), and an existing target that is not a
+/// regular file — a device such as `/dev/null`, a FIFO, a socket, a folder — is refused.
+pub fn write_target(path: &Path) -> Result<std::path::PathBuf> {
+    let mut target = path.to_owned();
+    for _ in 0..MAX_LINKS {
+        let meta = match fs::symlink_metadata(&target) {
+            Ok(meta) => meta,
+            Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(target),
+            Err(e) => return Err(DataError::io(&target, e)),
+        };
+        let kind = meta.file_type();
+        if kind.is_file() {
+            return Ok(target);
+        }
+        if !kind.is_symlink() {
+            return Err(DataError::NotRegularFile {
+                path: path.to_owned(),
+                kind: file_kind(&kind),
+            });
+        }
+        let link = fs::read_link(&target).map_err(|e| DataError::io(&target, e))?;
+        target = parent_dir(&target).join(link);
+    }
+    Err(DataError::io(
+        path,
+        io::Error::other(format!("more than {MAX_LINKS} symbolic links to follow")),
+    ))
+}
+
+/// What a file that is not a regular file is, for messages.
+fn file_kind(kind: &fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if kind.is_char_device() {
+            return "a character device";
+        }
+        if kind.is_block_device() {
+            return "a block device";
+        }
+        if kind.is_fifo() {
+            return "a fifo";
+        }
+        if kind.is_socket() {
+            return "a socket";
+        }
+    }
+    if kind.is_dir() {
+        "a folder"
+    } else {
+        "not a regular file"
+    }
 }
 
 /// A folder that cannot be written is reported as such, naming it.
@@ -146,6 +207,60 @@ pub(crate) fn sync_dir(dir: &Path) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[cfg(unix)]
+    #[test]
+    fn writes_through_links_and_refuses_what_is_no_regular_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let real = dir.path().join("real.npy");
+        fs::write(&real, b"old").unwrap();
+        let link = dir.path().join("link.npy");
+        std::os::unix::fs::symlink("real.npy", &link).unwrap();
+        write_atomic(&link, |w| w.write_all(b"new")).unwrap();
+        assert!(
+            fs::symlink_metadata(&link)
+                .unwrap()
+                .file_type()
+                .is_symlink()
+        );
+        assert_eq!(fs::read(&real).unwrap(), b"new");
+
+        // A FIFO (as a device like /dev/null) is neither replaced nor written into.
+        let fifo = dir.path().join("fifo");
+        let made = std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap();
+        assert!(made.success());
+        let msg = write_atomic(&fifo, |w| w.write_all(b"x"))
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            msg,
+            format!(
+                "{}: is a fifo, not a regular file: refusing to replace it",
+                fifo.display()
+            )
+        );
+        use std::os::unix::fs::FileTypeExt;
+        assert!(fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+        // Through a link too, and a folder likewise.
+        let to_fifo = dir.path().join("to-fifo");
+        std::os::unix::fs::symlink(&fifo, &to_fifo).unwrap();
+        assert!(write_atomic(&to_fifo, |w| w.write_all(b"x")).is_err());
+        let folder = dir.path().join("folder");
+        fs::create_dir(&folder).unwrap();
+        let msg = write_atomic(&folder, |w| w.write_all(b"x"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.ends_with("is a folder, not a regular file: refusing to replace it"),
+            "{msg}"
+        );
+        assert!(folder.is_dir());
+        // /dev/null itself, as root would otherwise replace it.
+        assert!(write_target(Path::new("/dev/null")).is_err());
+    }
 
     #[test]
     fn failed_write_leaves_old_content_and_no_temp_file() {

@@ -70,6 +70,15 @@ pub enum DataError {
         /// repeats the same text, which an error chain would print twice).
         error: image::ImageError,
     },
+    /// An output path names something that is not a regular file (a device, a FIFO, a folder),
+    /// which a write must not replace.
+    #[error("{path}: is {kind}, not a regular file: refusing to replace it")]
+    NotRegularFile {
+        /// The path given.
+        path: PathBuf,
+        /// What it is (`a character device`, `a fifo`, `a folder`…).
+        kind: &'static str,
+    },
     /// A JPEG could not be decoded by libjpeg-turbo (corrupt, truncated or too large).
     #[error("{path}: cannot decode jpeg: {reason}")]
     Jpeg {
