@@ -440,3 +440,16 @@ fn outputs_never_replace_devices_fifos_or_links() {
         (607, 607)
     );
 }
+
+/// `localize --top 0` is refused like `fuse --top-k 0`, before anything runs.
+#[test]
+fn zero_references_per_query_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = vpr(
+        &["localize", "--db", "nowhere", "--top", "0", "q.png"],
+        tmp.path(),
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("invalid value '0' for '--top <TOP>'"), "{err}");
+}

@@ -122,6 +122,8 @@ impl GroundTruth {
 
     /// [`GroundTruth::read_csv`] on the file's text; `path` names the file in errors.
     pub fn csv_from_str(path: &Path, text: &str) -> Result<Self> {
+        // Spreadsheet programs save CSV with a byte-order mark; it is not part of the header.
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         let mut pairs = Vec::new();
         for (i, line) in text.lines().enumerate() {
             let line = line.trim();
@@ -358,6 +360,14 @@ mod tests {
         let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
         assert_eq!((10 + header_len) % 64, 0);
         assert!(bytes[..10 + header_len].ends_with(b" \n"));
+    }
+
+    #[test]
+    fn csv_with_a_byte_order_mark_reads_as_without() {
+        let p = Path::new("gt.csv");
+        let plain = GroundTruth::csv_from_str(p, "query,refs\n0,1\n1,0 2\n").unwrap();
+        let bom = GroundTruth::csv_from_str(p, "\u{feff}query,refs\n0,1\n1,0 2\n").unwrap();
+        assert_eq!(bom, plain);
     }
 
     #[test]

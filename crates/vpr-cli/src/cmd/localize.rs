@@ -36,9 +36,9 @@ pub struct LocalizeArgs {
     /// i.
     #[arg(long, conflicts_with = "own_queries")]
     ground_truth: Option<PathBuf>,
-    /// References to report per query.
-    #[arg(long, default_value_t = 5)]
-    top: usize,
+    /// References to report per query (at least 1).
+    #[arg(long, default_value_t = std::num::NonZeroUsize::MIN.saturating_add(4))]
+    top: std::num::NonZeroUsize,
     /// Also run the best static pair and brute force on every query, and summarise all three.
     #[arg(long)]
     compare: bool,
@@ -190,7 +190,7 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
         out.flush()?;
         Ok(())
     };
-    let k = args.top;
+    let k = args.top.get();
     if args.compare {
         // Every strategy runs as its own pass over the decoded queries, so that the threads of
         // one strategy winding down do not slow the next one's timed steps.
