@@ -214,6 +214,10 @@ fn marker_of(source: &SourceEntry) -> Marker {
 
 /// The toolkit's cache folder: `$VPR_CACHE`, else `$XDG_CACHE_HOME/vpr-toolkit`, else
 /// `~/.cache/vpr-toolkit` (as `cargo xtask setup` decides it). `None` without a home folder.
+///
+/// `vpr_descriptors::onnx::runtime::cache_dir` repeats these lines: that crate must not depend
+/// on this one (a technique crate used alone pulls in no dataset code), and `xtask` links
+/// neither.
 pub fn cache_dir() -> Option<PathBuf> {
     let var = |k: &str| {
         std::env::var_os(k)
