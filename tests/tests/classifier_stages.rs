@@ -411,6 +411,34 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
     let out = localize(&["-"], "");
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no queries"));
+
+    // Ground truth that does not fit the queries scored is an error, never a wrong Recall@1:
+    // one row for two query paths, and a streamed query past the file's last row.
+    let gt = tmp.path().join("one-row.csv");
+    fs::write(&gt, "query,refs\n0,3\n").unwrap();
+    let (q3, q4) = (queries.join("0000003.png"), queries.join("0000004.png"));
+    let two = [
+        "--ground-truth",
+        gt.to_str().unwrap(),
+        q3.to_str().unwrap(),
+        q4.to_str().unwrap(),
+    ];
+    let out = localize(&two, "");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("--ground-truth does not fit 2 queries against 210 references")
+            && stderr.contains("one-row.csv: ground truth has 1 rows"),
+        "{stderr}"
+    );
+    let streamed = format!("{}\n{}\n", q3.display(), q4.display());
+    let out = localize(&["--ground-truth", gt.to_str().unwrap(), "-"], &streamed);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("query 1 (") && stderr.contains("has no row in the ground truth"),
+        "{stderr}"
+    );
     let out = localize(&["--experiment", "default", "--own-queries"], "");
     assert!(!out.status.success());
     assert!(

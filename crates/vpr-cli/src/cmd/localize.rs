@@ -151,13 +151,22 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
     let (mut n, mut failed) = (0usize, 0usize);
     let mut emit = |i: usize, path: &Path, outcome: Result<Outcome, String>| -> Result<()> {
         n += 1;
+        if let Some(gt) = &ground_truth
+            && i >= gt.n_queries()
+        {
+            bail!(
+                "query {i} ({}) has no row in the ground truth {} ({} rows)",
+                path.display(),
+                gt.path().display(),
+                gt.n_queries()
+            );
+        }
         match outcome {
             Ok((ours, pair, brute)) => {
                 let judge = |l: &Localization| {
-                    ground_truth.as_ref().map(|gt| {
-                        i < gt.n_queries()
-                            && l.top.first().is_some_and(|m| gt.is_correct(i, m.ref_idx))
-                    })
+                    ground_truth
+                        .as_ref()
+                        .map(|gt| l.top.first().is_some_and(|m| gt.is_correct(i, m.ref_idx)))
                 };
                 let correct = [
                     judge(&ours),
@@ -300,12 +309,29 @@ fn queries(
         let gt = sd.ds.ground_truth().clone();
         return Ok((Box::new(paths.into_iter().map(Ok)), Some(gt)));
     }
-    let gt = args
-        .ground_truth
-        .as_deref()
-        .map(GroundTruth::read)
-        .transpose()?;
-    if args.queries.iter().any(|p| p == Path::new("-")) {
+    let from_stdin = args.queries.iter().any(|p| p == Path::new("-"));
+    // Fitted to the queries given (paths streamed on stdin are not counted in advance: a query
+    // past the file's last row is an error when it comes) and to the database's references, so
+    // that a file for another dataset fails here instead of scoring every query as wrong.
+    let gt = match args.ground_truth.as_deref() {
+        Some(path) => {
+            let gt = GroundTruth::read(path)?;
+            let n_queries = if from_stdin {
+                gt.n_queries()
+            } else {
+                args.queries.len()
+            };
+            let (gt, _) = gt.bind(n_queries, db.index.n_refs).with_context(|| {
+                format!(
+                    "--ground-truth does not fit {n_queries} queries against {} references",
+                    db.index.n_refs
+                )
+            })?;
+            Some(gt)
+        }
+        None => None,
+    };
+    if from_stdin {
         if args.queries.len() > 1 {
             bail!("`-` (read paths from stdin) cannot be mixed with query paths");
         }
