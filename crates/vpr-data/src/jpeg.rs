@@ -24,13 +24,6 @@ pub fn is_jpeg(bytes: &[u8]) -> bool {
     bytes.starts_with(&[0xFF, 0xD8, 0xFF])
 }
 
-/// The name of the JPEG decoder this build uses, for fingerprints of decoded content.
-pub const DECODER: &str = if cfg!(feature = "libjpeg-turbo") {
-    "libjpeg-turbo-3.1"
-} else {
-    "image-rs"
-};
-
 /// Decodes a JPEG file's bytes: a one-component JPEG to 8-bit grey, any other to 8-bit RGB;
 /// `path` names the file in errors.
 #[cfg(feature = "libjpeg-turbo")]
