@@ -61,6 +61,36 @@ model = safetensors({
     "layers.1.weight": [[1, 0], [0, 1], [1, 1]], "layers.1.bias": [0, 0.1, -5],
 }, {"vpr-classifier": json.dumps({"format": 1, "config": config})})
 (out / "model" / "tiny.safetensors").write_bytes(model)
+
+# Structure-aware seeds for the pickle bounds: object arrays (numpy's own framing) whose pickle
+# nests lists thousands deep, and ones that reference one memoised list over and over (each
+# level ten references to the level below), in the ground-truth and precomputed targets.
+def object_npy(pickle_body):
+    header = "{'descr': '|O', 'fortran_order': False, 'shape': (1,), }"
+    header += " " * ((64 - (10 + len(header) + 1) % 64) % 64) + "\n"
+    return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header.encode() + pickle_body
+def nested(depth):
+    return b"\x80\x02" + b"]" * depth + b"a" * (depth - 1) + b"."
+def memo_bomb(levels, width=10):
+    body = b"\x80\x02](" + b"K\x00" * 1000 + b"eq\x00"
+    for level in range(1, levels + 1):
+        body += b"(" + (b"h" + bytes([level - 1])) * width + b"lq" + bytes([level])
+    return body + b"."
+import pickle as pk
+sys.setrecursionlimit(100000)
+deep = []
+for _ in range(3000):
+    deep = [deep]
+a = np.empty(1, dtype=object); a[0] = deep
+buf = io.BytesIO(); np.save(buf, a, allow_pickle=True)
+shared_list = list(range(1000))
+b = np.empty(2, dtype=object); b[0] = [shared_list] * 100; b[1] = [[shared_list] * 10] * 10
+buf2 = io.BytesIO(); np.save(buf2, b, allow_pickle=True)
+for target in ["ground_truth", "precomputed"]:
+    (out / target / "deep-3000-numpy.npy").write_bytes(buf.getvalue())
+    (out / target / "memo-shared-numpy.npy").write_bytes(buf2.getvalue())
+    (out / target / "deep-5000.npy").write_bytes(object_npy(nested(5000)))
+    (out / target / "memo-bomb-6.npy").write_bytes(object_npy(memo_bomb(6)))
 PY
 # A trained model and real records, if an artifact store is at hand.
 store="${VPR_ARTIFACTS:-$here/../artifacts}"

@@ -3,12 +3,12 @@
 manifests, one case each, beside this script. The files are committed; rerun after changing a
 case (python3 tests/corpus/generate.py). cases.toml lists each case, the command and the exact
 error it must give; tests/tests/bad_input_corpus.rs runs them through `vpr`."""
-import hashlib, io, json, pathlib, shutil, struct, zlib
+import hashlib, io, json, os, pathlib, shutil, struct, zlib
 
 import numpy as np
 
 HERE = pathlib.Path(__file__).resolve().parent
-for sub in ["datasets", "ground-truth", "matrices", "models", "manifests"]:
+for sub in ["datasets", "ground-truth", "matrices", "models", "manifests", "imports", "stores"]:
     shutil.rmtree(HERE / sub, ignore_errors=True)
     (HERE / sub).mkdir()
 
@@ -211,4 +211,137 @@ manifests("bad-dropout", experiment=EXPERIMENT + "[classifier]\ndropout = 1.5\n"
 manifests("bad-role", experiment=EXPERIMENT.replace('"combined"', '"training"'))
 manifests("bad-difference", experiment=EXPERIMENT + '[classifier]\ndifference = "sideways"\n')
 manifests("unknown-dataset", experiment=EXPERIMENT.replace('name = "good"', 'name = "elsewhere"'))
+
+# --- Second round (issue #24): images, layouts, hostile pickles, imports, parameters. ---
+
+# Images, each the one broken file of an otherwise good dataset.
+from PIL import Image  # Pillow writes the JPEGs; only this generator needs it
+
+def jpeg_bytes(w=16, h=12):
+    buf = io.BytesIO()
+    Image.fromarray(np.arange(w * h * 3, dtype=np.uint8).reshape(h, w, 3)).save(buf, "JPEG", quality=90)
+    return buf.getvalue()
+
+good_png = (HERE / "datasets" / "good" / "ref" / "0000001.png").read_bytes()
+def image_case(name, data, file_name="0000001.png"):
+    d = dataset("image-" + name)
+    (d / "ref" / "0000001.png").unlink()
+    (d / "ref" / file_name).write_bytes(data)
+    return d
+
+jpg = jpeg_bytes()
+image_case("truncated-jpeg", jpg[: len(jpg) // 2], "0000001.jpg")
+image_case("jpeg-no-end", jpg[:-2], "0000001.jpg")
+# A JPEG whose frame header claims 65,500 x 65,500 pixels: 12 GB decoded.
+sof = jpg.index(b"\xff\xc0")
+image_case("jpeg-huge-frame", jpg[: sof + 5] + struct.pack(">HH", 65500, 65500) + jpg[sof + 9 :], "0000001.jpg")
+def png_chunks(data):
+    pos, out = 8, []
+    while pos < len(data):
+        n = struct.unpack(">I", data[pos : pos + 4])[0]
+        out.append((data[pos + 4 : pos + 8], data[pos + 8 : pos + 8 + n]))
+        pos += 12 + n
+    return out
+def png_from(chunks):
+    return b"\x89PNG\r\n\x1a\n" + b"".join(
+        struct.pack(">I", len(c)) + k + c + struct.pack(">I", zlib.crc32(k + c)) for k, c in chunks)
+chunks = png_chunks(good_png)
+image_case("png-huge-header", png_from([(b"IHDR", struct.pack(">IIBBBBB", 100000, 100000, 8, 0, 0, 0, 0))] + chunks[1:]))
+image_case("png-zero-width", png_from([(b"IHDR", struct.pack(">IIBBBBB", 0, 6, 8, 0, 0, 0, 0))] + chunks[1:]))
+bad_crc = bytearray(good_png); bad_crc[-20] ^= 0xFF
+image_case("png-bad-crc", bytes(bad_crc))
+image_case("png-truncated", good_png[: len(good_png) - 16])
+image_case("gif-named-png", b"GIF89a\x01\x00\x01\x00\x00\x00\x00;")
+d = dataset("image-folder-named-png"); (d / "ref" / "0000001.png").unlink(); (d / "ref" / "0000001.png").mkdir()
+(d / "ref" / "0000001.png" / ".keep").write_text("")
+d = dataset("image-symlink-loop"); (d / "ref" / "0000001.png").unlink(); os.symlink("0000001.png", d / "ref" / "0000001.png")
+d = dataset("image-dangling-symlink"); (d / "ref" / "0000001.png").unlink(); os.symlink("gone.png", d / "ref" / "0000001.png")
+
+# Layouts.
+d = dataset("layout-gap", refs=4, gt="query,refs\n0,0\n1,1\n2,3\n"); (d / "ref" / "0000002.png").unlink()
+dataset("layout-ref-past-end-kept-row", gt="query,refs\n0,0\n1,1\n2,2 9\n")
+d = dataset("layout-nested-folder"); (d / "query" / "more").mkdir(); (d / "query" / "more" / ".keep").write_text("")
+d = dataset("layout-query-is-file"); shutil.rmtree(d / "query"); (d / "query").write_text("not a folder")
+
+# Hostile pickles (VPR-Bench ground truth and precomputed files are pickles inside .npy).
+def object_npy(pickle_body, shape=(1,)):
+    return npy("|O", shape, pickle_body)
+def nested_pickle(depth):
+    return b"\x80\x02" + b"]" * depth + b"a" * (depth - 1) + b"."
+def memo_bomb_pickle(levels, width=10):
+    body = b"\x80\x02](" + b"K\x00" * 1000 + b"eq\x00"
+    for level in range(1, levels + 1):
+        body += b"(" + (b"h" + bytes([level - 1])) * width + b"lq" + bytes([level])
+    return body + b"."
+(gt / "deep-nesting.npy").write_bytes(object_npy(nested_pickle(20000)))
+(gt / "memo-bomb.npy").write_bytes(object_npy(memo_bomb_pickle(8)))
+(gt / "memo-reused.npy").write_bytes(object_npy(b"\x80\x02]q\x00]q\x00."))
+(gt / "marks-only.npy").write_bytes(object_npy(b"\x80\x02" + b"(" * 100000 + b"."))
+# `os.system("touch pwned")` as Python's pickle would run it: never executed, only refused.
+(gt / "runs-code.npy").write_bytes(object_npy(b"\x80\x02cos\nsystem\nq\x00X\x0b\x00\x00\x00touch pwnedq\x01\x85q\x02Rq\x03."))
+(gt / "trailing-bytes.npy").write_bytes(object_array((1, 2), [0, [0]]) + b"garbage")
+dataset("gt-npy-empty", gt=object_array((0, 2), []), gt_name="ground_truth_new.npy")
+a = np.empty((2, 2), dtype=object); a[0, 0] = np.array([0]); a[0, 1] = np.array([0]); a[1, 0] = np.array([1]); a[1, 1] = np.array([1])
+buf = io.BytesIO(); np.save(buf, a, allow_pickle=True); (gt / "query-as-array.npy").write_bytes(buf.getvalue())
+(gt / "negative-ref.npy").write_bytes(object_array((2, 2), [0, [0], 1, [-3]]))
+
+# VPR-Bench precomputed files whose items disagree, imported with `vpr import vpr-bench`.
+imp = HERE / "imports"
+def precomputed(q=None, r=None, s=None, m=None, enc=0.5, match=1e-5):
+    m = np.array([[0.9, 0.1, 0.2], [0.3, 0.8, 0.1], [0.2, 0.3, 0.7]], dtype="<f4") if m is None else m
+    q = np.arange(len(m), dtype=np.int64) if q is None else q
+    r = np.argmax(m, axis=1).astype(np.int64) if r is None else r
+    s = m[np.arange(len(m)), np.clip(r.astype(int), 0, m.shape[1] - 1)].astype(np.float64) if s is None else s
+    a = np.empty(6, dtype=object)
+    for i, v in enumerate([q, r, s, m, enc, match]):
+        a[i] = v
+    buf = io.BytesIO(); np.save(buf, a, allow_pickle=True)
+    return buf.getvalue()
+(imp / "good.npy").write_bytes(precomputed())
+(imp / "retrieved-past-matrix.npy").write_bytes(precomputed(r=np.array([0, 1, 650])))
+(imp / "retrieved-not-integer.npy").write_bytes(precomputed(r=np.array([0.0, 1.5, 2.0])))
+(imp / "query-indices-shifted.npy").write_bytes(precomputed(q=np.array([1, 2, 3])))
+(imp / "score-not-in-matrix.npy").write_bytes(precomputed(s=np.array([0.9, 0.8, 0.5])))
+(imp / "retrieved-not-best.npy").write_bytes(precomputed(r=np.array([0, 1, 0])))
+(imp / "negative-seconds.npy").write_bytes(precomputed(enc=-1.0))
+nan_m = np.array([[0.9, np.nan, 0.2], [0.3, 0.8, 0.1], [0.2, 0.3, 0.7]], dtype="<f4")
+(imp / "nan-in-matrix.npy").write_bytes(precomputed(m=nan_m, r=np.array([0, 1, 2]), s=np.array([0.9, 0.8, 0.7])))
+(imp / "four-by-four.npy").write_bytes(precomputed(m=np.eye(4, dtype="<f4")))
+(imp / "deep-nesting.npy").write_bytes(object_npy(nested_pickle(20000)))
+(imp / "memo-bomb.npy").write_bytes(object_npy(memo_bomb_pickle(8)))
+
+# Matrices, again through `vpr recall`/`vpr fuse`.
+(m / "empty.npy").write_bytes(npy("<f4", (0, 0), b""))
+(m / "short-body.npy").write_bytes(npy("<f4", (1000, 1000), f4([0.5] * 9)))
+(m / "bool.npy").write_bytes(npy("|b1", (3, 3), b"\x01" * 9))
+(m / "three-by-two.npy").write_bytes(npy("<f4", (3, 2), f4([0.5] * 6)))
+(m / "good.npy").write_bytes(npy("<f4", (3, 3), f4([0.9, 0.1, 0.2, 0.3, 0.8, 0.1, 0.2, 0.3, 0.7])))
+
+# Parameters: classifier settings libtorch cannot take, and technique sizes past their bounds.
+manifests("lr-huge", experiment=EXPERIMENT + "[classifier]\nlearning_rate = 1e308\n")
+manifests("hidden-zero", experiment=EXPERIMENT + "[classifier]\nhidden = [0]\n")
+manifests("hidden-huge", experiment=EXPERIMENT + "[classifier]\nhidden = [4000000000]\n")
+manifests("hidden-deep", experiment=EXPERIMENT + "[classifier]\nhidden = [8, 8, 8, 8, 8, 8, 8, 8, 8]\n")
+manifests("batch-zero", experiment=EXPERIMENT + "[classifier]\nbatch_size = 0\n")
+manifests("epochs-huge", experiment=EXPERIMENT + "[classifier]\nmax_epochs = 1000000000\n")
+manifests("pca-zero", experiment=EXPERIMENT + "[classifier]\npca_dims = 0\n")
+manifests("sad-huge", techniques=TECHNIQUES.replace('kind = "sad"', 'kind = "sad"\nparams = { width = 100000, height = 100000 }'))
+manifests("hog-huge", techniques=TECHNIQUES.replace('kind = "hog"', 'kind = "hog"\nparams = { size = 1048576 }'))
+manifests("unknown-kind", techniques=TECHNIQUES.replace('kind = "hog"', 'kind = "sift"'))
+manifests("gt-negative-count", datasets=DATASET.replace('condition = "none"', 'condition = "none"\nn_queries = -3'))
+
+# Localisation databases beyond the model: the index itself.
+def database_with(name, change):
+    database(name, good_model)
+    d = HERE / "models" / name
+    change(d)
+database_with("index-not-json", lambda d: (d / "index.json").write_text("{ not json"))
+database_with("index-format-2", lambda d: (d / "index.json").write_text(
+    (d / "index.json").read_text().replace('"format": 1', '"format": 2')))
+database_with("refs-changed", lambda d: (d / "hog.npy").write_bytes(npy("<f4", (3, 4), f4([1.0] * 12))))
+database_with("refs-missing", lambda d: (d / "hog.npy").unlink())
+database_with("model-changed", lambda d: (d / "model.safetensors").write_bytes(good_model + b" "))
+# Artifact stores that cannot hold the artifact: a file where the dataset's folder goes.
+(HERE / "stores" / "blocked").mkdir()
+(HERE / "stores" / "blocked" / "good").write_text("a file where a folder should be")
 print("corpus written to", HERE)

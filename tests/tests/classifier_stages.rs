@@ -101,6 +101,7 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
             "--artifacts",
             "clean-artifacts",
             "similarity",
+            "--allow-gaps",
             "--dataset",
             data_root.join("gardens-point-thumbs").to_str().unwrap(),
             "--technique",

@@ -20,6 +20,7 @@ fn densevlad_similarity_localises_gardens_point() {
                 "--artifacts",
                 "artifacts",
                 "similarity",
+                "--allow-gaps",
                 "--dataset",
                 dataset,
                 "--technique",
@@ -34,6 +35,7 @@ fn densevlad_similarity_localises_gardens_point() {
     let out = run_vpr(
         &[
             "recall",
+            "--allow-gaps",
             "--dataset",
             dataset,
             "--similarity",

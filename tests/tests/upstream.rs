@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use vpr_data::dataset::load_image;
-use vpr_data::{Dataset, GroundTruth};
+use vpr_data::{Dataset, Gaps, GroundTruth};
 use vpr_tests::{FileServer, Serving, serve, shared_dir, vpr_bin};
 
 /// The default datasets and where their shared copies are.
@@ -116,8 +116,8 @@ fn stderr_of_failure(out: &Output) -> String {
 /// Asserts two datasets hold the same images, pixel for pixel, and the same ground truth.
 fn assert_same_content(derived: &Path, shared: &Path) {
     let (a, b) = (
-        Dataset::open(derived).unwrap(),
-        Dataset::open(shared).unwrap(),
+        Dataset::open_with(derived, Gaps::Allow).unwrap(),
+        Dataset::open_with(shared, Gaps::Allow).unwrap(),
     );
     assert_eq!(a.n_queries(), b.n_queries(), "{}", shared.display());
     assert_eq!(a.n_refs(), b.n_refs(), "{}", shared.display());

@@ -14,7 +14,8 @@ pub struct TestArgs {
     pub setup: SetupArgs,
 }
 
-/// The checks, in order: a name for messages and the cargo arguments.
+/// The checks, in order: a name for messages and the cargo arguments (format, lint, tests, a
+/// build of `vpr` without libtorch, the documentation with rustdoc's warnings as errors).
 ///
 /// Clippy and the tests cover every feature (ONNX Runtime, libtorch training), since setup has
 /// fetched their native libraries; with `--skip-torch` the libtorch feature is left out.
@@ -35,6 +36,19 @@ fn steps(skip_torch: bool) -> Vec<(&'static str, Vec<&'static str>)> {
             ),
         ),
         ("test", with(&["test", "--workspace"], &[])),
+        // What the README promises besides the tests: `vpr` builds without libtorch, and the
+        // API documentation has no broken links or other rustdoc warnings.
+        (
+            "build without libtorch",
+            vec!["build", "-p", "vpr-cli", "--no-default-features"],
+        ),
+        (
+            "doc",
+            with(
+                &["doc", "--no-deps", "--workspace"],
+                &["--config", "build.rustdocflags=[\"-D\", \"warnings\"]"],
+            ),
+        ),
     ]
 }
 

@@ -1,12 +1,20 @@
 //! The check that a machine without `../shared` reproduces the same results: `cargo xtask
-//! reproduce` of `default` run twice in sandboxes, once from the shared dataset mirror and once
-//! with nothing but the three public archives served on 127.0.0.1 (as GitHub would serve
-//! them), each with its own data root, artifact store and results; their `report.json` must be
-//! byte-identical. `vpr-bench-spedtest` then runs in the second sandbox from the VPR-Bench
-//! files unpacked into its cache.
+//! reproduce` of `default` run twice in sandboxes, once cold from the shared dataset mirror and
+//! once with nothing but the three public archives served on 127.0.0.1 (as GitHub would serve
+//! them), each with its own data root and results; their `report.json` must be byte-identical.
+//! `vpr-bench-spedtest` then runs in the second sandbox from the VPR-Bench files unpacked into
+//! its cache.
 //!
-//! A step of `cargo xtask test` (it needs the release build and two cold runs, about ten
-//! minutes here), and `cargo xtask upstream-check` on its own.
+//! The second run derives its datasets from the archives into an empty data root and cache but
+//! shares the first run's artifact store. Every artifact is keyed by the content checksum of
+//! the datasets it was computed from (decoded pixels and ground truth, not file bytes), so the
+//! check asserts that the second run adds nothing to the store: each key it asks for, built from
+//! the derived data, was already there. That is the statement "the public sources give the same
+//! data", proved for every stage, at the cost of the data stage alone; a second cold run would
+//! only repeat the pipeline's determinism, which the tests check, and doubled CI's longest step.
+//!
+//! A step of `cargo xtask test` (the release build and one cold run), and `cargo xtask
+//! upstream-check` on its own.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -61,14 +69,30 @@ pub fn run(root: &Path, shared: &Path) -> Result<()> {
     });
     let from_upstream = |experiment: &str| {
         sandbox(root, &work.join("upstream"), experiment, &env, |e| {
+            e.set("VPR_ARTIFACTS", work.join("mirror").join("artifacts"));
             e.set("VPR_CACHE", work.join("upstream").join("cache"));
             e.set("VPR_UPSTREAM_MIRROR", server.url.clone());
         })
     };
     let upstream_run = from_upstream("default");
-    for (name, ctx) in [("mirror", &mirror), ("upstream", &upstream_run)] {
-        println!("upstream-check: reproduce default from the {name}");
-        stages::run_all(ctx, &stages::experiment("default")?)?;
+    let default = stages::experiment("default")?;
+    println!("upstream-check: reproduce default from the mirror");
+    stages::run_all(&mirror, &default)?;
+    let store = work.join("mirror").join("artifacts");
+    let before = store_entries(&store)?;
+    println!("upstream-check: reproduce default from upstream");
+    stages::run_all(&upstream_run, &default)?;
+    let added: Vec<_> = store_entries(&store)?
+        .difference(&before)
+        .cloned()
+        .collect();
+    if !added.is_empty() {
+        bail!(
+            "default from upstream computed {} artifacts the mirror's run had not, so its data \
+             differ from the mirror's: {}",
+            added.len(),
+            added.join(", ")
+        );
     }
     let report = |ctx: &Context| {
         let path = ctx.results.join("report.json");
@@ -93,6 +117,26 @@ pub fn run(root: &Path, shared: &Path) -> Result<()> {
     }
     println!("upstream-check: vpr-bench-spedtest ran from the VPR-Bench files in the cache");
     Ok(())
+}
+
+/// The paths of the files below an artifact store, relative to it.
+fn store_entries(store: &Path) -> Result<std::collections::BTreeSet<String>> {
+    let mut entries = std::collections::BTreeSet::new();
+    let mut pending = vec![store.to_owned()];
+    while let Some(dir) = pending.pop() {
+        for entry in
+            std::fs::read_dir(&dir).with_context(|| format!("cannot list {}", dir.display()))?
+        {
+            let path = entry?.path();
+            if path.is_dir() {
+                pending.push(path);
+            } else {
+                let relative = path.strip_prefix(store).unwrap_or(&path);
+                entries.insert(relative.display().to_string());
+            }
+        }
+    }
+    Ok(entries)
 }
 
 /// A stage context that reads and writes only below `dir` (data root, artifact store,

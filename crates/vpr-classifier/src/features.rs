@@ -37,11 +37,12 @@ pub fn difference_features(
     Ok(out)
 }
 
-/// The base technique's top-1 reference of each query (ties to the lower index).
+/// The base technique's top-1 reference of each query (ties to the lower index, a NaN never
+/// wins; [`vpr_fusion::argmax`], the toolkit's one argmax).
 pub fn top1(similarity: ArrayView2<'_, f32>) -> Vec<usize> {
     similarity
         .axis_iter(Axis(0))
-        .map(|row| (0..row.len()).fold(0, |best, j| if row[j] > row[best] { j } else { best }))
+        .map(|row| vpr_fusion::argmax(row).unwrap_or(0))
         .collect()
 }
 

@@ -148,8 +148,8 @@ impl Classifier {
     /// The candidate with the highest output (the "none" output, if any, is not a choice: some
     /// technique must run); ties go to the earlier candidate.
     pub fn choose(&self, logits: ArrayView1<'_, f32>) -> usize {
-        let n = self.config.candidates.len();
-        (0..n).fold(0, |best, i| if logits[i] > logits[best] { i } else { best })
+        let n = self.config.candidates.len().min(logits.len());
+        vpr_fusion::argmax(logits.slice(ndarray::s![..n])).unwrap_or(0)
     }
 
     /// The chosen candidate for a query and its top-1 reference.

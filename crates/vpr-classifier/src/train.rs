@@ -3,47 +3,17 @@
 //! stop rule — ReduceLROnPlateau (factor 0.1, patience 1) and stop at the first drop.
 
 use ndarray::{Array1, Array2, ArrayView2};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use tch::nn::{self, ModuleT, OptimizerConfig};
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::model::{Classifier, Layer, ModelConfig};
+pub use crate::params::TrainParams;
 use crate::pca::Pca;
 use crate::{ClassifierError, Result};
 
 /// Held while a training runs; see [`train`].
 static TRAINING: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-/// Training settings, as the experiment manifest gives them.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TrainParams {
-    /// Widths of the hidden layers.
-    pub hidden: Vec<usize>,
-    /// Dropout after each hidden layer.
-    pub dropout: f64,
-    /// Adam's learning rate.
-    pub learning_rate: f64,
-    /// Mini-batch size.
-    pub batch_size: usize,
-    /// Upper bound on epochs.
-    pub max_epochs: usize,
-    /// Seed of libtorch's generator (initial weights, shuffling, dropout).
-    pub seed: u64,
-}
-
-impl Default for TrainParams {
-    /// The paper's final model.
-    fn default() -> Self {
-        TrainParams {
-            hidden: vec![32],
-            dropout: 0.126450,
-            learning_rate: 4.550325e-4,
-            batch_size: 8,
-            max_epochs: 100,
-            seed: 0,
-        }
-    }
-}
 
 /// One epoch of the training log.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -126,6 +96,7 @@ pub fn train(
     (train_x, train_y): (ArrayView2<'_, f32>, ArrayView2<'_, f32>),
     (val_x, val_y): (ArrayView2<'_, f32>, ArrayView2<'_, f32>),
 ) -> Result<(Classifier, TrainingLog)> {
+    params.validate()?;
     check(train_x, train_y)?;
     check(val_x, val_y)?;
     if train_y.iter().all(|&v| v <= 0.0) {
@@ -364,7 +335,7 @@ pub fn sweep(
     let unit = |rng: &mut rand_chacha::ChaCha8Rng| -> f64 {
         Uniform::new(0.0f64, 1.0).map_or(0.0, |u| u.sample(rng))
     };
-    let mut out = Vec::with_capacity(trials);
+    let mut out = Vec::new();
     for _ in 0..trials {
         let width = [32, 64, 128, 256][pick(&mut rng, 4)];
         let layers = 1 + pick(&mut rng, 3);

@@ -89,6 +89,17 @@ impl Context {
         })
     }
 
+    /// The pipeline on this context's data root and store, with VPR-Bench's files in
+    /// [`Context::vpr_bench_dir`] of `vpr_bench`, reporting on stderr.
+    pub fn pipeline(&self, vpr_bench: Option<&Path>) -> vpr_pipeline::Pipeline {
+        vpr_pipeline::Pipeline::new(
+            self.data_root.clone(),
+            self.store.clone(),
+            self.vpr_bench_dir(vpr_bench),
+        )
+        .with_observer(crate::progress::Bars { quiet: self.quiet })
+    }
+
     /// Prints a summary line on stderr unless quiet.
     pub fn say(&self, line: impl AsRef<str>) {
         if !self.quiet {

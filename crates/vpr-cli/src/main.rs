@@ -2,11 +2,7 @@
 
 mod cmd;
 mod context;
-mod cost;
-mod evaluation;
 mod experiment;
-mod learned;
-mod pipeline;
 mod progress;
 
 use std::path::PathBuf;

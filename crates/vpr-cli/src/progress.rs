@@ -23,6 +23,38 @@ pub fn bar(len: u64, what: &str, quiet: bool) -> ProgressBar {
     bar
 }
 
+/// The pipeline's observer on the command line: a bar per stage and summary lines on stderr,
+/// neither under `--quiet`.
+pub struct Bars {
+    /// Show nothing.
+    pub quiet: bool,
+}
+
+/// One stage's bar.
+struct StageBar(ProgressBar);
+
+impl vpr_pipeline::Progress for StageBar {
+    fn inc(&self) {
+        self.0.inc(1);
+    }
+
+    fn finish(&self) {
+        self.0.finish_and_clear();
+    }
+}
+
+impl vpr_pipeline::Observer for Bars {
+    fn start(&self, len: u64, label: &str) -> Box<dyn vpr_pipeline::Progress> {
+        Box::new(StageBar(bar(len, label, self.quiet)))
+    }
+
+    fn say(&self, line: &str) {
+        if !self.quiet {
+            eprintln!("{line}");
+        }
+    }
+}
+
 /// A byte-counting bar per download, shown while an archive arrives.
 pub struct Downloads {
     quiet: bool,

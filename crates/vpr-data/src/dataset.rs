@@ -22,6 +22,23 @@ pub const IMAGE_EXTENSIONS: &[&str] = &[
 /// The ground-truth file names looked for, in order.
 pub const GROUND_TRUTH_FILES: &[&str] = &["ground_truth_new.npy", "ground_truth.csv"];
 
+/// Whether a dataset may skip numbers in its image names and name references past its last one.
+///
+/// Images are indexed by their position in integer order, so a missing file (`ref/0000050.jpg`
+/// deleted) silently shifts every later reference against the ground truth. By default a gap in
+/// the numbering, or a ground-truth reference past the last one, is therefore an error;
+/// [`Gaps::Allow`] is for datasets numbered that way on purpose (VPR-Bench's Gardens Point
+/// ground truth names references 200 and 201 of 200, the ends of tolerance windows), and drops
+/// such references from their rows, as VPR-Bench's evaluation ignores them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Gaps {
+    /// A gap or a reference past the last one is an error.
+    #[default]
+    Refuse,
+    /// Gaps are accepted and references past the last one dropped.
+    Allow,
+}
+
 /// A dataset on disk: its image lists and its ground truth, fitted to its size.
 #[derive(Debug, Clone)]
 pub struct Dataset {
@@ -43,18 +60,44 @@ pub struct ImageStats {
 }
 
 impl Dataset {
-    /// Opens the dataset in `root`: lists its images and reads and fits its ground truth.
+    /// Opens the dataset in `root`: lists its images and reads and fits its ground truth; a gap
+    /// in the numbering or a reference past the last one is an error (see [`Gaps`]).
     pub fn open(root: &Path) -> Result<Self> {
+        Self::open_with(root, Gaps::Refuse)
+    }
+
+    /// [`Dataset::open`], with gaps refused or allowed.
+    pub fn open_with(root: &Path, gaps: Gaps) -> Result<Self> {
+        if root.exists() && !root.is_dir() {
+            return Err(DataError::NotAFolder {
+                path: root.to_owned(),
+                what: "dataset",
+            });
+        }
         if !root.is_dir() {
             return Err(DataError::io(
                 root,
                 std::io::Error::new(std::io::ErrorKind::NotFound, "no such dataset folder"),
             ));
         }
-        let queries = list_images(&root.join("query"), "query")?;
-        let refs = list_images(&root.join("ref"), "ref")?;
+        let mut sides = Vec::new();
+        for what in ["query", "ref"] {
+            let indexed = list_indexed(&root.join(what), what)?;
+            if gaps == Gaps::Refuse
+                && let Some(w) = indexed.windows(2).find(|w| w[1].0 != w[0].0 + 1)
+            {
+                return Err(DataError::NumberingGap {
+                    path: w[1].1.clone(),
+                    before: w[0].1.clone(),
+                    missing: w[0].0 + 1,
+                });
+            }
+            sides.push(indexed.into_iter().map(|(_, p)| p).collect::<Vec<_>>());
+        }
+        let refs = sides.pop().unwrap_or_default();
+        let queries = sides.pop().unwrap_or_default();
         let (ground_truth, bind_report) =
-            GroundTruth::read(&ground_truth_path(root)?)?.bind(queries.len(), refs.len())?;
+            GroundTruth::read(&ground_truth_path(root)?)?.bind(queries.len(), refs.len(), gaps)?;
         let name = root.file_name().map_or_else(
             || root.display().to_string(),
             |n| n.to_string_lossy().into_owned(),
@@ -196,6 +239,14 @@ pub fn load_image(path: &Path) -> Result<DynamicImage> {
 /// Hidden files (names starting with `.`) are passed over; any other file that is not an image
 /// by its extension is an error, since a stray file would shift every later index.
 pub fn list_images(dir: &Path, what: &'static str) -> Result<Vec<PathBuf>> {
+    Ok(list_indexed(dir, what)?
+        .into_iter()
+        .map(|(_, p)| p)
+        .collect())
+}
+
+/// [`list_images`] with each file's index.
+fn list_indexed(dir: &Path, what: &'static str) -> Result<Vec<(u64, PathBuf)>> {
     if !dir.is_dir() {
         let root = dir.parent().unwrap_or(dir);
         return Err(DataError::MissingFolder {
@@ -216,7 +267,9 @@ pub fn list_images(dir: &Path, what: &'static str) -> Result<Vec<PathBuf>> {
             .extension()
             .and_then(|e| e.to_str())
             .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()));
-        if !is_image || !path.is_file() {
+        // Follows links: a dangling link or a loop is named with the OS's reason.
+        let meta = fs::metadata(&path).map_err(|e| DataError::io(&path, e))?;
+        if !is_image || !meta.is_file() {
             return Err(DataError::NotAnImage {
                 path,
                 expected: "png, jpg, bmp, tif, ppm, webp",
@@ -239,7 +292,7 @@ pub fn list_images(dir: &Path, what: &'static str) -> Result<Vec<PathBuf>> {
             index: w[0].0,
         });
     }
-    Ok(indexed.into_iter().map(|(_, p)| p).collect())
+    Ok(indexed)
 }
 
 /// The last run of digits in a file's stem: `Image012.jpg` → 12.
@@ -283,7 +336,7 @@ pub fn content_checksum(root: &Path) -> Result<String> {
         text.extend(lines);
     }
     text.push_str(&ground_truth_lines(&ground_truth));
-    Ok(hex::encode(Sha256::digest(text.as_bytes())))
+    Ok(sha256_hex(text.as_bytes()))
 }
 
 /// One image's line of [`content_checksum`]'s text.
@@ -294,7 +347,7 @@ fn image_line(path: &Path) -> Result<String> {
         image.width(),
         image.height(),
         image.color(),
-        hex::encode(Sha256::digest(image.as_bytes()))
+        sha256_hex(image.as_bytes())
     ))
 }
 
@@ -310,6 +363,12 @@ fn ground_truth_lines(ground_truth: &GroundTruth) -> String {
         text.push('\n');
     }
     text
+}
+
+/// The sha256 of `bytes`, as lower-case hex: the toolkit's one spelling of a checksum (artifact
+/// records, dataset content, database files).
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    hex::encode(Sha256::digest(bytes))
 }
 
 /// The sha256 of one file, as lower-case hex.
@@ -356,6 +415,58 @@ mod tests {
         assert!(msg.contains("index 2 is also used by"), "{msg}");
     }
 
+    #[test]
+    fn a_missing_file_is_an_error_not_a_shift() {
+        // Four references, the ground truth matching query i to reference i; then ref 1 goes.
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path();
+        for side in ["query", "ref"] {
+            fs::create_dir(root.join(side)).unwrap();
+            for i in 0..4 {
+                png(
+                    &root.join(side).join(format!("{i:07}.png")),
+                    [i as u8; 6],
+                    true,
+                );
+            }
+        }
+        fs::write(
+            root.join("ground_truth.csv"),
+            "query,refs\n0,0\n1,1\n2,2\n3,3\n",
+        )
+        .unwrap();
+        assert_eq!(Dataset::open(root).unwrap().n_refs(), 4);
+        fs::remove_file(root.join("ref/0000001.png")).unwrap();
+        let msg = Dataset::open(root).unwrap_err().to_string();
+        let (ref_dir, before) = (root.join("ref"), root.join("ref/0000000.png"));
+        assert_eq!(
+            msg,
+            format!(
+                "{}: no image is numbered 1 (the one before is {}); a missing file would shift \
+                 every later index against the ground truth, so gaps are allowed only where asked \
+                 for (`--allow-gaps`, or `allow_gaps = true` in the dataset's manifest entry)",
+                ref_dir.join("0000002.png").display(),
+                before.display()
+            )
+        );
+        // Allowed, the gap is accepted but the ground truth's reference 3 is past the end.
+        let msg = Dataset::open_with(root, Gaps::Allow)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.ends_with("query 3 lists reference 3, but the dataset has 3 references"),
+            "{msg}"
+        );
+        // Numbering may start anywhere: 1-based folders are no gap.
+        fs::rename(root.join("ref/0000000.png"), root.join("ref/0000001.png")).unwrap();
+        fs::write(
+            root.join("ground_truth.csv"),
+            "query,refs\n0,0\n1,1\n2,2\n3,2\n",
+        )
+        .unwrap();
+        assert_eq!(Dataset::open(root).unwrap().n_refs(), 3);
+    }
+
     /// Writes a 2x1 RGB PNG with the given pixel values at the given compression.
     fn png(path: &Path, pixels: [u8; 6], fast: bool) {
         use image::codecs::png::{CompressionType, FilterType, PngEncoder};
@@ -383,7 +494,7 @@ mod tests {
         fs::write(root.join("ground_truth.csv"), "query,refs\n0,0\n").unwrap();
         let a = content_checksum(root).unwrap();
         // The documented text, hashed here independently of the implementation.
-        let hash = |b: &[u8]| hex::encode(Sha256::digest(b));
+        let hash = sha256_hex;
         let text = format!(
             "vpr-dataset-content 1\nquery 1\n2 1 Rgb8 {}\nref 1\n2 1 Rgb8 {}\nground-truth 1\n0: 0\n",
             hash(&pixels),

@@ -61,6 +61,20 @@ pub enum DataError {
         /// The shared index.
         index: u64,
     },
+    /// The images of a folder skip a number, which would shift every later index.
+    #[error(
+        "{path}: no image is numbered {missing} (the one before is {before}); a missing file \
+         would shift every later index against the ground truth, so gaps are allowed only where \
+         asked for (`--allow-gaps`, or `allow_gaps = true` in the dataset's manifest entry)"
+    )]
+    NumberingGap {
+        /// The first file after the gap.
+        path: PathBuf,
+        /// The last file before it.
+        before: PathBuf,
+        /// The first number missing.
+        missing: u64,
+    },
     /// An image could not be decoded.
     #[error("{path}: cannot decode image: {error}")]
     Image {
@@ -78,6 +92,14 @@ pub enum DataError {
         path: PathBuf,
         /// What it is (`a character device`, `a fifo`, `a folder`…).
         kind: &'static str,
+    },
+    /// A path that should be a folder is something else.
+    #[error("{path}: the {what} must be a folder, but this is not one")]
+    NotAFolder {
+        /// The path.
+        path: PathBuf,
+        /// What the folder is for (`artifact store`, `dataset`).
+        what: &'static str,
     },
     /// A JPEG could not be decoded by libjpeg-turbo (corrupt, truncated or too large).
     #[error("{path}: cannot decode jpeg: {reason}")]
@@ -141,6 +163,24 @@ pub enum DataError {
         /// The file.
         path: PathBuf,
         /// The decoder's message.
+        reason: String,
+    },
+    /// A pickle breaks a bound on its nesting or on what it expands to, checked before decoding.
+    #[error("{path}: pickle refused at byte {offset} of its stream: it {reason}")]
+    PickleBounds {
+        /// The file.
+        path: PathBuf,
+        /// Offset of the opcode in the pickle stream.
+        offset: usize,
+        /// The bound broken.
+        reason: String,
+    },
+    /// The items of a file disagree with each other.
+    #[error("{path}: items disagree: {reason}")]
+    Inconsistent {
+        /// The file.
+        path: PathBuf,
+        /// How they disagree.
         reason: String,
     },
     /// A pickle decoded to something other than the expected structure.

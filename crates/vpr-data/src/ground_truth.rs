@@ -22,6 +22,7 @@ use std::path::{Path, PathBuf};
 use serde_pickle::Value;
 
 use crate::atomic::write_atomic;
+use crate::dataset::Gaps;
 use crate::npy::{DType, NpyFile};
 use crate::pickle::{self, PickledData};
 use crate::{DataError, Result};
@@ -241,11 +242,18 @@ impl GroundTruth {
 
     /// Fits this ground truth to a dataset of `n_queries` × `n_refs`.
     ///
-    /// The row count must equal the query count. VPR-Bench's files list tolerance windows that
-    /// can run past the last reference (GardensPointWalking's last query lists refs 197–201 of
-    /// 200): such indices are dropped and counted in the report. A row whose references all lie
-    /// past the end is an error, since then the file belongs to another dataset.
-    pub fn bind(mut self, n_queries: usize, n_refs: usize) -> Result<(Self, BindReport)> {
+    /// The row count must equal the query count. A reference past the last one is an error
+    /// with [`Gaps::Refuse`]: a dataset missing a file, or the file of another dataset. With
+    /// [`Gaps::Allow`], for VPR-Bench's files whose tolerance windows run past the last
+    /// reference (GardensPointWalking's last query lists refs 197–201 of 200), such indices are
+    /// dropped and counted in the report; a row whose references all lie past the end is still
+    /// an error, since then the file belongs to another dataset.
+    pub fn bind(
+        mut self,
+        n_queries: usize,
+        n_refs: usize,
+        gaps: Gaps,
+    ) -> Result<(Self, BindReport)> {
         if self.rows.len() != n_queries {
             return Err(DataError::GroundTruthQueries {
                 path: self.path,
@@ -257,11 +265,11 @@ impl GroundTruth {
         for (query, row) in self.rows.iter_mut().enumerate() {
             let keep = row.partition_point(|&r| r < n_refs);
             if keep < row.len() {
-                if keep == 0 {
+                if keep == 0 || gaps == Gaps::Refuse {
                     return Err(DataError::RefOutOfRange {
                         path: self.path.clone(),
                         query,
-                        ref_idx: row[0] as i64,
+                        ref_idx: row[keep] as i64,
                         n_refs,
                     });
                 }
@@ -405,9 +413,14 @@ mod tests {
     }
 
     #[test]
-    fn bind_clips_tolerance_windows_and_rejects_foreign_rows() {
+    fn bind_refuses_references_past_the_end_or_clips_them_where_allowed() {
         let gt = GroundTruth::from_rows("gt", vec![vec![0, 1], vec![1, 2, 3, 4]]);
-        let (bound, report) = gt.clone().bind(2, 3).unwrap();
+        let msg = gt.clone().bind(2, 3, Gaps::Refuse).unwrap_err().to_string();
+        assert_eq!(
+            msg,
+            "gt: query 1 lists reference 3, but the dataset has 3 references"
+        );
+        let (bound, report) = gt.clone().bind(2, 3, Gaps::Allow).unwrap();
         assert_eq!(bound.correct(1), &[1, 2]);
         assert_eq!(
             report,
@@ -416,12 +429,12 @@ mod tests {
                 rows_clipped: 1
             }
         );
-        let msg = gt.clone().bind(2, 1).unwrap_err().to_string();
+        let msg = gt.clone().bind(2, 1, Gaps::Allow).unwrap_err().to_string();
         assert_eq!(
             msg,
             "gt: query 1 lists reference 1, but the dataset has 1 references"
         );
-        let msg = gt.bind(3, 5).unwrap_err().to_string();
+        let msg = gt.bind(3, 5, Gaps::Allow).unwrap_err().to_string();
         assert_eq!(
             msg,
             "gt: ground truth has 2 rows but the dataset has 3 queries"

@@ -60,7 +60,7 @@ pub struct DatasetEntry {
     /// Where the content comes from (pinned by default).
     #[serde(default, skip_serializing_if = "is_pinned")]
     pub source: DatasetSource,
-    /// sha256 over the sorted (relative path, file sha256) list; see
+    /// sha256 over the dataset's decoded content (images and ground truth); see
     /// [`content_checksum`](crate::dataset::content_checksum). Required when pinned; a
     /// user-supplied dataset may have none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -75,6 +75,21 @@ pub struct DatasetEntry {
     /// data root nor the mirror has it (pinned only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recipe: Option<Recipe>,
+    /// Whether the image numbering may skip and the ground truth name references past the
+    /// last one (see [`Gaps`](crate::Gaps)); say why beside it.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub allow_gaps: bool,
+}
+
+impl DatasetEntry {
+    /// How gaps in this dataset are treated.
+    pub fn gaps(&self) -> crate::Gaps {
+        if self.allow_gaps {
+            crate::Gaps::Allow
+        } else {
+            crate::Gaps::Refuse
+        }
+    }
 }
 
 fn is_pinned(source: &DatasetSource) -> bool {
@@ -138,14 +153,57 @@ impl DatasetEntry {
     }
 }
 
+/// Which implementation runs a technique.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum TechniqueKind {
+    /// Sum of absolute differences of patch-normalised thumbnails.
+    #[serde(rename = "sad")]
+    Sad,
+    /// OpenCV's HOG descriptor.
+    #[serde(rename = "hog")]
+    Hog,
+    /// CoHOG: HOG over entropy-selected regions.
+    #[serde(rename = "cohog")]
+    CoHog,
+    /// DenseVLAD: dense RootSIFT with a learned vocabulary.
+    #[serde(rename = "densevlad")]
+    DenseVlad,
+    /// A network run with ONNX Runtime.
+    #[serde(rename = "onnx")]
+    Onnx,
+    /// A similarity matrix VPR-Bench stored.
+    #[serde(rename = "vpr-bench-precomputed")]
+    VprBenchPrecomputed,
+}
+
+impl TechniqueKind {
+    /// The kind as manifests write it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TechniqueKind::Sad => "sad",
+            TechniqueKind::Hog => "hog",
+            TechniqueKind::CoHog => "cohog",
+            TechniqueKind::DenseVlad => "densevlad",
+            TechniqueKind::Onnx => "onnx",
+            TechniqueKind::VprBenchPrecomputed => "vpr-bench-precomputed",
+        }
+    }
+}
+
+impl std::fmt::Display for TechniqueKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// One technique's entry in `techniques.toml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TechniqueEntry {
     /// The name experiments and the CLI refer to it by.
     pub name: String,
-    /// Which implementation runs it (`hog`, `cohog`, `sad`, `onnx`, `vpr-bench-precomputed`…).
-    pub kind: String,
+    /// Which implementation runs it.
+    pub kind: TechniqueKind,
     /// What it is, in a sentence.
     #[serde(default)]
     pub description: String,
@@ -155,6 +213,9 @@ pub struct TechniqueEntry {
     /// The implementation's parameters, checked by the implementation.
     #[serde(default)]
     pub params: toml::Table,
+    /// The manifest file the entry was read from, for messages about its parameters.
+    #[serde(skip)]
+    pub manifest: PathBuf,
 }
 
 /// A dataset's part in an experiment.
@@ -464,8 +525,11 @@ pub fn parse_datasets_file(
 /// Parses a `techniques.toml`-style file's text (`[[technique]]` tables); `path` names the
 /// file in errors.
 pub fn parse_techniques(path: &Path, text: &str) -> Result<Vec<TechniqueEntry>> {
-    let file = parse_toml::<TechniquesFile>(path, text)?.technique;
+    let mut file = parse_toml::<TechniquesFile>(path, text)?.technique;
     check_unique(path, file.iter().map(|t| t.name.as_str()))?;
+    for entry in &mut file {
+        entry.manifest = path.to_owned();
+    }
     Ok(file)
 }
 
@@ -663,17 +727,10 @@ impl Manifests {
             .map_err(in_file)?
             .clone();
         let c = &params.classifier;
-        if c.pca_dims == 0 || c.batch_size == 0 || c.max_epochs == 0 {
-            return Err(invalid(
-                "pca_dims, batch_size and max_epochs must be positive".into(),
-            ));
-        }
-        let valid =
-            (0.0..1.0).contains(&c.dropout) && c.learning_rate.is_finite() && c.learning_rate > 0.0;
-        if !valid {
-            return Err(invalid(
-                "dropout must lie in [0, 1) and learning_rate be positive".into(),
-            ));
+        // The training settings' ranges are the classifier's (`vpr_classifier::TrainParams`),
+        // checked where an experiment is read for training.
+        if c.pca_dims == 0 {
+            return Err(invalid("pca_dims must be positive".into()));
         }
         if !["query-minus-ref", "ref-minus-query"].contains(&c.difference.as_str()) {
             return Err(invalid(format!(
@@ -926,9 +983,16 @@ paths = ["a/**"]
             ]
         );
         assert_eq!(e.features.name, "netvlad");
-        let kinds: Vec<&str> = e.techniques().iter().map(|t| t.kind.as_str()).collect();
-        assert_eq!(kinds.iter().filter(|k| **k == "onnx").count(), 7);
-        for t in e.techniques().iter().filter(|t| t.kind == "onnx") {
+        let kinds: Vec<TechniqueKind> = e.techniques().iter().map(|t| t.kind).collect();
+        assert_eq!(
+            kinds.iter().filter(|k| **k == TechniqueKind::Onnx).count(),
+            7
+        );
+        for t in e
+            .techniques()
+            .iter()
+            .filter(|t| t.kind == TechniqueKind::Onnx)
+        {
             assert!(!t.params.contains_key("sha256"), "{}", t.name);
             let model = t.params["model"].as_str().unwrap();
             assert!(
@@ -959,7 +1023,7 @@ paths = ["a/**"]
         // Nothing under an empty data root; one file per onnx technique, none exists.
         let tmp = tempfile::tempdir().unwrap();
         let missing = e.missing(tmp.path(), |t| {
-            Ok(if t.kind == "onnx" {
+            Ok(if t.kind == TechniqueKind::Onnx {
                 vec![NeededFile {
                     what: "model file".into(),
                     path: tmp.path().join(format!("{}.onnx", t.name)),

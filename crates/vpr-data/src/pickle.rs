@@ -43,8 +43,14 @@ pub(crate) enum PickledData {
     Bytes(Vec<u8>),
 }
 
-/// Decodes a pickle stream with the options every numpy pickle needs.
+/// Decodes a pickle stream with the options every numpy pickle needs, once it is known to stay
+/// within [`pickle_bounds`](crate::pickle_bounds)' depth and size bounds.
 pub(crate) fn decode(path: &Path, bytes: &[u8]) -> Result<Value> {
+    crate::pickle_bounds::check(bytes).map_err(|(offset, breach)| DataError::PickleBounds {
+        path: path.to_owned(),
+        offset,
+        reason: breach.to_string(),
+    })?;
     let options = DeOptions::new()
         .replace_unresolved_globals()
         .keep_restore_state();
@@ -56,6 +62,9 @@ pub(crate) fn decode(path: &Path, bytes: &[u8]) -> Result<Value> {
 
 /// A short description of a value for error messages.
 pub(crate) fn describe(value: &Value) -> String {
+    if let Some(array) = as_array(value) {
+        return format!("a numpy array of shape {:?}", array.shape);
+    }
     match value {
         Value::None => "None".into(),
         Value::Bool(_) => "a bool".into(),

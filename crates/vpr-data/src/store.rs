@@ -12,7 +12,6 @@ use std::path::{Path, PathBuf};
 use ndarray::{Array, Dimension};
 use ndarray_npy::{ReadableElement, WritableElement};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 
 use crate::atomic::write_atomic;
 use crate::npy::{read_array_from_bytes, to_npy_bytes};
@@ -38,7 +37,7 @@ impl ArtifactKey {
         // serde_json writes struct fields in declaration order and maps in key order for
         // BTreeMap, so the same determinants always give the same bytes.
         let json = serde_json::to_vec(determinants).unwrap_or_default();
-        let digest = hex::encode(Sha256::digest(&json));
+        let digest = crate::dataset::sha256_hex(&json);
         ArtifactKey {
             dataset: sanitize(dataset),
             technique: sanitize(technique),
@@ -85,7 +84,7 @@ impl ArtifactRecord {
     pub fn of(key: &ArtifactKey, data: &[u8]) -> Self {
         ArtifactRecord {
             key: key.clone(),
-            sha256: hex::encode(Sha256::digest(data)),
+            sha256: crate::dataset::sha256_hex(data),
             bytes: data.len() as u64,
         }
     }
@@ -102,7 +101,7 @@ impl ArtifactRecord {
     pub fn matches(&self, key: &ArtifactKey, data: &[u8]) -> bool {
         self.key == *key
             && self.bytes == data.len() as u64
-            && self.sha256 == hex::encode(Sha256::digest(data))
+            && self.sha256 == crate::dataset::sha256_hex(data)
     }
 }
 
@@ -191,6 +190,10 @@ impl ArtifactStore {
                     reason: format!("artifact store: cannot write {}: {e}", dir.display()),
                 }
             }
+            _ if self.root.exists() && !self.root.is_dir() => DataError::NotAFolder {
+                path: self.root.clone(),
+                what: "artifact store",
+            },
             _ => DataError::io(dir, e),
         }
     }

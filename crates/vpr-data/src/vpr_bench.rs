@@ -31,6 +31,20 @@ pub struct Precomputed {
     pub match_seconds: f64,
 }
 
+/// Where VPR-Bench keeps the stored outputs of technique folder `folder` on dataset folder
+/// `dataset`, under VPR-Bench's files `vpr_bench_dir` (`precomputed_matches/` as it ships).
+pub fn precomputed_path(
+    vpr_bench_dir: &std::path::Path,
+    dataset: &str,
+    folder: &str,
+) -> std::path::PathBuf {
+    vpr_bench_dir
+        .join("precomputed_matches")
+        .join(dataset)
+        .join(folder)
+        .join("precomputed_data_corrected.npy")
+}
+
 /// Reads a `precomputed_data_corrected.npy` file.
 pub fn read_precomputed(path: &Path) -> Result<Precomputed> {
     let bytes = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
@@ -102,12 +116,79 @@ pub fn precomputed_from_bytes(path: &Path, bytes: Vec<u8>) -> Result<Precomputed
         Array2::from_shape_vec((rows, cols), matrix.into_iter().map(|v| v as f32).collect())
             .map_err(|e| unexpected(e.to_string()))?;
     check_finite(path, &similarity)?;
+    let items = Items {
+        query_indices: &query_indices,
+        retrieved: &retrieved,
+        best_scores: &best_scores,
+        similarity: &similarity,
+    };
+    let (encode_seconds, match_seconds) = (seconds(4)?, seconds(5)?);
+    items
+        .check(encode_seconds, match_seconds)
+        .map_err(|reason| DataError::Inconsistent {
+            path: path.to_owned(),
+            reason,
+        })?;
     Ok(Precomputed {
         query_indices: query_indices.into_iter().map(|v| v as i64).collect(),
         retrieved: retrieved.into_iter().map(|v| v as i64).collect(),
         best_scores: best_scores.into_iter().map(|v| v as f32).collect(),
         similarity,
-        encode_seconds: seconds(4)?,
-        match_seconds: seconds(5)?,
+        encode_seconds,
+        match_seconds,
     })
+}
+
+/// The per-query items of a precomputed file, as read.
+struct Items<'a> {
+    query_indices: &'a [f64],
+    retrieved: &'a [f64],
+    best_scores: &'a [f64],
+    similarity: &'a Array2<f32>,
+}
+
+impl Items<'_> {
+    /// Checks the items against each other, as VPR-Bench writes them: query `i` has index `i`,
+    /// its retrieved reference is a column of the matrix holding the row's highest score, and
+    /// its best score is that entry (to float32 rounding); the timings are finite and not
+    /// negative. Every file VPR-Bench ships holds these exactly.
+    fn check(&self, encode_seconds: f64, match_seconds: f64) -> std::result::Result<(), String> {
+        let cols = self.similarity.ncols();
+        for (query, row) in self.similarity.outer_iter().enumerate() {
+            let index = self.query_indices[query];
+            if index != query as f64 {
+                return Err(format!(
+                    "item 0 gives query {query} the index {index}, not {query}"
+                ));
+            }
+            let retrieved = self.retrieved[query];
+            if retrieved.fract() != 0.0 || !(0.0..cols as f64).contains(&retrieved) {
+                return Err(format!(
+                    "item 1 retrieves reference {retrieved} for query {query}, but the matrix \
+                     (item 3) has {cols} references"
+                ));
+            }
+            let entry = row[retrieved as usize];
+            let best = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            if entry < best {
+                return Err(format!(
+                    "item 1 retrieves reference {retrieved} for query {query}, scored {entry} in \
+                     the matrix (item 3), whose row peaks at {best}"
+                ));
+            }
+            let score = self.best_scores[query];
+            if score as f32 != entry {
+                return Err(format!(
+                    "item 2 scores query {query}'s retrieval {score}, but the matrix (item 3) \
+                     holds {entry}"
+                ));
+            }
+        }
+        for (item, seconds) in [(4, encode_seconds), (5, match_seconds)] {
+            if !(seconds.is_finite() && seconds >= 0.0) {
+                return Err(format!("item {item} gives {seconds} seconds"));
+            }
+        }
+        Ok(())
+    }
 }

@@ -60,6 +60,7 @@ fn entry(checksum: String, url: Option<String>) -> DatasetEntry {
         obtain: None,
         url,
         recipe: None,
+        allow_gaps: false,
     }
 }
 

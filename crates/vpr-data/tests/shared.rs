@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use vpr_data::testing::shared_dir;
-use vpr_data::{Dataset, GroundTruth, read_precomputed};
+use vpr_data::{Dataset, Gaps, GroundTruth, read_precomputed};
 
 #[test]
 fn reads_every_vpr_bench_ground_truth_file() {
@@ -70,8 +70,21 @@ fn opens_the_five_shared_datasets() {
         ("sped-thumbs", 607, 0),
     ];
     for (name, n, clipped) in expected {
-        let ds =
-            Dataset::open(&shared.join("datasets").join(name)).unwrap_or_else(|e| panic!("{e:#}"));
+        let dir = shared.join("datasets").join(name);
+        // Gardens Point's ground truth names references past the last one: allowed only when
+        // asked for (its manifest entry does).
+        let gaps = if clipped > 0 {
+            let refused = Dataset::open(&dir).unwrap_err().to_string();
+            assert!(
+                refused
+                    .ends_with("query 198 lists reference 200, but the dataset has 200 references"),
+                "{refused}"
+            );
+            Gaps::Allow
+        } else {
+            Gaps::Refuse
+        };
+        let ds = Dataset::open_with(&dir, gaps).unwrap_or_else(|e| panic!("{e:#}"));
         assert_eq!((ds.n_queries(), ds.n_refs()), (n, n), "{name}");
         assert_eq!(ds.bind_report().rows_clipped, clipped, "{name}");
         assert_eq!(ds.ground_truth().n_without_match(), 0, "{name}");

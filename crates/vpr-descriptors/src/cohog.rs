@@ -35,7 +35,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
 use crate::matching::dot_products;
-use crate::technique::{Technique, check_dims};
+use crate::technique::{MAX_SIDE, Technique};
 use crate::{DescriptorError, Result};
 
 /// Bumped whenever CoHOG's output changes, so cached descriptors are recomputed.
@@ -53,9 +53,6 @@ pub const ENTROPY_SIDE: usize = 100;
 pub const ENTROPY_RADIUS: usize = 5;
 /// Divisor of a region's entropy-window sum: `8·(cell_size·4·cell_size)`.
 const ENTROPY_NORM: f64 = (8 * (CELL * 4 * CELL)) as f64;
-
-/// Largest accepted working size (a 4096² image is already 64 MiB of gradients).
-const MAX_SIZE: u32 = 4096;
 
 /// CoHOG parameters as written in a manifest, not yet checked.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -92,11 +89,11 @@ impl CoHogParams {
             param: param.into(),
             reason,
         };
-        if !(2 * CELL as u32..=MAX_SIZE).contains(&self.size) {
+        if !(2 * CELL as u32..=MAX_SIDE).contains(&self.size) {
             return Err(bad(
                 "size",
                 format!(
-                    "{} is outside {}..={MAX_SIZE} (two 16-pixel cells at least)",
+                    "{} is outside {}..={MAX_SIDE} (two 16-pixel cells at least)",
                     self.size,
                     2 * CELL
                 ),
@@ -341,15 +338,14 @@ impl Technique for CoHog {
         Ok(())
     }
 
-    fn similarity(
+    fn score_rows(
         &self,
         queries: ArrayView2<'_, f32>,
         refs: ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
-        check_dims("cohog", queries, refs, self.dim())?;
         let refs = refs.as_standard_layout();
         let queries = queries.as_standard_layout();
-        let mut out = Array2::<f32>::zeros((queries.nrows(), refs.nrows()));
+        let mut out = crate::technique::zeros("cohog", queries.nrows(), refs.nrows())?;
         ndarray::Zip::from(out.rows_mut())
             .and(queries.rows())
             .par_for_each(|mut row, q| {

@@ -25,7 +25,7 @@ use serde_json::{Value, json};
 
 use crate::dsift::{self, GreyImage, PhowOptions};
 use crate::kmeans::KMeansOptions;
-use crate::technique::{Technique, check_dims};
+use crate::technique::{MAX_SIDE, MAX_TRAINING_ROWS, Technique};
 use crate::vlad::{self, HardVlad, PcaWhitening, Vocabulary};
 use crate::{DescriptorError, Result};
 
@@ -34,9 +34,6 @@ const VERSION: u32 = 2;
 
 /// The technique kind.
 const KIND: &str = "densevlad";
-
-/// Largest working side accepted.
-const MAX_SIDE: u32 = 4096;
 
 /// DenseVLAD parameters as written in a manifest, not yet checked.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -123,8 +120,14 @@ impl DenseVladParams {
         if self.words == 0 || self.words > 4096 {
             return Err(param("words", "must be in 1..=4096"));
         }
-        if self.kmeans_iterations == 0 {
-            return Err(param("kmeans_iterations", "must be positive"));
+        if !(1..=10_000).contains(&self.kmeans_iterations) {
+            return Err(param("kmeans_iterations", "must be in 1..=10000"));
+        }
+        if self.training_descriptors > MAX_TRAINING_ROWS {
+            return Err(param(
+                "training_descriptors",
+                format!("at most {MAX_TRAINING_ROWS}"),
+            ));
         }
         if self.training_descriptors < self.words {
             return Err(param(
@@ -430,15 +433,6 @@ impl Technique for DenseVlad {
             None => self.spec.vlad_into(image, &self.vocabulary, out)?,
         }
         Ok(())
-    }
-
-    fn similarity(
-        &self,
-        queries: ArrayView2<'_, f32>,
-        refs: ArrayView2<'_, f32>,
-    ) -> Result<ndarray::Array2<f32>> {
-        check_dims(KIND, queries, refs, self.dim())?;
-        Ok(crate::matching::cosine_similarity(queries, refs))
     }
 
     /// With a PCA, the VLAD vector is the first stage and the whitening, one matrix product

@@ -25,6 +25,16 @@ pub enum DescriptorError {
         /// Why not.
         reason: String,
     },
+    /// A matrix too large to allocate.
+    #[error("technique `{technique}`: a {rows}x{cols} matrix of f32 is too large to allocate")]
+    TooLarge {
+        /// The technique.
+        technique: &'static str,
+        /// Rows asked for.
+        rows: usize,
+        /// Columns asked for.
+        cols: usize,
+    },
     /// Descriptor rows of the wrong length for this technique.
     #[error("technique `{technique}`: descriptors have {found} values, expected {expected}")]
     Dim {

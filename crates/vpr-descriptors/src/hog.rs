@@ -30,11 +30,11 @@
 //! gradient and gives the all-zero descriptor (OpenCV's value too); nothing produces NaN.
 
 use image::DynamicImage;
-use ndarray::{Array2, ArrayView2, ArrayViewMut1};
+use ndarray::ArrayViewMut1;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-use crate::technique::{Technique, check_dims};
+use crate::technique::{MAX_SIDE, Technique};
 use crate::{DescriptorError, Result};
 
 /// Bumped whenever HOG's output changes, so cached descriptors are recomputed.
@@ -48,8 +48,6 @@ const STRIDE: usize = 8;
 const BINS: usize = 9;
 /// Bins plus one slot for the vote of bin 8's upper neighbour (bin 0), folded in afterwards.
 const SLOTS: usize = BINS + 1;
-/// Largest working resolution accepted.
-const MAX_SIZE: u32 = 4096;
 
 /// HOG parameters as written in a manifest, not yet checked.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -81,13 +79,13 @@ impl HogParams {
     /// Checks that the working resolution tiles into blocks.
     pub fn validate(self) -> Result<Hog> {
         let size = self.size;
-        if size < BLOCK as u32 || !size.is_multiple_of(STRIDE as u32) || size > MAX_SIZE {
+        if size < BLOCK as u32 || !size.is_multiple_of(STRIDE as u32) || size > MAX_SIDE {
             return Err(DescriptorError::Param {
                 technique: "hog",
                 param: "size".into(),
                 reason: format!(
                     "{size} must be a multiple of the block stride {STRIDE} between the block \
-                     side {BLOCK} and {MAX_SIZE}"
+                     side {BLOCK} and {MAX_SIDE}"
                 ),
             });
         }
@@ -733,21 +731,13 @@ impl Technique for Hog {
         }
         Ok(())
     }
-
-    fn similarity(
-        &self,
-        queries: ArrayView2<'_, f32>,
-        refs: ArrayView2<'_, f32>,
-    ) -> Result<Array2<f32>> {
-        check_dims("hog", queries, refs, self.dim())?;
-        Ok(crate::matching::cosine_similarity(queries, refs))
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use image::{ImageBuffer, Luma, LumaA, Rgb, RgbImage, Rgba};
+    use ndarray::Array2;
     use proptest::prelude::*;
 
     fn hog(size: u32) -> Hog {

@@ -51,7 +51,7 @@ use serde_json::{Value, json};
 use sha2::{Digest, Sha256};
 
 use crate::kmeans::KMeansOptions;
-use crate::technique::{Technique, check_dims};
+use crate::technique::{MAX_SIDE, MAX_TRAINING_ROWS, Technique};
 use crate::vlad::{Assignment, PcaWhitening, Vocabulary};
 use crate::{DescriptorError, Result};
 
@@ -351,8 +351,15 @@ impl OnnxParams {
         {
             return Err(param("sha256", "must be 64 hex digits"));
         }
-        if self.width == 0 || self.height == 0 {
-            return Err(param("width", "input sides must be positive"));
+        for (name, side) in [("width", self.width), ("height", self.height)] {
+            if !(1..=MAX_SIDE).contains(&side) {
+                return Err(param(name, format!("{side} is outside 1..={MAX_SIDE}")));
+            }
+        }
+        if let Some(s) = self.resize_shorter
+            && s > MAX_SIDE
+        {
+            return Err(param("resize_shorter", format!("{s} is above {MAX_SIDE}")));
         }
         match (self.resize, self.resize_shorter) {
             (ResizePolicy::Stretch, Some(_)) => {
@@ -404,8 +411,10 @@ impl OnnxParams {
         if let Some((name, _)) = vlad_only.iter().find(|(_, set)| *set && !vlad) {
             return Err(param(name, "only used with `vlad` pooling"));
         }
-        if self.vlad_words == Some(0) {
-            return Err(param("vlad_words", "must be positive"));
+        if let Some(k) = self.vlad_words
+            && !(1..=4096).contains(&k)
+        {
+            return Err(param("vlad_words", format!("{k} is outside 1..=4096")));
         }
         if let Some(a) = self.vlad_alpha
             && !(a.is_finite() && a > 0.0)
@@ -420,14 +429,37 @@ impl OnnxParams {
                 format!("{n} features cannot train {} words", self.words()),
             ));
         }
-        if self.pca_whiten == Some(0) {
+        if let Some(n) = self.vlad_training_features
+            && n > MAX_TRAINING_ROWS
+        {
             return Err(param(
-                "pca_whiten",
-                "must be positive (leave it out for no whitening)",
+                "vlad_training_features",
+                format!("{n} is above {MAX_TRAINING_ROWS}"),
             ));
         }
-        if self.batch_size == 0 {
-            return Err(param("batch_size", "must be positive"));
+        if let Some(d) = self.pca_whiten
+            && !(1..=4096).contains(&d)
+        {
+            return Err(param(
+                "pca_whiten",
+                format!("{d} is outside 1..=4096 (leave it out for no whitening)"),
+            ));
+        }
+        // One batch's input tensor is batch × 3 × width × height f32 values; keep it within
+        // 1 GiB so that a batch size cannot ask for more memory than the images need.
+        let batch_values =
+            self.batch_size as u64 * 3 * u64::from(self.width) * u64::from(self.height);
+        if self.batch_size == 0 || batch_values > 1 << 28 {
+            return Err(param(
+                "batch_size",
+                format!(
+                    "{} is outside 1..={} for {}x{} inputs (a batch's input tensor stays within 1 GiB)",
+                    self.batch_size,
+                    (1u64 << 28) / (3 * u64::from(self.width) * u64::from(self.height)).max(1),
+                    self.width,
+                    self.height
+                ),
+            ));
         }
         if self.input.is_empty() || self.output.is_empty() {
             return Err(param("output", "tensor names must not be empty"));
@@ -1244,12 +1276,11 @@ impl Technique for OnnxTechnique {
         Ok(())
     }
 
-    fn similarity(
+    fn score_rows(
         &self,
         queries: ArrayView2<'_, f32>,
         refs: ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
-        check_dims(KIND, queries, refs, self.dim())?;
         Ok(match self.params.matching {
             Matching::Cosine => crate::matching::cosine_similarity(queries, refs),
             Matching::Dot => crate::matching::dot_products(queries, refs),

@@ -7,7 +7,7 @@ use ndarray::{Array2, ArrayView2, ArrayViewMut1};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-use crate::technique::{Technique, check_dims};
+use crate::technique::{MAX_SIDE, Technique};
 use crate::{DescriptorError, Result};
 
 /// Bumped whenever SAD's output changes, so cached descriptors are recomputed.
@@ -49,8 +49,10 @@ impl SadParams {
             param: param.into(),
             reason,
         };
-        if self.width == 0 || self.height == 0 {
-            return Err(bad("width", "thumbnail sides must be positive".into()));
+        for (param, side) in [("width", self.width), ("height", self.height)] {
+            if !(1..=MAX_SIDE).contains(&side) {
+                return Err(bad(param, format!("{side} is outside 1..={MAX_SIDE}")));
+            }
         }
         if self.patch == 0
             || !self.width.is_multiple_of(self.patch)
@@ -123,14 +125,13 @@ impl Technique for Sad {
         Ok(())
     }
 
-    fn similarity(
+    fn score_rows(
         &self,
         queries: ArrayView2<'_, f32>,
         refs: ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
-        check_dims("sad", queries, refs, self.dim())?;
         let n = self.dim() as f32;
-        let mut out = Array2::<f32>::zeros((queries.nrows(), refs.nrows()));
+        let mut out = crate::technique::zeros("sad", queries.nrows(), refs.nrows())?;
         ndarray::Zip::from(out.rows_mut())
             .and(queries.rows())
             .par_for_each(|mut row, q| {
@@ -150,6 +151,27 @@ mod tests {
 
     fn sad() -> Sad {
         SadParams::default().validate().unwrap()
+    }
+
+    #[test]
+    fn thumbnail_sides_are_bounded() {
+        let huge = SadParams {
+            width: 100_000,
+            height: 100_000,
+            patch: 8,
+        };
+        assert_eq!(
+            huge.validate().unwrap_err().to_string(),
+            "technique `sad`: parameter `width`: 100000 is outside 1..=4096"
+        );
+        let flat = SadParams {
+            height: 0,
+            ..SadParams::default()
+        };
+        assert_eq!(
+            flat.validate().unwrap_err().to_string(),
+            "technique `sad`: parameter `height`: 0 is outside 1..=4096"
+        );
     }
 
     #[test]

@@ -26,12 +26,27 @@ pub trait Technique: Send + Sync {
     /// Describes one image into `out` (of length [`dim`](Self::dim)).
     fn describe_into(&self, image: &DynamicImage, out: ArrayViewMut1<'_, f32>) -> Result<()>;
 
-    /// The query×reference similarity matrix (higher = more similar) of descriptor rows.
+    /// The query×reference similarity matrix (higher = more similar) of descriptor rows, once
+    /// both are checked to have [`dim`](Self::dim) columns. A technique gives its matching as
+    /// [`score_rows`](Self::score_rows) and keeps this check.
     fn similarity(
         &self,
         queries: ArrayView2<'_, f32>,
         refs: ArrayView2<'_, f32>,
-    ) -> Result<Array2<f32>>;
+    ) -> Result<Array2<f32>> {
+        check_dims(self.kind(), queries, refs, self.dim())?;
+        self.score_rows(queries, refs)
+    }
+
+    /// The similarity of every query row with every reference row, both already of
+    /// [`dim`](Self::dim) columns: by default their cosine, one matrix product.
+    fn score_rows(
+        &self,
+        queries: ArrayView2<'_, f32>,
+        refs: ArrayView2<'_, f32>,
+    ) -> Result<Array2<f32>> {
+        Ok(crate::matching::cosine_similarity(queries, refs))
+    }
 
     /// Describes one image into a new row.
     fn describe(&self, image: &DynamicImage) -> Result<Vec<f32>> {
@@ -94,6 +109,14 @@ impl<T: Technique + ?Sized> Technique for std::sync::Arc<T> {
         refs: ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
         (**self).similarity(queries, refs)
+    }
+
+    fn score_rows(
+        &self,
+        queries: ArrayView2<'_, f32>,
+        refs: ArrayView2<'_, f32>,
+    ) -> Result<Array2<f32>> {
+        (**self).score_rows(queries, refs)
     }
 
     fn stage_dim(&self) -> Option<usize> {
@@ -161,6 +184,28 @@ where
     Ok(())
 }
 
+/// The longest image side any technique works at (thumbnails, working resolutions, network
+/// inputs): 4096 pixels, so one working image is at most 16 M pixels.
+pub const MAX_SIDE: u32 = 4096;
+
+/// The most training descriptors or features a learned technique may ask for (16 M rows).
+pub const MAX_TRAINING_ROWS: usize = 1 << 24;
+
+/// A zeroed `rows × cols` matrix, or an error where its size overflows or the allocation fails
+/// (a clear error instead of an abort, for sizes that come from user data).
+pub fn zeros(technique: &'static str, rows: usize, cols: usize) -> Result<Array2<f32>> {
+    let too_large = || DescriptorError::TooLarge {
+        technique,
+        rows,
+        cols,
+    };
+    let len = rows.checked_mul(cols).ok_or_else(too_large)?;
+    let mut data = Vec::new();
+    data.try_reserve_exact(len).map_err(|_| too_large())?;
+    data.resize(len, 0.0);
+    Array2::from_shape_vec((rows, cols), data).map_err(|_| too_large())
+}
+
 /// Describes `n` images in parallel into an `n × dim` matrix; `load(i)` decodes image `i` (the
 /// caller's IO) and `tick` is called once per image, for progress.
 pub fn describe_all<E>(
@@ -172,7 +217,7 @@ pub fn describe_all<E>(
 where
     E: From<DescriptorError> + Send,
 {
-    let mut out = Array2::<f32>::zeros((n, technique.dim()));
+    let mut out = zeros(technique.kind(), n, technique.dim())?;
     describe_into_rows(technique, 0, out.view_mut(), &load, tick)?;
     Ok(out)
 }
@@ -240,6 +285,21 @@ pub fn check_dims(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn matrices_too_large_to_allocate_are_an_error() {
+        assert_eq!(zeros("sad", 2, 3).unwrap().dim(), (2, 3));
+        for (rows, cols) in [(usize::MAX, 2), (1 << 40, 1 << 20)] {
+            assert_eq!(
+                zeros("sad", rows, cols).unwrap_err(),
+                DescriptorError::TooLarge {
+                    technique: "sad",
+                    rows,
+                    cols
+                }
+            );
+        }
+    }
     use crate::sad::SadParams;
     use image::{GrayImage, Luma};
 

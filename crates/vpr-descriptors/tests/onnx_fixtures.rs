@@ -745,3 +745,57 @@ fn an_unpinned_model_loads_and_its_found_sha256_keys_the_fingerprint() {
         pinned.describe(&img).unwrap()
     );
 }
+
+#[test]
+fn sizes_and_counts_are_bounded_before_anything_is_allocated() {
+    // `check` reads no model, so this runs without ONNX Runtime.
+    let refused = |p: OnnxParams| p.check().unwrap_err().to_string();
+    let base = identity;
+    assert_eq!(
+        refused(OnnxParams {
+            width: 100_000,
+            ..base()
+        }),
+        "technique `onnx`: parameter `width`: 100000 is outside 1..=4096"
+    );
+    assert_eq!(
+        refused(OnnxParams {
+            height: 0,
+            ..base()
+        }),
+        "technique `onnx`: parameter `height`: 0 is outside 1..=4096"
+    );
+    assert_eq!(
+        refused(OnnxParams {
+            width: 1024,
+            height: 1024,
+            batch_size: 100,
+            ..base()
+        }),
+        "technique `onnx`: parameter `batch_size`: 100 is outside 1..=85 for 1024x1024 inputs \
+         (a batch's input tensor stays within 1 GiB)"
+    );
+    assert_eq!(
+        refused(OnnxParams {
+            pooling: Pooling::Vlad,
+            vlad_words: Some(1 << 40),
+            ..base()
+        }),
+        "technique `onnx`: parameter `vlad_words`: 1099511627776 is outside 1..=4096"
+    );
+    assert_eq!(
+        refused(OnnxParams {
+            pca_whiten: Some(1 << 20),
+            ..base()
+        }),
+        "technique `onnx`: parameter `pca_whiten`: 1048576 is outside 1..=4096 (leave it out for no whitening)"
+    );
+    OnnxParams {
+        width: 1024,
+        height: 1024,
+        batch_size: 85,
+        ..base()
+    }
+    .check()
+    .unwrap();
+}

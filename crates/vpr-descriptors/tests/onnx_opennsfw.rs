@@ -40,7 +40,7 @@ fn entries() -> Vec<TechniqueEntry> {
 
 fn params(name: &str) -> OnnxParams {
     let entry = entries().into_iter().find(|e| e.name == name).unwrap();
-    assert_eq!(entry.kind, "onnx");
+    assert_eq!(entry.kind, vpr_data::TechniqueKind::Onnx);
     toml::Value::Table(entry.params).try_into().unwrap()
 }
 

@@ -1,6 +1,27 @@
 //! Evaluation of place-recognition results: Recall@N of a query×reference similarity matrix
 //! against ground truth, VPR-Bench's precision–recall figures, the strategies of the paper's
 //! Table II, the report and its figures.
+//!
+//! # Example
+//!
+//! Recall@1 and Recall@2 of three queries: the first finds its place first, the second second,
+//! the third not at all.
+//!
+//! ```
+//! use ndarray::array;
+//! use vpr_data::GroundTruth;
+//! use vpr_eval::recall_at;
+//!
+//! let gt = GroundTruth::from_rows("gt", vec![vec![0], vec![1], vec![2]]);
+//! let similarity = array![
+//!     [0.9, 0.1, 0.0],
+//!     [0.8, 0.5, 0.1],
+//!     [0.3, 0.2, 0.1],
+//! ];
+//! let recall = recall_at(similarity.view(), &gt, &[1, 2])?;
+//! assert_eq!(recall, vec![1.0 / 3.0, 2.0 / 3.0]);
+//! # Ok::<(), vpr_eval::EvalError>(())
+//! ```
 
 pub mod cost;
 pub mod figures;

@@ -184,9 +184,9 @@ impl DatasetOutcomes {
     }
 }
 
-/// The candidate with the most Recall@1 hits, ties to the lower index; `None` without
-/// candidates.
-fn best_pair(n_candidates: usize, hits: impl Fn(usize) -> usize) -> Option<usize> {
+/// The candidate with the most Recall@1 hits, ties to the lower index: the best pair of the
+/// paper, over whichever queries `hits` counts; `None` without candidates.
+pub fn best_pair(n_candidates: usize, hits: impl Fn(usize) -> usize) -> Option<usize> {
     (0..n_candidates).max_by_key(|&c| (hits(c), std::cmp::Reverse(c)))
 }
 

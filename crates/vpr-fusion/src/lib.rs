@@ -4,6 +4,24 @@
 //! A constant vector (max = min) normalises to zeros rather than NaN, so a technique that cannot
 //! tell references apart for a query adds nothing to the fused score. NaN or infinite scores are
 //! an error naming the technique and the query.
+//!
+//! # Example
+//!
+//! Two techniques that each put a wrong reference first for one of two queries put the right
+//! one first for both once fused:
+//!
+//! ```
+//! use ndarray::array;
+//! use vpr_fusion::{argmax, fused_argmax};
+//!
+//! // Rows are queries, columns references; query 0 matches reference 0, query 1 reference 2.
+//! let a = array![[0.9, 0.1, 0.0], [0.2, 0.3, 0.25]];
+//! let b = array![[0.4, 0.5, 0.0], [0.0, 0.1, 1.0]];
+//! assert_eq!(argmax(a.row(1)), Some(1)); // a alone is wrong on query 1
+//! assert_eq!(argmax(b.row(0)), Some(1)); // b alone is wrong on query 0
+//! assert_eq!(fused_argmax(&[a.view(), b.view()])?, vec![0, 2]);
+//! # Ok::<(), vpr_fusion::FusionError>(())
+//! ```
 
 use ndarray::{Array1, Array2, ArrayView1, ArrayView2, ArrayViewMut1, Axis, Zip};
 use rayon::prelude::*;

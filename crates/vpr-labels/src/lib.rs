@@ -4,6 +4,27 @@
 //! These are what the complementarity classifier learns. Alongside them: each technique alone,
 //! MPF of all techniques (the brute-force comparison), the paper's curation of training data,
 //! Table I's counts and per-pair statistics.
+//!
+//! # Example
+//!
+//! A base that localises only the first of two queries, and a candidate that localises only the
+//! second: their fusion localises both, so the pair is labelled 1 for each.
+//!
+//! ```
+//! use ndarray::array;
+//! use vpr_data::GroundTruth;
+//! use vpr_labels::label;
+//!
+//! let gt = GroundTruth::from_rows("gt", vec![vec![0], vec![2]]);
+//! let base = array![[0.9, 0.1, 0.0], [0.2, 0.3, 0.25]];
+//! let candidate = array![[0.4, 0.5, 0.0], [0.0, 0.1, 1.0]];
+//! let labels = label(("base", base.view()), &[("candidate", candidate.view())], &gt)?;
+//! assert_eq!(labels.pairs, array![[1], [1]]);
+//! // Alone, column 0 the base: each localises one query.
+//! assert_eq!(labels.alone, array![[1, 0], [0, 1]]);
+//! assert_eq!(labels.stats(&[0, 1]).oracle, 1.0);
+//! # Ok::<(), vpr_labels::LabelError>(())
+//! ```
 
 use std::ops::Range;
 

@@ -9,10 +9,10 @@ use std::path::{Path, PathBuf};
 
 use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use vpr_classifier::Classifier;
 use vpr_data::atomic::write_atomic;
 use vpr_data::npy::{read_matrix_f32, to_npy_bytes};
+use vpr_data::sha256_hex;
 
 use crate::{LocalizeError, Result};
 
@@ -111,10 +111,6 @@ pub struct Database {
     refs: Vec<Array2<f32>>,
     /// The classifier.
     pub classifier: Classifier,
-}
-
-fn sha256_hex(bytes: &[u8]) -> String {
-    hex::encode(Sha256::digest(bytes))
 }
 
 /// The references file of a technique.

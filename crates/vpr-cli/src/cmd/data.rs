@@ -31,6 +31,9 @@ pub struct CheckArgs {
     /// Check the datasets of this experiment (a name or a path to its TOML) instead.
     #[arg(long, conflicts_with = "targets")]
     experiment: Option<String>,
+    /// For dataset folders given by path (a manifest dataset says so with `allow_gaps`).
+    #[command(flatten)]
+    gaps: super::GapsArg,
 }
 
 /// Arguments of `vpr data fetch`.
@@ -133,7 +136,7 @@ fn check(ctx: &Context, args: CheckArgs) -> Result<()> {
     };
     let mut failed = 0;
     for target in &targets {
-        match check_one(ctx, target) {
+        match check_one(ctx, target, args.gaps.gaps()) {
             Ok(line) => println!("{line}"),
             Err(e) => {
                 failed += 1;
@@ -148,7 +151,7 @@ fn check(ctx: &Context, args: CheckArgs) -> Result<()> {
 }
 
 /// Checks one target and returns its summary line.
-fn check_one(ctx: &Context, target: &str) -> Result<String> {
+fn check_one(ctx: &Context, target: &str, gaps: vpr_data::Gaps) -> Result<String> {
     let path = Path::new(target);
     if path.is_file() {
         let gt = GroundTruth::read(path)?;
@@ -161,7 +164,7 @@ fn check_one(ctx: &Context, target: &str) -> Result<String> {
         ));
     }
     if path.is_dir() {
-        return check_dataset(ctx, path, None);
+        return check_dataset(ctx, path, None, gaps);
     }
     let manifests = ctx.manifests()?;
     let entry = manifests.dataset(target).with_context(|| {
@@ -184,15 +187,20 @@ fn check_one(ctx: &Context, target: &str) -> Result<String> {
             entry.name
         );
     }
-    check_dataset(ctx, &dir, Some(entry))
+    check_dataset(ctx, &dir, Some(entry), entry.gaps())
 }
 
-fn check_dataset(ctx: &Context, dir: &Path, entry: Option<&DatasetEntry>) -> Result<String> {
+fn check_dataset(
+    ctx: &Context,
+    dir: &Path,
+    entry: Option<&DatasetEntry>,
+    gaps: vpr_data::Gaps,
+) -> Result<String> {
     let verified = match entry {
         Some(entry) => Some(verify(entry, dir)?),
         None => None,
     };
-    let ds = Dataset::open(dir)?;
+    let ds = Dataset::open_with(dir, gaps)?;
     if let Some(e) = entry {
         let count = |found: usize, recorded: Option<usize>| recorded.is_none_or(|r| r == found);
         if !count(ds.n_queries(), e.n_queries) || !count(ds.n_refs(), e.n_refs) {

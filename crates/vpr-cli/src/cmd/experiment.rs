@@ -8,9 +8,10 @@ use std::time::Instant;
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand};
 
+use vpr_pipeline::{ExperimentRun, Side};
+
 use crate::context::Context;
 use crate::experiment::ExperimentArgs;
-use crate::pipeline::{self, Side, StageDataset};
 
 /// Experiment commands.
 #[derive(Debug, Subcommand)]
@@ -39,29 +40,26 @@ pub fn run(ctx: &Context, command: ExperimentCommand) -> Result<()> {
 
 /// Every technique's matrix on every dataset, and the features technique's descriptors.
 fn similarity(ctx: &Context, args: CheckArgs) -> Result<()> {
-    let experiment = args.exp.read(ctx)?;
-    let bench = &args.exp.vpr_bench_dir(ctx);
-    let mut techniques = vec![&experiment.base];
-    techniques.extend(&experiment.candidates);
-    let training = pipeline::Training::Experiment(&experiment);
-    for (entry, _) in &experiment.datasets {
-        let sd = StageDataset::open_entry(ctx, entry)?;
+    let pipeline = args.exp.pipeline(ctx);
+    let run = ExperimentRun::open(&pipeline, args.exp.read(ctx)?)?;
+    let exp = run.experiment();
+    let techniques: Vec<_> = [&exp.base].into_iter().chain(&exp.candidates).collect();
+    for d in run.datasets() {
         for t in &techniques {
-            let built = pipeline::build(ctx, t, &toml::Table::new(), &training)?;
             let start = Instant::now();
-            let m = pipeline::similarity(ctx, &sd, &t.name, &built, bench)?;
+            let m = run.similarity(&d.sd, t)?;
             println!(
                 "{} {}: {}x{} similarity matrix ({:.1}s)",
-                entry.name,
+                d.entry.name,
                 t.name,
                 m.nrows(),
                 m.ncols(),
                 start.elapsed().as_secs_f64()
             );
         }
-        let features = pipeline::build(ctx, &experiment.features, &toml::Table::new(), &training)?;
+        let features = run.built(&exp.features);
         for side in [Side::Query, Side::Ref] {
-            pipeline::descriptors(ctx, &sd, &experiment.features.name, &features, side)?;
+            pipeline.descriptors(&d.sd, &exp.features.name, features, side)?;
         }
     }
     Ok(())
@@ -71,7 +69,7 @@ fn similarity(ctx: &Context, args: CheckArgs) -> Result<()> {
 fn check(ctx: &Context, args: CheckArgs) -> Result<()> {
     let experiment = args.exp.read(ctx)?;
     let bench = &args.exp.vpr_bench_dir(ctx);
-    let missing = experiment.missing(&ctx.data_root, |t| pipeline::needed_files(t, bench));
+    let missing = experiment.missing(&ctx.data_root, |t| vpr_pipeline::needed_files(t, bench));
     if missing.is_empty() {
         println!("ready");
         return Ok(());

@@ -60,6 +60,7 @@ pub fn run(ctx: &Context, args: FuseArgs) -> Result<()> {
     if args.similarities.len() < 2 {
         bail!("fusion needs at least two --similarity matrices");
     }
+    super::refuse_input_as_output(&args.out, args.similarities.iter().map(|p| p.as_path()))?;
     if args.top_k == Some(0) {
         bail!("--top-k must be at least 1");
     }

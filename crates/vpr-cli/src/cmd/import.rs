@@ -26,15 +26,18 @@ pub struct VprBenchArgs {
     /// Check that the matrix fits this dataset's query and reference counts.
     #[arg(long)]
     dataset: Option<PathBuf>,
+    #[command(flatten)]
+    gaps: super::GapsArg,
 }
 
 /// Runs an import command.
 pub fn run(ctx: &Context, command: ImportCommand) -> Result<()> {
     let ImportCommand::VprBench(args) = command;
+    super::refuse_input_as_output(&args.out, [args.input.as_path()])?;
     let pre = read_precomputed(&args.input)?;
     let (rows, cols) = pre.similarity.dim();
     if let Some(dir) = &args.dataset {
-        Dataset::open(dir)?.check_matrix(&args.input, rows, cols)?;
+        Dataset::open_with(dir, args.gaps.gaps())?.check_matrix(&args.input, rows, cols)?;
     }
     npy::write_array(&args.out, &pre.similarity)?;
     ctx.say(format!(

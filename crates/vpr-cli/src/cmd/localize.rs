@@ -4,7 +4,7 @@
 //! on the same query, and a summary of each (Recall@1 with ground truth, p50/p95 time) follows.
 
 use std::collections::BTreeMap;
-use std::io::Write as _;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result, bail};
@@ -17,9 +17,10 @@ use vpr_descriptors::Technique;
 use vpr_eval::report::Online;
 use vpr_localize::{Database, Localization, Localizer, Summary, summarize};
 
-use crate::cmd::evaluate::write_json;
+use vpr_pipeline::Pipeline;
+
+use crate::cmd::write_json;
 use crate::context::Context;
-use crate::pipeline::{self, Built, StageDataset};
 
 /// Arguments of `vpr localize`.
 #[derive(Debug, Args)]
@@ -36,6 +37,10 @@ pub struct LocalizeArgs {
     /// i.
     #[arg(long, conflicts_with = "own_queries")]
     ground_truth: Option<PathBuf>,
+    /// With `--ground-truth`: drop its references past the database's last one instead of
+    /// refusing the file.
+    #[command(flatten)]
+    gaps: super::GapsArg,
     /// References to report per query (at least 1).
     #[arg(long, default_value_t = std::num::NonZeroUsize::MIN.saturating_add(4))]
     top: std::num::NonZeroUsize,
@@ -81,59 +86,14 @@ struct Line<'a> {
 
 /// Runs `vpr localize`.
 pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
-    let index = Database::read_index(&args.db)?;
-    if let Some(expected) = &args.experiment
-        && *expected != index.experiment
-    {
-        bail!(
-            "database {} was built for experiment `{}`, not `{expected}`",
-            args.db.display(),
-            index.experiment
-        );
+    if let Some(summary) = &args.summary {
+        refuse_summary_over_inputs(summary, &args)?;
     }
-    let db = Database::open(&args.db)?;
-    let manifests = ctx.manifests()?;
-    // Learned techniques find in the store (or learn) what the database's experiment learned;
-    // the experiment is read only when one of them needs it.
-    let learned = db.index.techniques.iter().any(|t| {
-        manifests
-            .technique(&t.name)
-            .is_ok_and(|e| e.kind == "densevlad")
-    });
-    let experiment = if learned {
-        Some(
-            manifests
-                .experiment(&db.index.experiment)
-                .with_context(|| {
-                    format!(
-                        "database {} has learned techniques: their experiment is needed",
-                        args.db.display()
-                    )
-                })?,
-        )
-    } else {
-        None
-    };
-    let training = match &experiment {
-        Some(e) => pipeline::Training::Experiment(e),
-        None => pipeline::Training::None,
-    };
-    let mut built: BTreeMap<String, Built> = BTreeMap::new();
-    for t in &db.index.techniques {
-        let entry = manifests.technique(&t.name).with_context(|| {
-            format!(
-                "database {} needs technique `{}`",
-                args.db.display(),
-                t.name
-            )
-        })?;
-        built.insert(
-            t.name.clone(),
-            pipeline::build(ctx, entry, &toml::Table::new(), &training)?,
-        );
-    }
+    let db = open_database(&args)?;
+    let pipeline = ctx.pipeline(None);
+    let built = pipeline.database_techniques(&db, &ctx.manifests()?)?;
     let mut techniques: BTreeMap<&str, &dyn Technique> = BTreeMap::new();
-    for (name, b) in &built {
+    for (name, b) in built.iter() {
         techniques.insert(name, b.technique(name)?);
     }
     let localizer = Localizer::new(&db, |name| techniques.get(name).copied())?;
@@ -144,93 +104,17 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
         .position(|c| *c == db.index.static_pair)
         .context("the database's static pair is not one of its candidates")?;
 
-    let (paths, ground_truth) = queries(ctx, &args, &db)?;
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    let mut runs: Vec<Run> = Vec::new();
-    let (mut n, mut failed) = (0usize, 0usize);
-    let mut emit = |i: usize, path: &Path, outcome: Result<Outcome, String>| -> Result<()> {
-        n += 1;
-        if let Some(gt) = &ground_truth
-            && i >= gt.n_queries()
-        {
-            bail!(
-                "query {i} ({}) has no row in the ground truth {} ({} rows)",
-                path.display(),
-                gt.path().display(),
-                gt.n_queries()
-            );
-        }
-        match outcome {
-            Ok((ours, pair, brute)) => {
-                let judge = |l: &Localization| {
-                    ground_truth
-                        .as_ref()
-                        .map(|gt| l.top.first().is_some_and(|m| gt.is_correct(i, m.ref_idx)))
-                };
-                let correct = [
-                    judge(&ours),
-                    pair.as_ref().and_then(judge),
-                    brute.as_ref().and_then(judge),
-                ];
-                let line = Line {
-                    query: path.display().to_string(),
-                    index: i,
-                    correct: correct[0],
-                    ours: &ours,
-                    static_pair: pair.as_ref(),
-                    brute_force: brute.as_ref(),
-                };
-                writeln!(out, "{}", serde_json::to_string(&line)?)?;
-                runs.push(Run {
-                    ours,
-                    static_pair: pair,
-                    brute_force: brute,
-                    correct,
-                });
-            }
-            Err(error) => {
-                failed += 1;
-                let line =
-                    json!({ "query": path.display().to_string(), "index": i, "error": error });
-                writeln!(out, "{line}")?;
-            }
-        }
-        out.flush()?;
-        Ok(())
+    let (paths, ground_truth) = queries(&pipeline, ctx, &args, &db)?;
+    let mut printer = Printer {
+        out: std::io::stdout().lock(),
+        ground_truth,
+        runs: Vec::new(),
+        n: 0,
+        failed: 0,
     };
     let k = args.top.get();
     if args.compare {
-        // Every strategy runs as its own pass over the decoded queries, so that the threads of
-        // one strategy winding down do not slow the next one's timed steps.
-        let decoded = paths
-            .map(|path| {
-                let path = path.context("cannot read query paths from stdin")?;
-                let image = vpr_data::dataset::load_image(&path).map_err(|e| format!("{e:#}"));
-                Ok((path, image))
-            })
-            .collect::<Result<Vec<_>>>()?;
-        let pass = |f: &dyn Fn(&DynamicImage) -> Result<Localization>| -> Vec<Result<Localization, String>> {
-            decoded
-                .iter()
-                .map(|(_, image)| {
-                    let image = image.as_ref().map_err(Clone::clone)?;
-                    f(image).map_err(|e| format!("{e:#}"))
-                })
-                .collect()
-        };
-        let ours = pass(&|image| Ok(localizer.localize(image, k)?));
-        let pairs = pass(&|image| Ok(localizer.static_pair(image, static_pair, k)?));
-        let brute = pass(&|image| Ok(localizer.brute_force(image, k)?));
-        for (i, (((path, _), ours), (pair, brute))) in decoded
-            .iter()
-            .zip(ours)
-            .zip(pairs.into_iter().zip(brute))
-            .enumerate()
-        {
-            let outcome = ours.and_then(|o| Ok((o, Some(pair?), Some(brute?))));
-            emit(i, path, outcome)?;
-        }
+        compare(&localizer, static_pair, k, paths, &mut printer)?;
     } else {
         for (i, path) in paths.enumerate() {
             let path = path.context("cannot read query paths from stdin")?;
@@ -239,28 +123,14 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
                 .and_then(|image| Ok(localizer.localize(&image, k)?))
                 .map(|ours| (ours, None, None))
                 .map_err(|e| format!("{e:#}"));
-            emit(i, &path, outcome)?;
+            printer.emit(i, &path, outcome)?;
         }
     }
+    let (n, failed) = (printer.n, printer.failed);
     if n == 0 {
         bail!("no queries: give image paths, `-` to read them from stdin, or --own-queries");
     }
-    let mut summaries: Vec<Summary> = vec![summarize(
-        "ours",
-        &runs
-            .iter()
-            .map(|r| (&r.ours, r.correct[0]))
-            .collect::<Vec<_>>(),
-    )];
-    if args.compare {
-        let of = |pick: fn(&Run) -> Option<&Localization>, k: usize| -> Vec<_> {
-            runs.iter()
-                .filter_map(|r| pick(r).map(|l| (l, r.correct[k])))
-                .collect()
-        };
-        summaries.push(summarize("static-pair", &of(|r| r.static_pair.as_ref(), 1)));
-        summaries.push(summarize("brute-force", &of(|r| r.brute_force.as_ref(), 2)));
-    }
+    let summaries = summaries(&printer.runs, args.compare);
     for s in &summaries {
         ctx.say(format!(
             "{:<12} {} queries, Recall@1 {}, per query p50 {:.2} ms, p95 {:.2} ms",
@@ -289,15 +159,166 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
     Ok(())
 }
 
+/// Refuses a summary path that is one of the command's inputs: the database's own files are
+/// inputs too, and a summary over one would break it.
+fn refuse_summary_over_inputs(summary: &Path, args: &LocalizeArgs) -> Result<()> {
+    let db_files: Vec<PathBuf> = std::fs::read_dir(&args.db)
+        .map(|dir| dir.filter_map(|e| e.ok().map(|e| e.path())).collect())
+        .unwrap_or_default();
+    let inputs = args
+        .queries
+        .iter()
+        .chain(&args.ground_truth)
+        .chain(&db_files);
+    super::refuse_input_as_output(summary, inputs.map(|p| p.as_path()))
+}
+
+/// The database, refused when it was built for another experiment than `--experiment`.
+fn open_database(args: &LocalizeArgs) -> Result<Database> {
+    let index = Database::read_index(&args.db)?;
+    if let Some(expected) = &args.experiment
+        && *expected != index.experiment
+    {
+        bail!(
+            "database {} was built for experiment `{}`, not `{expected}`",
+            args.db.display(),
+            index.experiment
+        );
+    }
+    Ok(Database::open(&args.db)?)
+}
+
+/// Prints each query's line as it is localised and keeps what the summary needs.
+struct Printer<W: Write> {
+    out: W,
+    ground_truth: Option<GroundTruth>,
+    runs: Vec<Run>,
+    n: usize,
+    failed: usize,
+}
+
+impl<W: Write> Printer<W> {
+    /// Prints query `i`'s line: its localisations, judged when the ground truth is known, or
+    /// its error.
+    fn emit(&mut self, i: usize, path: &Path, outcome: Result<Outcome, String>) -> Result<()> {
+        self.n += 1;
+        if let Some(gt) = &self.ground_truth
+            && i >= gt.n_queries()
+        {
+            bail!(
+                "query {i} ({}) has no row in the ground truth {} ({} rows)",
+                path.display(),
+                gt.path().display(),
+                gt.n_queries()
+            );
+        }
+        match outcome {
+            Ok((ours, pair, brute)) => {
+                let judge = |l: &Localization| {
+                    self.ground_truth
+                        .as_ref()
+                        .map(|gt| l.top.first().is_some_and(|m| gt.is_correct(i, m.ref_idx)))
+                };
+                let correct = [
+                    judge(&ours),
+                    pair.as_ref().and_then(judge),
+                    brute.as_ref().and_then(judge),
+                ];
+                let line = Line {
+                    query: path.display().to_string(),
+                    index: i,
+                    correct: correct[0],
+                    ours: &ours,
+                    static_pair: pair.as_ref(),
+                    brute_force: brute.as_ref(),
+                };
+                writeln!(self.out, "{}", serde_json::to_string(&line)?)?;
+                self.runs.push(Run {
+                    ours,
+                    static_pair: pair,
+                    brute_force: brute,
+                    correct,
+                });
+            }
+            Err(error) => {
+                self.failed += 1;
+                let line =
+                    json!({ "query": path.display().to_string(), "index": i, "error": error });
+                writeln!(self.out, "{line}")?;
+            }
+        }
+        self.out.flush()?;
+        Ok(())
+    }
+}
+
+/// Ours, the static pair and brute force on every query. Every strategy runs as its own pass
+/// over the decoded queries, so that the threads of one strategy winding down do not slow the
+/// next one's timed steps.
+fn compare<W: Write>(
+    localizer: &Localizer<'_>,
+    static_pair: usize,
+    k: usize,
+    paths: Paths,
+    printer: &mut Printer<W>,
+) -> Result<()> {
+    let decoded = paths
+        .map(|path| {
+            let path = path.context("cannot read query paths from stdin")?;
+            let image = vpr_data::dataset::load_image(&path).map_err(|e| format!("{e:#}"));
+            Ok((path, image))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let pass =
+        |f: &dyn Fn(&DynamicImage) -> Result<Localization>| -> Vec<Result<Localization, String>> {
+            decoded
+                .iter()
+                .map(|(_, image)| {
+                    let image = image.as_ref().map_err(Clone::clone)?;
+                    f(image).map_err(|e| format!("{e:#}"))
+                })
+                .collect()
+        };
+    let ours = pass(&|image| Ok(localizer.localize(image, k)?));
+    let pairs = pass(&|image| Ok(localizer.static_pair(image, static_pair, k)?));
+    let brute = pass(&|image| Ok(localizer.brute_force(image, k)?));
+    for (i, (((path, _), ours), (pair, brute))) in decoded
+        .iter()
+        .zip(ours)
+        .zip(pairs.into_iter().zip(brute))
+        .enumerate()
+    {
+        let outcome = ours.and_then(|o| Ok((o, Some(pair?), Some(brute?))));
+        printer.emit(i, path, outcome)?;
+    }
+    Ok(())
+}
+
+/// The summary of ours, and with `compare` of the static pair and brute force.
+fn summaries(runs: &[Run], compare: bool) -> Vec<Summary> {
+    let of = |pick: fn(&Run) -> Option<&Localization>, k: usize| -> Vec<_> {
+        runs.iter()
+            .filter_map(|r| pick(r).map(|l| (l, r.correct[k])))
+            .collect()
+    };
+    let mut summaries = vec![summarize("ours", &of(|r| Some(&r.ours), 0))];
+    if compare {
+        summaries.push(summarize("static-pair", &of(|r| r.static_pair.as_ref(), 1)));
+        summaries.push(summarize("brute-force", &of(|r| r.brute_force.as_ref(), 2)));
+    }
+    summaries
+}
+
 /// The queries to localise and their ground truth, if known.
 fn queries(
+    pipeline: &Pipeline,
     ctx: &Context,
     args: &LocalizeArgs,
     db: &Database,
 ) -> Result<(Paths, Option<GroundTruth>)> {
     if args.own_queries {
         let entry = ctx.manifests()?.dataset(&db.index.dataset)?.clone();
-        let sd = StageDataset::open_entry(ctx, &entry)?;
+        let sd = pipeline.open_dataset(&entry)?;
         if sd.checksum != db.index.dataset_checksum {
             bail!(
                 "dataset `{}` changed since the database {} was built: rebuild it",
@@ -321,12 +342,14 @@ fn queries(
             } else {
                 args.queries.len()
             };
-            let (gt, _) = gt.bind(n_queries, db.index.n_refs).with_context(|| {
-                format!(
-                    "--ground-truth does not fit {n_queries} queries against {} references",
-                    db.index.n_refs
-                )
-            })?;
+            let (gt, _) = gt
+                .bind(n_queries, db.index.n_refs, args.gaps.gaps())
+                .with_context(|| {
+                    format!(
+                        "--ground-truth does not fit {n_queries} queries against {} references",
+                        db.index.n_refs
+                    )
+                })?;
             Some(gt)
         }
         None => None,

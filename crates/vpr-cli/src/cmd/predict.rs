@@ -9,9 +9,10 @@ use serde::Serialize;
 use vpr_data::DatasetRole;
 use vpr_eval::strategies::{RowKind, Strategy, TableTwo};
 
+use vpr_pipeline::ExperimentRun;
+
 use crate::context::Context;
-use crate::evaluation;
-use crate::experiment::{self, ExperimentArgs};
+use crate::experiment::ExperimentArgs;
 
 /// Arguments of `vpr predict`.
 #[derive(Debug, Args)]
@@ -41,15 +42,16 @@ struct DatasetResult {
 
 /// Runs `vpr predict`.
 pub fn run(ctx: &Context, args: PredictArgs) -> Result<()> {
-    let exp = args.exp.read(ctx)?;
-    let data = experiment::load(ctx, &exp, &args.exp.vpr_bench_dir(ctx))?;
-    let model = evaluation::model(ctx, &exp, &data, &args.exp.experiment)?;
+    let pipeline = args.exp.pipeline(ctx);
+    let run = ExperimentRun::open(&pipeline, args.exp.read(ctx)?)?;
+    let data = run.load()?;
+    let model = run.model(&args.exp.experiment)?;
     let chosen = data
         .iter()
-        .map(|d| evaluation::choose(&model.classifier, d))
+        .map(|d| Ok(vpr_pipeline::choose(&model.classifier, d)?))
         .collect::<Result<Vec<_>>>()?;
-    evaluation::save_predictions(ctx, &exp, &model, &data, &chosen)?;
-    let table = evaluation::table(ctx, &exp, &data, &chosen, &args.exp.vpr_bench_dir(ctx))?;
+    run.save_predictions(&model, &data, &chosen)?;
+    let table = run.table(&data, &chosen)?;
     let results = recall_at_1(&table);
     if args.json {
         println!("{}", serde_json::to_string_pretty(&results)?);

@@ -21,11 +21,13 @@ pub struct RecallArgs {
     /// Print `{"recall@1": …, "recall@5": …, "recall@10": …, "queries": …}`.
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    gaps: super::GapsArg,
 }
 
 /// Runs `vpr recall`.
 pub fn run(_ctx: &Context, args: RecallArgs) -> Result<()> {
-    let ds = Dataset::open(&args.dataset)?;
+    let ds = Dataset::open_with(&args.dataset, args.gaps.gaps())?;
     let matrices = args
         .similarities
         .iter()

@@ -3,12 +3,12 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context as _, Result};
 use clap::Args;
 use vpr_data::npy;
+use vpr_pipeline::{StageDataset, Training};
 
 use crate::context::Context;
-use crate::pipeline::{self, StageDataset};
 
 /// Arguments of `vpr similarity`.
 #[derive(Debug, Args)]
@@ -29,24 +29,27 @@ pub struct SimilarityArgs {
     /// archive unpacked in the cache by `vpr data source vpr-bench`).
     #[arg(long = "vpr-bench-dir", env = "VPR_BENCH_DIR")]
     vpr_bench: Option<PathBuf>,
+    #[command(flatten)]
+    gaps: super::GapsArg,
 }
 
 /// Runs `vpr similarity`.
 pub fn run(ctx: &Context, args: SimilarityArgs) -> Result<()> {
     let manifests = ctx.manifests()?;
     let entry = manifests.technique(&args.technique)?;
-    let overrides = pipeline::parse_overrides(&args.sets)?;
-    let sd = StageDataset::open(&args.dataset)?;
-    // Outside an experiment a learned technique learns from the dataset's references.
-    let built = pipeline::build(ctx, entry, &overrides, &pipeline::Training::Dataset(&sd))?;
-    // Overridden parameters change the fingerprint, so they get artifacts of their own.
-    let m = pipeline::similarity(
-        ctx,
-        &sd,
-        &entry.name,
-        &built,
-        &ctx.vpr_bench_dir(args.vpr_bench.as_deref()),
+    let overrides = parse_overrides(&args.sets)?;
+    let sd = StageDataset::open(&args.dataset, args.gaps.gaps())?;
+    let ground_truth = sd.ds.ground_truth().path().to_owned();
+    let images = sd.ds.queries().iter().chain(sd.ds.refs());
+    super::refuse_input_as_output(
+        &args.out,
+        images.map(|p| p.as_path()).chain([ground_truth.as_path()]),
     )?;
+    let pipeline = ctx.pipeline(args.vpr_bench.as_deref());
+    // Outside an experiment a learned technique learns from the dataset's references.
+    let built = pipeline.build(entry, &overrides, &Training::Dataset(&sd))?;
+    // Overridden parameters change the fingerprint, so they get artifacts of their own.
+    let m = pipeline.similarity(&sd, &entry.name, &built)?;
     npy::write_array(&args.out, &m)?;
     ctx.say(format!(
         "wrote the {}x{} {} similarity matrix of {} to {}",
@@ -57,4 +60,20 @@ pub fn run(ctx: &Context, args: SimilarityArgs) -> Result<()> {
         args.out.display()
     ));
     Ok(())
+}
+
+/// Parses `key=value` overrides: the value as a TOML value, else as a string.
+fn parse_overrides(sets: &[String]) -> Result<toml::Table> {
+    let mut table = toml::Table::new();
+    for set in sets {
+        let (key, value) = set
+            .split_once('=')
+            .with_context(|| format!("--set `{set}`: expected key=value"))?;
+        let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_owned()));
+        table.insert(key.trim().to_owned(), parsed);
+    }
+    Ok(table)
 }

@@ -1,0 +1,199 @@
+//! An experiment's trained model, its stored predictions, Table II and the report assembled from
+//! every technique's matrices, and the best average pair.
+
+use std::path::PathBuf;
+
+use ndarray::Array1;
+use vpr_classifier::Classifier;
+use vpr_classifier::features::difference_features;
+use vpr_data::{ArtifactKey, DatasetRole};
+use vpr_eval::report::{DatasetInfo, Report};
+use vpr_eval::strategies::{DatasetInput, TableTwo, best_pair, table_two};
+
+use crate::experiment::{DatasetData, ExperimentRun};
+use crate::{PipelineError, Result};
+
+/// An experiment's trained classifier and where it is stored.
+pub struct Model {
+    /// The classifier.
+    pub classifier: Classifier,
+    /// Its file in the store.
+    pub path: PathBuf,
+    /// Its artifact key; predictions are keyed by its fingerprint.
+    pub key: ArtifactKey,
+    /// The stored file's bytes, as checked by the store (what a database copies).
+    pub bytes: Vec<u8>,
+}
+
+/// The candidate the classifier chooses for every query of `d`, given the base's top-1.
+pub fn choose(model: &Classifier, d: &DatasetData<'_>) -> Result<Vec<usize>> {
+    let pairs: Vec<(usize, usize)> = d.base_top1.iter().copied().enumerate().collect();
+    let features = difference_features(
+        &model.pca,
+        model.config.difference,
+        d.queries.view(),
+        d.refs.view(),
+        &pairs,
+    )?;
+    let logits = model.logits_batch(features.view());
+    Ok(logits.outer_iter().map(|l| model.choose(l)).collect())
+}
+
+/// The candidate with the most Recall@1 over the combined datasets' training queries, ties to
+/// the lower index: the best average pair of the paper, as Table II chooses it.
+pub fn best_average_pair(data: &[DatasetData<'_>], n_candidates: usize) -> usize {
+    let hits = |c: usize| -> usize {
+        data.iter()
+            .filter(|d| d.role == DatasetRole::Combined)
+            .map(|d| {
+                d.splits
+                    .train
+                    .clone()
+                    .filter(|&q| d.labels.pairs[[q, c]] == 1)
+                    .count()
+            })
+            .sum()
+    };
+    best_pair(n_candidates, hits).unwrap_or(0)
+}
+
+impl ExperimentRun<'_> {
+    /// Loads the trained model of the experiment on these datasets, checking it was trained for
+    /// the experiment's techniques; `given` is the experiment as the user named it (for the hint
+    /// when there is none).
+    pub fn model(&self, given: &str) -> Result<Model> {
+        let exp = &self.experiment;
+        let key = self.model_key();
+        let store = self.pipeline.store();
+        let path = store.path(&key, "safetensors");
+        let Some(bytes) = store.load_bytes(&key, "safetensors")? else {
+            return Err(PipelineError::NoModel {
+                experiment: exp.params.name.clone(),
+                path,
+                given: given.to_owned(),
+            });
+        };
+        let classifier = Classifier::from_bytes(&path, &bytes)?;
+        classifier.check_techniques(&path, &exp.base.name, &self.candidate_names())?;
+        Ok(Model {
+            classifier,
+            path,
+            key,
+            bytes,
+        })
+    }
+
+    /// The artifact key of the predictions on dataset `d`.
+    fn predictions_key(&self, model: &Model, d: &DatasetData<'_>) -> ArtifactKey {
+        ArtifactKey::new(
+            d.sd.ds.name(),
+            &self.experiment.params.name,
+            "predictions",
+            &model.key.fingerprint,
+        )
+    }
+
+    /// Stores the predictions of every dataset.
+    pub fn save_predictions(
+        &self,
+        model: &Model,
+        data: &[DatasetData<'_>],
+        chosen: &[Vec<usize>],
+    ) -> Result<()> {
+        for (d, c) in data.iter().zip(chosen) {
+            let values = Array1::from_iter(c.iter().map(|&i| i as i64));
+            self.pipeline
+                .store()
+                .save_array(&self.predictions_key(model, d), &values)?;
+        }
+        Ok(())
+    }
+
+    /// Reads the stored predictions of every dataset, saying how to make them when absent.
+    pub fn load_predictions(
+        &self,
+        model: &Model,
+        data: &[DatasetData<'_>],
+        given: &str,
+    ) -> Result<Vec<Vec<usize>>> {
+        let store = self.pipeline.store();
+        data.iter()
+            .map(|d| {
+                let key = self.predictions_key(model, d);
+                let values: Array1<i64> =
+                    store
+                        .load_array(&key)?
+                        .ok_or_else(|| PipelineError::NoPredictions {
+                            experiment: self.experiment.params.name.clone(),
+                            dataset: d.name.clone(),
+                            given: given.to_owned(),
+                        })?;
+                values
+                    .iter()
+                    .map(|&v| {
+                        usize::try_from(v).map_err(|_| PipelineError::Stored {
+                            path: store.path(&key, "npy"),
+                            reason: format!("a negative choice {v}"),
+                        })
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// Table II of the experiment from every dataset's matrices and the choices of the
+    /// classifier.
+    pub fn table(&self, data: &[DatasetData<'_>], chosen: &[Vec<usize>]) -> Result<TableTwo> {
+        let exp = &self.experiment;
+        let matrices = data
+            .iter()
+            .map(|d| {
+                let base = self.similarity(d.sd, &exp.base)?;
+                let candidates = exp
+                    .candidates
+                    .iter()
+                    .map(|t| self.similarity(d.sd, t))
+                    .collect::<Result<Vec<_>>>()?;
+                Ok((base, candidates))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let inputs: Vec<DatasetInput<'_>> = data
+            .iter()
+            .zip(&matrices)
+            .zip(chosen)
+            .map(|((d, (base, candidates)), chosen)| DatasetInput {
+                name: d.name.clone(),
+                role: d.role,
+                base: base.view(),
+                candidates: candidates.iter().map(|m| m.view()).collect(),
+                ground_truth: d.sd.ds.ground_truth(),
+                splits: d.splits.clone(),
+                chosen: chosen.clone(),
+            })
+            .collect();
+        Ok(table_two(&inputs, &self.candidate_names())?)
+    }
+
+    /// What `report.json` holds: the experiment, its datasets' Table I and Table II.
+    pub fn report(&self, data: &[DatasetData<'_>], table: TableTwo) -> Report {
+        let exp = &self.experiment;
+        Report {
+            experiment: exp.params.name.clone(),
+            description: exp.params.description.clone(),
+            base: exp.base.name.clone(),
+            features: exp.features.name.clone(),
+            candidates: self.candidate_names(),
+            datasets: data
+                .iter()
+                .map(|d| DatasetInfo {
+                    name: d.name.clone(),
+                    role: d.role,
+                    n_queries: d.sd.ds.n_queries(),
+                    n_refs: d.sd.ds.n_refs(),
+                    table_one: d.labels.table_one(&d.splits),
+                })
+                .collect(),
+            table_two: table,
+        }
+    }
+}

@@ -1,0 +1,253 @@
+//! An experiment opened for its stages: its datasets opened and its techniques built once, and
+//! per dataset what the classifier needs (splits, labels, the feature technique's descriptors,
+//! the base technique's top-1 retrievals).
+
+use ndarray::{Array2, Axis, concatenate};
+use serde_json::json;
+use vpr_classifier::{Difference, TrainParams};
+use vpr_data::{ArtifactKey, DatasetEntry, DatasetRole, Experiment, Splits, TechniqueEntry};
+use vpr_labels::Labels;
+
+use crate::learned::{Training, training_refs};
+use crate::stage::{Side, StageDataset};
+use crate::technique::{Built, Techniques};
+use crate::{Pipeline, PipelineError, Result};
+
+/// Bumped whenever what determines a model changes.
+const MODEL_VERSION: u32 = 2;
+
+/// One dataset of an experiment, opened.
+pub struct OpenDataset {
+    /// Its manifest entry.
+    pub entry: DatasetEntry,
+    /// Combined or unseen.
+    pub role: DatasetRole,
+    /// The dataset and its checksum.
+    pub sd: StageDataset,
+}
+
+impl OpenDataset {
+    /// Opens each of `datasets` (manifest entries with their roles), in order.
+    pub fn open_all<'e>(
+        pipeline: &Pipeline,
+        datasets: impl IntoIterator<Item = &'e (DatasetEntry, DatasetRole)>,
+    ) -> Result<Vec<Self>> {
+        datasets
+            .into_iter()
+            .map(|(entry, role)| {
+                Ok(OpenDataset {
+                    entry: entry.clone(),
+                    role: *role,
+                    sd: pipeline.open_dataset(entry)?,
+                })
+            })
+            .collect()
+    }
+}
+
+/// The experiment's classifier settings, checked against the ranges training can take.
+pub fn train_params(experiment: &Experiment) -> Result<TrainParams> {
+    let c = &experiment.params.classifier;
+    let params = TrainParams {
+        hidden: c.hidden.clone(),
+        dropout: c.dropout,
+        learning_rate: c.learning_rate,
+        batch_size: c.batch_size,
+        max_epochs: c.max_epochs,
+        seed: c.seed,
+    };
+    params
+        .validate()
+        .map_err(|error| PipelineError::ClassifierSettings {
+            path: experiment.path.clone(),
+            error: Box::new(error),
+        })?;
+    Ok(params)
+}
+
+/// The difference sign an experiment asks for (the manifest checks it is one of the two).
+pub fn difference(experiment: &Experiment) -> Difference {
+    match experiment.params.classifier.difference.as_str() {
+        "ref-minus-query" => Difference::RefMinusQuery,
+        _ => Difference::QueryMinusRef,
+    }
+}
+
+/// One dataset of an experiment, ready for training and prediction.
+pub struct DatasetData<'r> {
+    /// The dataset's name.
+    pub name: String,
+    /// Combined or unseen.
+    pub role: DatasetRole,
+    /// The dataset and its checksum.
+    pub sd: &'r StageDataset,
+    /// Its query splits.
+    pub splits: Splits,
+    /// Its labels.
+    pub labels: Labels,
+    /// The feature technique's query descriptors.
+    pub queries: Array2<f32>,
+    /// The feature technique's reference descriptors.
+    pub refs: Array2<f32>,
+    /// The base technique's top-1 reference of each query.
+    pub base_top1: Vec<usize>,
+}
+
+/// An experiment with its datasets opened and its techniques (base, features, candidates) built,
+/// each once. Immutable once opened, so that every technique it names stays built.
+pub struct ExperimentRun<'p> {
+    pub(crate) pipeline: &'p Pipeline,
+    pub(crate) experiment: Experiment,
+    pub(crate) train_params: TrainParams,
+    pub(crate) datasets: Vec<OpenDataset>,
+    pub(crate) techniques: Techniques,
+}
+
+impl<'p> ExperimentRun<'p> {
+    /// Checks the experiment's classifier settings, opens its datasets and builds its
+    /// techniques (learned ones learn from the training split, or load what the store holds).
+    pub fn open(pipeline: &'p Pipeline, experiment: Experiment) -> Result<Self> {
+        let train_params = train_params(&experiment)?;
+        let datasets = OpenDataset::open_all(pipeline, &experiment.datasets)?;
+        let training = Training::experiment(&experiment, &datasets);
+        let entries = [&experiment.features, &experiment.base]
+            .into_iter()
+            .chain(&experiment.candidates);
+        let techniques = Techniques::build(pipeline, entries, &training)?;
+        Ok(ExperimentRun {
+            pipeline,
+            experiment,
+            train_params,
+            datasets,
+            techniques,
+        })
+    }
+
+    /// The pipeline it runs on.
+    pub fn pipeline(&self) -> &'p Pipeline {
+        self.pipeline
+    }
+
+    /// The experiment.
+    pub fn experiment(&self) -> &Experiment {
+        &self.experiment
+    }
+
+    /// Its checked classifier settings.
+    pub fn train_params(&self) -> &TrainParams {
+        &self.train_params
+    }
+
+    /// Its datasets, in the experiment's order.
+    pub fn datasets(&self) -> &[OpenDataset] {
+        &self.datasets
+    }
+
+    /// Its techniques.
+    pub fn techniques(&self) -> &Techniques {
+        &self.techniques
+    }
+
+    /// The built technique of `entry`, one of the experiment's.
+    pub fn built(&self, entry: &TechniqueEntry) -> &Built {
+        self.techniques.get(&entry.name)
+    }
+
+    /// The experiment's candidate names, in column order.
+    pub fn candidate_names(&self) -> Vec<String> {
+        self.experiment
+            .candidates
+            .iter()
+            .map(|t| t.name.clone())
+            .collect()
+    }
+
+    /// The query splits of one of the experiment's datasets.
+    pub fn splits(&self, d: &OpenDataset) -> Splits {
+        Splits::for_role(d.role, d.sd.ds.n_queries(), self.experiment.split)
+    }
+
+    /// A technique's similarity matrix on one dataset, through the store.
+    pub fn similarity(&self, sd: &StageDataset, entry: &TechniqueEntry) -> Result<Array2<f32>> {
+        self.pipeline.similarity(sd, &entry.name, self.built(entry))
+    }
+
+    /// Every dataset's data (computing what the artifact store lacks).
+    pub fn load(&self) -> Result<Vec<DatasetData<'_>>> {
+        let exp = &self.experiment;
+        let features = self.built(&exp.features);
+        self.datasets
+            .iter()
+            .map(|d| {
+                let labels = self.labels(&d.sd)?;
+                let name = &exp.features.name;
+                let queries = self
+                    .pipeline
+                    .descriptors(&d.sd, name, features, Side::Query)?;
+                let refs = self
+                    .pipeline
+                    .descriptors(&d.sd, name, features, Side::Ref)?;
+                let base_sim = self.similarity(&d.sd, &exp.base)?;
+                Ok(DatasetData {
+                    name: d.entry.name.clone(),
+                    role: d.role,
+                    sd: &d.sd,
+                    splits: self.splits(d),
+                    labels,
+                    queries,
+                    refs,
+                    base_top1: vpr_classifier::features::top1(base_sim.view()),
+                })
+            })
+            .collect()
+    }
+
+    /// The artifact key of the experiment's model: it depends on the experiment's settings, on
+    /// what every technique computes (which decides labels and features) and on every
+    /// dataset's content.
+    pub fn model_key(&self) -> ArtifactKey {
+        let exp = &self.experiment;
+        let checksums: Vec<&str> = self
+            .datasets
+            .iter()
+            .map(|d| d.sd.checksum.as_str())
+            .collect();
+        let fingerprints: Vec<_> = [&exp.base, &exp.features]
+            .into_iter()
+            .chain(&exp.candidates)
+            .map(|t| self.built(t).fingerprint())
+            .collect();
+        ArtifactKey::new(
+            "_",
+            &exp.params.name,
+            "model",
+            &json!({
+                "experiment": exp.params,
+                "techniques": fingerprints,
+                "datasets": checksums,
+                "version": MODEL_VERSION,
+            }),
+        )
+    }
+}
+
+/// The rows PCA is fitted on: the feature descriptors of the training split's queries and of
+/// the references in the same share of each combined dataset (the split is geographic, so those
+/// are the places the training queries see).
+pub fn pca_rows(data: &[DatasetData<'_>]) -> Result<Array2<f32>> {
+    let mut parts = Vec::new();
+    for d in data.iter().filter(|d| d.role == DatasetRole::Combined) {
+        let ref_end = training_refs(d.splits.train.len(), d.sd.ds.n_queries(), d.refs.nrows());
+        parts.push(
+            d.queries
+                .slice_axis(Axis(0), d.splits.train.clone().into())
+                .to_owned(),
+        );
+        parts.push(d.refs.slice_axis(Axis(0), (0..ref_end).into()).to_owned());
+    }
+    let views: Vec<_> = parts.iter().map(|p| p.view()).collect();
+    concatenate(Axis(0), &views).map_err(|_| PipelineError::Shape {
+        what: "training rows for PCA",
+        reason: "none: the experiment has no combined dataset".into(),
+    })
+}

@@ -1,0 +1,146 @@
+//! The describe and similarity stages: descriptors and similarity matrices computed once and
+//! kept in the artifact store, keyed by what determines them.
+
+use std::path::Path;
+
+use ndarray::Array2;
+use serde_json::json;
+use vpr_data::{ArtifactKey, DataError, Dataset, DatasetEntry, content_checksum, read_precomputed};
+use vpr_descriptors::{DescriptorError, describe_all};
+
+use crate::technique::Built;
+use crate::{Pipeline, PipelineError, Result};
+
+/// Which images of a dataset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    /// The query images.
+    Query,
+    /// The reference images.
+    Ref,
+}
+
+/// A dataset opened for the stages, with the checksum that keys its artifacts.
+pub struct StageDataset {
+    /// The dataset.
+    pub ds: Dataset,
+    /// Its content checksum.
+    pub checksum: String,
+}
+
+impl StageDataset {
+    /// Opens a dataset folder and computes its content checksum.
+    pub fn open(dir: &Path, gaps: vpr_data::Gaps) -> Result<Self> {
+        let ds = Dataset::open_with(dir, gaps)?;
+        let checksum = content_checksum(dir)?;
+        Ok(StageDataset { ds, checksum })
+    }
+}
+
+impl Pipeline {
+    /// Opens a manifest dataset under the data root, saying how to fetch it when it is missing.
+    pub fn open_dataset(&self, entry: &DatasetEntry) -> Result<StageDataset> {
+        StageDataset::open(&self.data_root().join(&entry.folder), entry.gaps()).map_err(|e| {
+            PipelineError::Dataset {
+                dataset: entry.name.clone(),
+                how: entry.how_to_get(),
+                error: Box::new(e),
+            }
+        })
+    }
+
+    /// The descriptors of one side of a dataset, from the store or computed.
+    pub fn descriptors(
+        &self,
+        sd: &StageDataset,
+        name: &str,
+        built: &Built,
+        side: Side,
+    ) -> Result<Array2<f32>> {
+        let (kind, paths, what) = match side {
+            Side::Query => ("query-descriptors", sd.ds.queries(), "queries"),
+            Side::Ref => ("ref-descriptors", sd.ds.refs(), "refs"),
+        };
+        let key = ArtifactKey::new(
+            sd.ds.name(),
+            name,
+            kind,
+            &json!({ "technique": built.fingerprint(), "dataset": sd.checksum }),
+        );
+        self.store()
+            .get_or_compute(&key, || -> Result<Array2<f32>> {
+                let bar = self
+                    .observer()
+                    .start(paths.len() as u64, &format!("{name} {what}"));
+                let load = |i: usize| -> std::result::Result<_, StageError> {
+                    Ok(vpr_data::dataset::load_image(&paths[i])?)
+                };
+                let tick = || bar.inc();
+                let out = match built {
+                    Built::Precomputed { .. } => {
+                        return Err(PipelineError::Precomputed {
+                            technique: name.to_owned(),
+                        });
+                    }
+                    // A network describes in batches.
+                    Built::Onnx(t) => t.get()?.describe_all(paths.len(), load, &tick),
+                    Built::Native(t) => describe_all(t.as_ref(), paths.len(), load, &tick),
+                }?;
+                bar.finish();
+                Ok(out)
+            })
+    }
+
+    /// The query×reference similarity matrix of a technique on a dataset, from the store or
+    /// computed (describing what is not yet described).
+    pub fn similarity(&self, sd: &StageDataset, name: &str, built: &Built) -> Result<Array2<f32>> {
+        if let Built::Precomputed { path, .. } = built {
+            let source = vpr_data::dataset::file_sha256(path)?;
+            let key = ArtifactKey::new(
+                sd.ds.name(),
+                name,
+                "similarity",
+                &json!({ "source": source }),
+            );
+            return self.store().get_or_compute(&key, || -> Result<_> {
+                let m = read_precomputed(path)?.similarity;
+                sd.ds.check_matrix(path, m.nrows(), m.ncols())?;
+                Ok(m)
+            });
+        }
+        let key = ArtifactKey::new(
+            sd.ds.name(),
+            name,
+            "similarity",
+            &json!({ "technique": built.fingerprint(), "dataset": sd.checksum }),
+        );
+        if let Some(m) = self.store().load_array(&key)? {
+            return Ok(m);
+        }
+        let q = self.descriptors(sd, name, built, Side::Query)?;
+        let r = self.descriptors(sd, name, built, Side::Ref)?;
+        let m = built.technique(name)?.similarity(q.view(), r.view())?;
+        self.store().save_array(&key, &m)?;
+        Ok(m)
+    }
+}
+
+/// An error of either the data or the descriptor layer, for [`describe_all`].
+#[derive(Debug, thiserror::Error)]
+pub(crate) enum StageError {
+    /// Reading an image failed.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// Describing it failed.
+    #[error(transparent)]
+    Descriptor(#[from] DescriptorError),
+}
+
+impl From<StageError> for PipelineError {
+    fn from(e: StageError) -> Self {
+        match e {
+            StageError::Data(e) => e.into(),
+            StageError::Descriptor(e) => e.into(),
+        }
+    }
+}
