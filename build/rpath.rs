@@ -1,8 +1,8 @@
-//! The one build script of every crate whose binaries may link libtorch (`vpr-classifier`'s
-//! `train`, directly or through feature unification when the workspace is built with every
-//! feature): it gives them an rpath to `$LIBTORCH/lib`, which torch-sys does not set, so that the
-//! loader finds this libtorch's libc10 and libtorch_cpu rather than another one or none. A
-//! binary that does not link libtorch ignores the rpath.
+//! The build script of `vpr-train`, the one crate that links libtorch: it gives its binaries,
+//! tests and benches an rpath to `$LIBTORCH/lib`, which torch-sys does not set, so that the
+//! loader finds this libtorch's libc10 and libtorch_cpu rather than another one or none. Kept
+//! beside the workspace rather than in the crate so that a second crate that links libtorch
+//! shares it.
 
 fn main() {
     println!("cargo:rerun-if-env-changed=LIBTORCH");

@@ -9,7 +9,8 @@ use crate::cmd;
 use crate::setup::{self, SetupArgs};
 use crate::stages::{self, Context};
 
-/// Whether reproduce skips the CPU libtorch in setup: it does not, since `vpr train` links it.
+/// Whether reproduce skips the CPU libtorch in setup: it does not, since `vpr train` runs
+/// `vpr-train`, which links it.
 const SKIP_TORCH: bool = false;
 
 /// The experiment run when none is named.
@@ -49,16 +50,16 @@ pub fn run(root: &Path, args: &ReproduceArgs) -> Result<()> {
     Ok(())
 }
 
-/// Runs setup (libtorch included: `vpr train` links it) and builds the release `vpr`;
-/// returns the environment setup provides.
+/// Runs setup (libtorch included: `vpr train` runs `vpr-train`, which links it) and builds the
+/// release `vpr` and `vpr-train`; returns the environment setup provides.
 pub fn setup_and_build() -> Result<crate::cmd::Env> {
     let env = setup::run(&SetupArgs {
         skip_torch: SKIP_TORCH,
     })
     .context("setup failed")?;
-    println!("reproduce: building vpr (cargo build --release -p vpr-cli)");
+    println!("reproduce: building vpr (cargo build --release -p vpr-cli -p vpr-train)");
     cmd::run(&mut cmd::cargo(
-        ["build", "--release", "-p", "vpr-cli"],
+        ["build", "--release", "-p", "vpr-cli", "-p", "vpr-train"],
         &env,
     ))
     .context("building vpr failed")?;

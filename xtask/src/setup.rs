@@ -322,6 +322,7 @@ pub fn run(args: &SetupArgs) -> Result<Env> {
     if env_changed {
         write_atomic(&env_sh, script.as_bytes())?;
     }
+    write_cargo_config(&vars)?;
     if changed || env_changed {
         println!("setup: ready; `source {}` exports:", env_sh.display());
         for (name, path) in &vars {
@@ -727,6 +728,42 @@ fn expected_entries(dir: &str) -> Vec<String> {
     names
 }
 
+/// Where setup gives cargo the variables of [`ENV_VARS`]: `.cargo/config.toml` includes this
+/// git-ignored file when it exists, so that plain `cargo build`, `cargo test` and `cargo
+/// install` find libtorch and ONNX Runtime without `env.sh`.
+pub const CARGO_CONFIG: &str = ".cargo/setup.toml";
+
+/// Writes [`CARGO_CONFIG`] (relative to the project root, the current folder) unless it already
+/// says the same.
+fn write_cargo_config(vars: &[(&str, PathBuf)]) -> Result<()> {
+    let text = cargo_config(vars)?;
+    let path = Path::new(CARGO_CONFIG);
+    if fs::read_to_string(path).ok().as_deref() != Some(text.as_str()) {
+        write_atomic(path, text.as_bytes())?;
+        println!("setup: wrote {CARGO_CONFIG} (cargo's [env] for the cache)");
+    }
+    Ok(())
+}
+
+/// The text of [`CARGO_CONFIG`]: an `[env]` table of the cache's paths. A variable already set
+/// in the environment wins over it, as `[env]` does by default.
+fn cargo_config(vars: &[(&str, PathBuf)]) -> Result<String> {
+    let mut text = String::from(
+        "# Written by `cargo xtask setup` (git-ignored): the cache's native libraries for cargo.\n[env]\n",
+    );
+    for (name, path) in vars {
+        let path = path.to_str().with_context(|| {
+            format!(
+                "{} is not UTF-8, which cargo's config cannot hold",
+                path.display()
+            )
+        })?;
+        // A JSON string is a TOML basic string: the same quotes and escapes.
+        text.push_str(&format!("{name} = {}\n", serde_json::Value::from(path)));
+    }
+    Ok(text)
+}
+
 /// The text of `env.sh`.
 fn env_script(vars: &[(&str, PathBuf)]) -> String {
     let mut script =
@@ -787,6 +824,24 @@ mod tests {
     fn env_script_quotes_paths() {
         let script = env_script(&[("A", PathBuf::from("/x/it's"))]);
         assert!(script.ends_with("export A='/x/it'\\''s'\n"), "{script}");
+    }
+
+    #[test]
+    fn cargo_config_is_an_env_table_cargo_reads() {
+        let text = cargo_config(&[
+            ("LIBTORCH", PathBuf::from("/c/lib torch")),
+            ("Q", PathBuf::from(r#"/x/"q"\y"#)),
+        ])
+        .unwrap();
+        let body: Vec<&str> = text.lines().skip(1).collect();
+        assert_eq!(
+            body,
+            [
+                "[env]",
+                r#"LIBTORCH = "/c/lib torch""#,
+                r#"Q = "/x/\"q\"\\y""#
+            ]
+        );
     }
 
     /// A small wheel-like zip with one file and one folder.

@@ -14,14 +14,14 @@ pub struct TestArgs {
     pub setup: SetupArgs,
 }
 
-/// The checks, in order: a name for messages and the cargo arguments (format, lint, tests, a
-/// build of `vpr` without libtorch, the documentation with rustdoc's warnings as errors).
+/// The checks, in order: a name for messages and the cargo arguments (format, lint, tests, the
+/// documentation with rustdoc's warnings as errors).
 ///
-/// Clippy and the tests cover every feature (ONNX Runtime, libtorch training), since setup has
-/// fetched their native libraries; with `--skip-torch` the libtorch feature is left out.
+/// Clippy and the tests cover every crate and feature, since setup has fetched the native
+/// libraries; `--skip-torch` leaves out `vpr-train`, the one crate that links libtorch.
 fn steps(skip_torch: bool) -> Vec<(&'static str, Vec<&'static str>)> {
     let features: &[&str] = if skip_torch {
-        &["--features", "vpr-descriptors/onnx"]
+        &["--exclude", "vpr-train", "--all-features"]
     } else {
         &["--all-features"]
     };
@@ -36,12 +36,8 @@ fn steps(skip_torch: bool) -> Vec<(&'static str, Vec<&'static str>)> {
             ),
         ),
         ("test", with(&["test", "--workspace"], &[])),
-        // What the README promises besides the tests: `vpr` builds without libtorch, and the
-        // API documentation has no broken links or other rustdoc warnings.
-        (
-            "build without libtorch",
-            vec!["build", "-p", "vpr-cli", "--no-default-features"],
-        ),
+        // What the README promises besides the tests: the API documentation has no broken
+        // links or other rustdoc warnings.
         (
             "doc",
             with(

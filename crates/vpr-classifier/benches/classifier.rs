@@ -1,5 +1,5 @@
-//! Benches of the classifier's hot paths: PCA fit on 2,000 × 4,096, prediction of one query and
-//! (with the `train` feature) training the paper's configuration on 1,500 × 128 to its stop.
+//! Benches of the classifier's hot paths: PCA fit on 2,000 × 4,096 and prediction of one query
+//! (training is benched in `vpr-train`).
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use ndarray::Array2;
@@ -62,34 +62,6 @@ fn bench(c: &mut Criterion) {
     group.bench_function(BenchmarkId::new("mlp", "128->32->9"), |b| {
         b.iter(|| classifier.choose(classifier.logits(features.view()).view()))
     });
-    #[cfg(feature = "train")]
-    {
-        use vpr_classifier::train::{TrainParams, train};
-        let k = 128;
-        let x = random(1500, k, 6);
-        let y = Array2::from_shape_fn((1500, 9), |(i, j)| f32::from(x[[i, j]] > 0.0));
-        let vx = random(300, k, 7);
-        let vy = Array2::from_shape_fn((300, 9), |(i, j)| f32::from(vx[[i, j]] > 0.0));
-        let pca = Pca {
-            mean: ndarray::Array1::zeros(k),
-            components: Array2::eye(k),
-            variances: ndarray::Array1::ones(k),
-        };
-        let config = classifier.config.clone();
-        group.sample_size(10);
-        group.bench_function(BenchmarkId::new("train", "1500x128/paper-config"), |b| {
-            b.iter(|| {
-                train(
-                    config.clone(),
-                    pca.clone(),
-                    &TrainParams::default(),
-                    (x.view(), y.view()),
-                    (vx.view(), vy.view()),
-                )
-                .unwrap()
-            })
-        });
-    }
     group.finish();
 }
 

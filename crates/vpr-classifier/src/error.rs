@@ -72,12 +72,6 @@ pub enum ClassifierError {
         /// The length given.
         found: usize,
     },
-    /// libtorch reported an error while training.
-    #[error("training failed: {reason}")]
-    Torch {
-        /// libtorch's message.
-        reason: String,
-    },
 }
 
 /// The result type of this crate.

@@ -2,9 +2,9 @@
 //! query and of its top-1 reference, predict which candidate technique to fuse with the base.
 //!
 //! Features are the PCA-projected difference of the two base descriptors ([`pca`],
-//! [`Classifier::features`]); the network is a small multi-label MLP. Training uses libtorch
-//! through `tch` behind the `train` feature; prediction ([`Classifier`]) is pure Rust and
-//! loads the exported safetensors model without libtorch.
+//! [`Classifier::features`]); the network is a small multi-label MLP. Training with libtorch lives
+//! in `vpr-train`, so that nothing else links it; prediction ([`Classifier`]) is pure Rust and
+//! loads the exported safetensors model.
 //!
 //! # Example
 //!
@@ -32,8 +32,6 @@ pub mod features;
 pub mod model;
 pub mod params;
 pub mod pca;
-#[cfg(feature = "train")]
-pub mod train;
 
 pub use error::{ClassifierError, Result};
 pub use model::{Classifier, Difference, Layer, ModelConfig};

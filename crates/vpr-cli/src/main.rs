@@ -1,41 +1,19 @@
 //! The `vpr` command line: datasets, imports, fusion and evaluation of place recognition.
 
 mod cmd;
-mod context;
-mod experiment;
-mod progress;
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-
-use crate::context::Context;
+// The shared parts, under the names the commands use.
+use vpr_cli::{GlobalArgs, context, experiment, progress};
 
 /// Visual place recognition: the base technique plus its predicted complement.
 #[derive(Debug, Parser)]
 #[command(name = "vpr", version, about, propagate_version = true)]
 struct Cli {
-    /// Folder holding the datasets.
-    #[arg(long, global = true, env = "VPR_DATA_ROOT", default_value = "data")]
-    data_root: PathBuf,
-    /// Folder of the manifests (datasets.toml, techniques.toml, experiments/).
-    #[arg(long, global = true, env = "VPR_MANIFESTS")]
-    manifests: Option<PathBuf>,
-    /// Folder of the artifact store (computed matrices, labels, models).
-    #[arg(
-        long,
-        global = true,
-        env = "VPR_ARTIFACTS",
-        default_value = "artifacts"
-    )]
-    artifacts: PathBuf,
-    /// No progress bars and no summary lines on stderr.
-    #[arg(long, short, global = true)]
-    quiet: bool,
-    /// More log output (repeat for more).
-    #[arg(long, short, global = true, action = clap::ArgAction::Count)]
-    verbose: u8,
+    #[command(flatten)]
+    global: GlobalArgs,
     #[command(subcommand)]
     command: Command,
 }
@@ -59,8 +37,9 @@ enum Command {
     Fuse(cmd::fuse::FuseArgs),
     /// Multi-hot labels of which (base, candidate) fusions localise each query.
     Labels(cmd::labels::LabelsArgs),
-    /// Train the complementarity classifier of an experiment.
-    #[cfg(feature = "train")]
+    /// Train the complementarity classifier of an experiment (runs `vpr-train`, the one
+    /// program that links libtorch; `vpr train --help` shows its options).
+    #[command(disable_help_flag = true)]
     Train(cmd::train::TrainArgs),
     /// The technique the classifier chooses per query, and its Recall@1.
     Predict(cmd::predict::PredictArgs),
@@ -77,20 +56,8 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let level = match (cli.quiet, cli.verbose) {
-        (true, _) => "error",
-        (false, 0) => "warn",
-        (false, 1) => "info",
-        (false, _) => "debug",
-    };
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .init();
-
-    let ctx = Context::new(cli.data_root, cli.artifacts, cli.manifests, cli.quiet);
+    cli.global.init_logging();
+    let ctx = cli.global.context();
     let result = match cli.command {
         Command::Data(c) => cmd::data::run(&ctx, c),
         Command::Experiment(c) => cmd::experiment::run(&ctx, c),
@@ -99,8 +66,7 @@ fn main() -> ExitCode {
         Command::Fuse(a) => cmd::fuse::run(&ctx, a),
         Command::Similarity(a) => cmd::similarity::run(&ctx, a),
         Command::Labels(a) => cmd::labels::run(&ctx, a),
-        #[cfg(feature = "train")]
-        Command::Train(a) => cmd::train::run(&ctx, a),
+        Command::Train(a) => cmd::train::run(&cli.global, a),
         Command::Predict(a) => cmd::predict::run(&ctx, a),
         Command::Evaluate(a) => cmd::evaluate::run(&ctx, a),
         Command::Report(a) => cmd::report::run(&ctx, a),

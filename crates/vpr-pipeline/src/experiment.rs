@@ -2,6 +2,8 @@
 //! per dataset what the classifier needs (splits, labels, the feature technique's descriptors,
 //! the base technique's top-1 retrievals).
 
+use std::path::PathBuf;
+
 use ndarray::{Array2, Axis, concatenate};
 use serde_json::json;
 use vpr_classifier::{Difference, TrainParams};
@@ -200,6 +202,15 @@ impl<'p> ExperimentRun<'p> {
                 })
             })
             .collect()
+    }
+
+    /// The stored model of exactly these inputs, if the store holds one.
+    pub fn model_is_stored(&self) -> Result<Option<PathBuf>> {
+        let key = self.model_key();
+        let store = self.pipeline.store();
+        Ok(store
+            .load_bytes(&key, "safetensors")?
+            .map(|_| store.path(&key, "safetensors")))
     }
 
     /// The artifact key of the experiment's model: it depends on the experiment's settings, on

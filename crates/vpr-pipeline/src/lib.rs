@@ -69,8 +69,6 @@ mod learned;
 mod observer;
 mod stage;
 mod technique;
-#[cfg(feature = "train")]
-mod train;
 
 use std::path::{Path, PathBuf};
 
@@ -84,8 +82,6 @@ pub use learned::Training;
 pub use observer::{Observer, Progress, Silent};
 pub use stage::{Side, StageDataset};
 pub use technique::{Built, LazyOnnx, Techniques, needed_files};
-#[cfg(feature = "train")]
-pub use train::Trained;
 
 /// Where the pipeline reads and writes, and whom it tells what it does.
 pub struct Pipeline {

@@ -12,7 +12,6 @@ pub mod predict;
 pub mod recall;
 pub mod report;
 pub mod similarity;
-#[cfg(feature = "train")]
 pub mod train;
 
 /// Refuses an output path that names one of the command's own inputs (the same file, through

@@ -1,64 +1,54 @@
-//! `vpr train --experiment`: fit PCA and train the complementarity classifier on an
-//! experiment's training split, choosing on its validation split.
+//! `vpr train`: runs `vpr-train`, the program that trains the classifier with libtorch, with
+//! this command's global options and the arguments given after `train`. Training is a program
+//! of its own so that no other command pays libtorch's start-up (about 0.34 s and 100 MiB).
 
-use anyhow::Result;
+use std::ffi::OsString;
+use std::os::unix::process::CommandExt as _;
+use std::path::PathBuf;
+use std::process::Command;
+
+use anyhow::{Result, bail};
 use clap::Args;
-use vpr_pipeline::ExperimentRun;
+use vpr_cli::GlobalArgs;
 
-use crate::context::Context;
-use crate::experiment::ExperimentArgs;
+/// The program `vpr train` runs.
+const PROGRAM: &str = "vpr-train";
 
-/// Arguments of `vpr train`.
+/// Arguments of `vpr train`: everything after `train`, passed on to `vpr-train` unread.
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    #[command(flatten)]
-    exp: ExperimentArgs,
-    /// Before training, run a seeded random search of N settings (batch size, learning rate,
-    /// hidden width and depth, dropout) and train the one with the lowest validation loss.
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=1000))]
-    sweep: Option<u16>,
-    /// Train even when the store holds a model for these exact inputs.
-    #[arg(long)]
-    force: bool,
+    /// The options of `vpr-train` (`vpr train --help` lists them).
+    #[arg(
+        trailing_var_arg = true,
+        allow_hyphen_values = true,
+        value_name = "ARGS"
+    )]
+    args: Vec<OsString>,
 }
 
-/// Runs `vpr train`.
-pub fn run(ctx: &Context, args: TrainArgs) -> Result<()> {
-    let pipeline = args.exp.pipeline(ctx);
-    let run = ExperimentRun::open(&pipeline, args.exp.read(ctx)?)?;
-    let data = run.load()?;
-    if !args.force
-        && args.sweep.is_none()
-        && let Some(path) = run.model_is_stored()?
-    {
-        println!(
-            "model up to date: {} (--force trains again)",
-            path.display()
+/// `vpr-train` beside this executable (where cargo builds and installs both), else the name
+/// alone, which the system looks up on `PATH`.
+fn program() -> PathBuf {
+    std::env::current_exe()
+        .ok()
+        .and_then(|exe| Some(exe.parent()?.join(PROGRAM)))
+        .filter(|path| path.is_file())
+        .unwrap_or_else(|| PathBuf::from(PROGRAM))
+}
+
+/// Replaces this process with `vpr-train`; returns only when it cannot be started.
+pub fn run(global: &GlobalArgs, args: TrainArgs) -> Result<()> {
+    let program = program();
+    let err = Command::new(&program)
+        .args(global.to_args())
+        .args(&args.args)
+        .exec();
+    if err.kind() == std::io::ErrorKind::NotFound {
+        bail!(
+            "`vpr train` runs {PROGRAM}, which is neither beside this vpr nor on PATH: build it \
+             with `cargo build -p vpr-train` (after `cargo xtask setup`, which fetches libtorch) \
+             or install it with `cargo install --path crates/vpr-train`"
         );
-        return Ok(());
     }
-    let trained = run.train(&data, args.sweep.map(usize::from))?;
-    for t in &trained.trials {
-        ctx.say(format!(
-            "trial: hidden {:?}, dropout {:.3}, learning rate {:.2e}, batch {}: validation loss {:.5} after {} epochs",
-            t.params.hidden, t.params.dropout, t.params.learning_rate, t.params.batch_size, t.val_loss, t.epochs
-        ));
-    }
-    for e in &trained.log.epochs {
-        ctx.say(format!(
-            "epoch {:>3}: train loss {:.5}, validation loss {:.5}",
-            e.epoch, e.train_loss, e.val_loss
-        ));
-    }
-    println!(
-        "trained on {} queries (validated on {}), {} PCA components, stopped after {} epochs by {}; model {}, log {}",
-        trained.n_train,
-        trained.n_val,
-        trained.pca_dims,
-        trained.log.epochs.len(),
-        trained.log.stopped_by,
-        trained.model.display(),
-        trained.log_path.display()
-    );
-    Ok(())
+    bail!("cannot run {}: {err}", program.display())
 }

@@ -1,13 +1,13 @@
 //! Training with libtorch: convergence, determinism for a seed, parity of the pure-Rust
 //! predictor with libtorch's forward pass, and the bad inputs training must refuse.
-#![cfg(feature = "train")]
 
 use ndarray::{Array2, Axis};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
-use vpr_classifier::train::{TrainParams, bce_with_logits, torch_logits, train};
-use vpr_classifier::{ClassifierError, Difference, ModelConfig, Pca};
+use vpr_classifier::{ClassifierError, Difference, ModelConfig, Pca, TrainParams};
+use vpr_train::TrainError;
+use vpr_train::classifier::{bce_with_logits, torch_logits, train};
 
 /// Learnable multi-label data: label j is on where feature j is positive.
 fn data(n: usize, k: usize, outputs: usize, seed: u64) -> (Array2<f32>, Array2<f32>) {
@@ -115,7 +115,10 @@ fn refuses_bad_training_data() {
         .map(|_| ())
     };
     let zeros = Array2::<f32>::zeros(y.dim());
-    assert!(matches!(fit(&x, &zeros), Err(ClassifierError::NoPositive)));
+    assert!(matches!(
+        fit(&x, &zeros),
+        Err(TrainError::Classifier(ClassifierError::NoPositive))
+    ));
     let short = y.slice_axis(Axis(0), (0..30).into()).to_owned();
     assert_eq!(
         fit(&x, &short).unwrap_err().to_string(),
@@ -131,7 +134,7 @@ fn refuses_bad_training_data() {
 
 #[test]
 fn sweep_is_seeded_and_ranked_by_validation_loss() {
-    use vpr_classifier::train::sweep;
+    use vpr_train::classifier::sweep;
     let (x, y) = data(300, 16, 3, 5);
     let (vx, vy) = data(100, 16, 3, 6);
     let base = TrainParams {

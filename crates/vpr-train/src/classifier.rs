@@ -7,10 +7,10 @@ use serde::Serialize;
 use tch::nn::{self, ModuleT, OptimizerConfig};
 use tch::{Device, Kind, Reduction, Tensor};
 
-use crate::model::{Classifier, Layer, ModelConfig};
-pub use crate::params::TrainParams;
-use crate::pca::Pca;
-use crate::{ClassifierError, Result};
+pub use vpr_classifier::TrainParams;
+use vpr_classifier::{Classifier, ClassifierError, Layer, ModelConfig, Pca};
+
+use crate::{Result, TrainError};
 
 /// Held while a training runs; see [`train`].
 static TRAINING: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -66,7 +66,10 @@ fn tensor(x: ArrayView2<'_, f32>) -> Tensor {
     Tensor::from_slice(x.as_slice().unwrap_or(&[])).reshape([x.nrows() as i64, x.ncols() as i64])
 }
 
-fn check(features: ArrayView2<'_, f32>, labels: ArrayView2<'_, f32>) -> Result<()> {
+fn check(
+    features: ArrayView2<'_, f32>,
+    labels: ArrayView2<'_, f32>,
+) -> Result<(), ClassifierError> {
     if features.nrows() != labels.nrows() {
         return Err(ClassifierError::Counts {
             features: features.nrows(),
@@ -79,8 +82,8 @@ fn check(features: ArrayView2<'_, f32>, labels: ArrayView2<'_, f32>) -> Result<(
     Ok(())
 }
 
-fn torch_err(e: tch::TchError) -> ClassifierError {
-    ClassifierError::Torch {
+fn torch_err(e: tch::TchError) -> TrainError {
+    TrainError::Torch {
         reason: e.to_string(),
     }
 }
@@ -100,7 +103,7 @@ pub fn train(
     check(train_x, train_y)?;
     check(val_x, val_y)?;
     if train_y.iter().all(|&v| v <= 0.0) {
-        return Err(ClassifierError::NoPositive);
+        return Err(ClassifierError::NoPositive.into());
     }
     if params.batch_size == 0
         || params.max_epochs == 0
@@ -115,7 +118,8 @@ pub fn train(
                 val_x.nrows(),
                 params.batch_size
             ),
-        });
+        }
+        .into());
     }
     let outputs = config.candidates.len() + usize::from(config.none_class);
     if train_y.ncols() != outputs || val_y.ncols() != outputs || train_x.ncols() != pca.output_dim()
@@ -128,7 +132,8 @@ pub fn train(
                 train_x.ncols(),
                 pca.output_dim()
             ),
-        });
+        }
+        .into());
     }
     // libtorch's generator is process-wide: concurrent trainings would draw from it in turn
     // and neither would be reproducible, so one training runs at a time.
@@ -221,7 +226,7 @@ pub fn train(
             let get = |what: &str| {
                 variables
                     .get(&format!("l{i}.{what}"))
-                    .ok_or_else(|| ClassifierError::Torch {
+                    .ok_or_else(|| TrainError::Torch {
                         reason: format!("layer l{i} has no {what}"),
                     })
             };
@@ -231,7 +236,7 @@ pub fn train(
             let w: Vec<f32> = Vec::try_from(w.contiguous().view([-1])).map_err(torch_err)?;
             let b: Vec<f32> = Vec::try_from(b.contiguous()).map_err(torch_err)?;
             let weight =
-                Array2::from_shape_vec((rows, cols), w).map_err(|e| ClassifierError::Torch {
+                Array2::from_shape_vec((rows, cols), w).map_err(|e| TrainError::Torch {
                     reason: e.to_string(),
                 })?;
             Ok(Layer {
@@ -266,7 +271,7 @@ pub fn torch_logits(classifier: &Classifier, features: ArrayView2<'_, f32>) -> R
     }
     let (rows, cols) = (x.size()[0] as usize, x.size()[1] as usize);
     let v: Vec<f32> = Vec::try_from(x.contiguous().view([-1])).map_err(torch_err)?;
-    Array2::from_shape_vec((rows, cols), v).map_err(|e| ClassifierError::Torch {
+    Array2::from_shape_vec((rows, cols), v).map_err(|e| TrainError::Torch {
         reason: e.to_string(),
     })
 }
