@@ -36,6 +36,11 @@ fn steps(skip_torch: bool) -> Vec<(&'static str, Vec<&'static str>)> {
             ),
         ),
         ("test", with(&["test", "--workspace"], &[])),
+        // Run again under `VPR_SIMD=scalar` (see `run`): the kernels' plain paths.
+        (
+            SCALAR_STEP,
+            vec!["test", "-p", "vpr-descriptors", "--all-features"],
+        ),
         // What the README promises besides the tests: the API documentation has no broken
         // links or other rustdoc warnings.
         (
@@ -48,6 +53,30 @@ fn steps(skip_torch: bool) -> Vec<(&'static str, Vec<&'static str>)> {
     ]
 }
 
+/// The step that runs `vpr-descriptors`' tests with every kernel's scalar path forced.
+const SCALAR_STEP: &str = "test, scalar kernels";
+
+/// The instruction sets `vpr-descriptors`' kernels dispatch on, as `/proc/cpuinfo` names them.
+const KERNEL_FEATURES: &[&str] = &[
+    "ssse3", "avx2", "fma", "avx512f", "avx512dq", "avx512bw", "amx_tile", "amx_bf16",
+];
+
+/// The [`KERNEL_FEATURES`] missing from `cpuinfo`'s first `flags` line: on such a processor the
+/// kernels that need them take their scalar path in both test runs, and only that is tested.
+fn lacking(cpuinfo: &str) -> Vec<&'static str> {
+    let flags: Vec<&str> = cpuinfo
+        .lines()
+        .find_map(|line| line.strip_prefix("flags"))
+        .and_then(|rest| rest.split_once(':'))
+        .map(|(_, flags)| flags.split_whitespace().collect())
+        .unwrap_or_default();
+    KERNEL_FEATURES
+        .iter()
+        .copied()
+        .filter(|f| !flags.contains(f))
+        .collect()
+}
+
 /// Runs setup, then each step of [`steps`] through `$CARGO`, then (unless `--skip-torch`, which
 /// leaves out what `vpr train` needs) the upstream check of [`crate::upstream`].
 pub fn run(root: &std::path::Path, args: &TestArgs) -> Result<()> {
@@ -55,6 +84,23 @@ pub fn run(root: &std::path::Path, args: &TestArgs) -> Result<()> {
     let env = setup::run(&args.setup).context("step setup failed")?;
     for (name, cargo_args) in steps(args.setup.skip_torch) {
         println!("xtask test: step {name}: cargo {}", cargo_args.join(" "));
+        let mut env = env.clone();
+        if name == SCALAR_STEP {
+            env.set("VPR_SIMD", "scalar");
+            match std::fs::read_to_string("/proc/cpuinfo").map(|info| lacking(&info)) {
+                Ok(missing) if missing.is_empty() => println!(
+                    "xtask test: this processor has every kernel path's instructions ({}); each was tested in the step before",
+                    KERNEL_FEATURES.join(", ")
+                ),
+                Ok(missing) => println!(
+                    "xtask test: this processor lacks {}: the kernels that need them were tested on their scalar paths only",
+                    missing.join(", ")
+                ),
+                Err(e) => {
+                    println!("xtask test: cannot read /proc/cpuinfo ({e}): kernel paths not listed")
+                }
+            }
+        }
         cmd::run(&mut cmd::cargo(&cargo_args, &env))
             .with_context(|| format!("step {name} failed"))?;
     }
@@ -69,4 +115,19 @@ pub fn run(root: &std::path::Path, args: &TestArgs) -> Result<()> {
     }
     println!("xtask test: all steps passed");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lacking_lists_the_kernel_features_absent_from_the_flags() {
+        let info = "processor\t: 0\nflags\t\t: fpu sse2 ssse3 avx2 fma avx512f\n\nprocessor\t: 1\nflags\t\t: fpu\n";
+        assert_eq!(
+            lacking(info),
+            ["avx512dq", "avx512bw", "amx_tile", "amx_bf16"]
+        );
+        assert_eq!(lacking(""), KERNEL_FEATURES);
+    }
 }

@@ -64,8 +64,8 @@ pub use derive::{Recipe, SourcePath};
 pub use error::{DataError, Result};
 pub use ground_truth::{BindReport, GroundTruth};
 pub use manifest::{
-    DatasetEntry, DatasetSource, Experiment, ExperimentParams, Manifests, Missing, NeededFile,
-    TechniqueEntry, TechniqueKind,
+    DatasetEntry, DatasetSource, DifferenceSign, Experiment, ExperimentParams, Manifests, Missing,
+    NeededFile, TechniqueEntry, TechniqueKind,
 };
 pub use split::{DatasetRole, SplitParams, SplitSpec, Splits};
 pub use store::{ArtifactKey, ArtifactRecord, ArtifactStore};

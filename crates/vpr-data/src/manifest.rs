@@ -248,9 +248,20 @@ pub struct ClassifierParams {
     pub seed: u64,
     /// Whether the network has an extra output for "no candidate localises the query".
     pub none_class: bool,
-    /// The difference vector's sign: `query-minus-ref` (the paper) or `ref-minus-query` (the
-    /// authors' code).
-    pub difference: String,
+    /// The difference vector's sign.
+    pub difference: DifferenceSign,
+}
+
+/// Which way the classifier's difference vector is taken, as experiments write it; the
+/// classifier's own `Difference` is this choice in a trained model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DifferenceSign {
+    /// `query-minus-ref`: z_q − z_r, as the paper writes it.
+    #[default]
+    QueryMinusRef,
+    /// `ref-minus-query`: z_r − z_q, as the authors' code computes it.
+    RefMinusQuery,
 }
 
 impl Default for ClassifierParams {
@@ -264,7 +275,7 @@ impl Default for ClassifierParams {
             max_epochs: 100,
             seed: 0,
             none_class: false,
-            difference: "query-minus-ref".into(),
+            difference: DifferenceSign::QueryMinusRef,
         }
     }
 }
@@ -731,12 +742,6 @@ impl Manifests {
         // checked where an experiment is read for training.
         if c.pca_dims == 0 {
             return Err(invalid("pca_dims must be positive".into()));
-        }
-        if !["query-minus-ref", "ref-minus-query"].contains(&c.difference.as_str()) {
-            return Err(invalid(format!(
-                "difference `{}` is neither `query-minus-ref` nor `ref-minus-query`",
-                c.difference
-            )));
         }
         let split = params
             .split

@@ -319,7 +319,7 @@ fn rootsift(d: &[f32; dsift::DIM], out: &mut [f32]) -> bool {
         fn wide(d: &[f32; dsift::DIM], out: &mut [f32]) -> bool {
             body(d, out)
         }
-        if std::arch::is_x86_feature_detected!("avx512f") {
+        if crate::simd::detected!("avx512f") {
             // SAFETY: the processor has AVX-512F, checked just above.
             #[allow(unsafe_code)]
             return unsafe { wide(d, out) };

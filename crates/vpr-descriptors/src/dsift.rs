@@ -715,7 +715,7 @@ fn smooth_in<'w>(image: &GreyImage, sigma: f64, ws: &'w mut Workspace) -> &'w [f
     }
     let k = gaussian_kernel(sigma);
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
+    if crate::simd::detected!("avx512f") {
         // SAFETY: the processor has AVX-512F, checked just above.
         #[allow(unsafe_code)]
         unsafe {

@@ -209,7 +209,7 @@ impl Planes {
 fn deinterleave_rgb(data: &[u8], r: &mut [u8], g: &mut [u8], b: &mut [u8]) {
     let mut done = 0;
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("ssse3") {
+    if crate::simd::detected!("ssse3") {
         // SAFETY: the CPU supports SSSE3, the only requirement of the function.
         #[allow(unsafe_code)]
         {
@@ -518,7 +518,7 @@ impl Hog {
     /// Rust never fuses or reorders float operations, so both paths give the same bits.
     fn describe_planes(&self, planes: Planes, out: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if crate::simd::detected!("avx2") {
             // SAFETY: the CPU supports AVX2, the only requirement of the function.
             #[allow(unsafe_code)]
             return unsafe { describe_planes_avx2(self, planes, out) };

@@ -41,6 +41,7 @@ pub mod nearest;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod sad;
+mod simd;
 pub mod technique;
 pub mod vlad;
 

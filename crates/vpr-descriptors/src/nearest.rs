@@ -52,9 +52,7 @@ pub struct NearestCentre {
 /// the same sums rounds identically.
 pub fn exact_dot(a: &[f32], b: &[f32]) -> f32 {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f")
-        && std::arch::is_x86_feature_detected!("avx512dq")
-    {
+    if crate::simd::detected!("avx512f", "avx512dq") {
         // SAFETY: the processor has AVX-512F and DQ, checked just above.
         #[allow(unsafe_code)]
         return unsafe { exact_dot_avx512(a, b) };
@@ -481,7 +479,7 @@ fn select(
     candidates: &mut [u32],
 ) -> usize {
     #[cfg(target_arch = "x86_64")]
-    if dots.len().is_multiple_of(LANES) && std::arch::is_x86_feature_detected!("avx512f") {
+    if dots.len().is_multiple_of(LANES) && crate::simd::detected!("avx512f") {
         // SAFETY: the processor has AVX-512F, checked just above; the caller's slices all
         // have one value per centre, and `candidates` 16 more.
         #[allow(unsafe_code)]
@@ -534,9 +532,7 @@ mod amx {
             let edx = std::arch::x86_64::__cpuid_count(7, 0).edx;
             if edx & (1 << 22) == 0
                 || edx & (1 << 24) == 0
-                || !is_x86_feature_detected!("avx512f")
-                || !is_x86_feature_detected!("avx512bw")
-                || !is_x86_feature_detected!("avx512dq")
+                || !crate::simd::detected!("avx512f", "avx512bw", "avx512dq")
             {
                 return false;
             }

@@ -311,7 +311,7 @@ fn add_f64(acc: &mut [f64], x: &[f32]) {
         fn wide(acc: &mut [f64], x: &[f32]) {
             body(acc, x)
         }
-        if std::arch::is_x86_feature_detected!("avx512f") {
+        if crate::simd::detected!("avx512f") {
             // SAFETY: the processor has AVX-512F, checked just above.
             #[allow(unsafe_code)]
             return unsafe { wide(acc, x) };

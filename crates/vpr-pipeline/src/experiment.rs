@@ -7,7 +7,9 @@ use std::path::PathBuf;
 use ndarray::{Array2, Axis, concatenate};
 use serde_json::json;
 use vpr_classifier::{Difference, TrainParams};
-use vpr_data::{ArtifactKey, DatasetEntry, DatasetRole, Experiment, Splits, TechniqueEntry};
+use vpr_data::{
+    ArtifactKey, DatasetEntry, DatasetRole, DifferenceSign, Experiment, Splits, TechniqueEntry,
+};
 use vpr_labels::Labels;
 
 use crate::learned::{Training, training_refs};
@@ -69,9 +71,9 @@ pub fn train_params(experiment: &Experiment) -> Result<TrainParams> {
 
 /// The difference sign an experiment asks for (the manifest checks it is one of the two).
 pub fn difference(experiment: &Experiment) -> Difference {
-    match experiment.params.classifier.difference.as_str() {
-        "ref-minus-query" => Difference::RefMinusQuery,
-        _ => Difference::QueryMinusRef,
+    match experiment.params.classifier.difference {
+        DifferenceSign::QueryMinusRef => Difference::QueryMinusRef,
+        DifferenceSign::RefMinusQuery => Difference::RefMinusQuery,
     }
 }
 

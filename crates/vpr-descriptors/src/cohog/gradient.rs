@@ -26,8 +26,7 @@ use super::{BINS, CELL};
 pub fn hog_blocks(gray: &[u8], size: usize, out: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
+        if crate::simd::detected!("avx2", "fma") {
             // SAFETY: the CPU supports the features `hog_blocks_fma` is compiled for.
             #[allow(unsafe_code)]
             unsafe {

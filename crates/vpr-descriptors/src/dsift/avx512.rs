@@ -9,7 +9,7 @@ use super::{EPSILON_F, ORIENTATIONS};
 
 /// Whether this processor has the instructions these kernels use.
 pub(super) fn available() -> bool {
-    is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512dq")
+    crate::simd::detected!("avx512f", "avx512dq")
 }
 
 /// The gradient of row `y`'s pixels `x0..x0 + 16·n` into `out` (one 8-value pixel each), for
