@@ -1,6 +1,6 @@
 //! Evaluation of place-recognition results: Recall@N of a query×reference similarity matrix
 //! against ground truth, VPR-Bench's precision–recall figures, the strategies of the paper's
-//! Table II, the report and its figures.
+//! Table II, the report and, with the `figures` feature, its figures (Figs. 2–4 with plotters).
 //!
 //! # Example
 //!
@@ -24,11 +24,13 @@
 //! ```
 
 pub mod cost;
+#[cfg(feature = "figures")]
 pub mod figures;
 pub mod pr;
 pub mod report;
 pub mod strategies;
 
+#[cfg(feature = "figures")]
 pub use figures::{DatasetSpan, choice_per_query, selection_share, success_strips};
 pub use pr::{PrCurve, PrPoint, PrSummary, pr_summary, precision_recall_curve};
 

@@ -1,5 +1,6 @@
 //! The figures: both files written, the PNG's size and colours, the SVG's labels, byte-identical
 //! renders, and errors for bad input.
+#![cfg(feature = "figures")]
 
 use std::path::Path;
 

@@ -1,10 +1,27 @@
 //! Per-strategy summaries of a run of localisations: Recall@1 when the ground truth is known,
-//! and the per-query time's median and 95th percentile, in the shape the report reads
-//! ([`vpr_eval::report::OnlineStrategy`]).
+//! and the per-query time's median and 95th percentile. The report's `online.json` holds the
+//! same fields (`vpr_eval::report::OnlineStrategy`), which the binary fills from these.
 
-pub use vpr_eval::report::OnlineStrategy as Summary;
+use serde::{Deserialize, Serialize};
 
 use crate::localizer::Localization;
+
+/// One strategy's summary over a run of localisations.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// `ours`, `static-pair` or `brute-force`.
+    pub strategy: String,
+    /// Queries localised.
+    pub queries: usize,
+    /// Share whose top-1 is correct; `None` without ground truth.
+    pub recall_at_1: Option<f64>,
+    /// Median milliseconds per query.
+    pub p50_ms: f64,
+    /// 95th-percentile milliseconds per query.
+    pub p95_ms: f64,
+    /// Mean milliseconds per query.
+    pub mean_ms: f64,
+}
 
 /// The nearest-rank `p`-th percentile (0–100) of sorted values; 0 for none.
 pub fn percentile(sorted: &[f64], p: f64) -> f64 {

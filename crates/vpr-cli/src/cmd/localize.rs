@@ -14,7 +14,7 @@ use serde::Serialize;
 use serde_json::json;
 use vpr_data::GroundTruth;
 use vpr_descriptors::Technique;
-use vpr_eval::report::Online;
+use vpr_eval::report::{Online, OnlineStrategy};
 use vpr_localize::{Database, Localization, Localizer, Summary, summarize};
 
 use vpr_pipeline::Pipeline;
@@ -149,7 +149,7 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
             static_pair: db.index.static_pair.clone(),
             queries: n,
             failed,
-            strategies: summaries,
+            strategies: summaries.into_iter().map(online_strategy).collect(),
         };
         write_json(ctx, path, &summary)?;
     }
@@ -292,6 +292,18 @@ fn compare<W: Write>(
         printer.emit(i, path, outcome)?;
     }
     Ok(())
+}
+
+/// A strategy's summary as `online.json` holds it.
+fn online_strategy(s: Summary) -> OnlineStrategy {
+    OnlineStrategy {
+        strategy: s.strategy,
+        queries: s.queries,
+        recall_at_1: s.recall_at_1,
+        p50_ms: s.p50_ms,
+        p95_ms: s.p95_ms,
+        mean_ms: s.mean_ms,
+    }
 }
 
 /// The summary of ours, and with `compare` of the static pair and brute force.
