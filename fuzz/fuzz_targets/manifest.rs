@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use libfuzzer_sys::fuzz_target;
-use vpr_data::manifest::{parse_datasets, parse_techniques};
-use vpr_data::{ExperimentParams, Manifests};
+use vpr_project::manifest::{parse_datasets, parse_techniques};
+use vpr_project::{ExperimentParams, Manifests};
 
 fn repo() -> &'static Manifests {
     static M: OnceLock<Manifests> = OnceLock::new();

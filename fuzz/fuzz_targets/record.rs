@@ -6,7 +6,7 @@ use std::path::Path;
 
 use libfuzzer_sys::fuzz_target;
 use ndarray::IxDyn;
-use vpr_data::ArtifactRecord;
+use vpr_project::ArtifactRecord;
 use vpr_data::npy::read_array_from_bytes;
 
 fuzz_target!(|data: &[u8]| {

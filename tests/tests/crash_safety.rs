@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use vpr_data::ArtifactStore;
+use vpr_project::ArtifactStore;
 use vpr_tests::{shared_dir, vpr_bin};
 
 const EXPERIMENT: &str = r#"

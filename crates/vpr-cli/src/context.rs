@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result};
-use vpr_data::{Manifests, Upstream};
+use vpr_project::{Manifests, Upstream};
 
 /// The `[[source]]` holding VPR-Bench's ground truth and precomputed matrices.
 pub const VPR_BENCH_SOURCE: &str = "vpr-bench";
@@ -14,7 +14,7 @@ pub struct Context {
     /// Folder holding the datasets.
     pub data_root: PathBuf,
     /// The artifact store.
-    pub store: vpr_data::ArtifactStore,
+    pub store: vpr_project::ArtifactStore,
     manifests: Option<PathBuf>,
     /// No progress bars or summaries.
     pub quiet: bool,
@@ -30,7 +30,7 @@ impl Context {
     ) -> Self {
         Context {
             data_root,
-            store: vpr_data::ArtifactStore::new(artifacts),
+            store: vpr_project::ArtifactStore::new(artifacts),
             manifests,
             quiet,
         }
@@ -74,7 +74,7 @@ impl Context {
     /// (`VPR_DOWNLOAD_TIMEOUT`, seconds, 60 by default); `None` when there is no cache folder.
     pub fn upstream(&self) -> Option<Upstream> {
         let var = |name: &str| std::env::var(name).ok().filter(|v| !v.is_empty());
-        let mut options = vpr_data::download::DownloadOptions::default();
+        let mut options = vpr_project::download::DownloadOptions::default();
         if let Some(secs) = var("VPR_DOWNLOAD_TIMEOUT").and_then(|v| v.parse::<f64>().ok())
             && secs.is_finite()
             && secs > 0.0
@@ -83,7 +83,7 @@ impl Context {
             options.connect_timeout = options.stall_timeout;
         }
         Some(Upstream {
-            cache: vpr_data::upstream::cache_dir()?,
+            cache: vpr_project::upstream::cache_dir()?,
             mirror: var("VPR_UPSTREAM_MIRROR"),
             options,
         })

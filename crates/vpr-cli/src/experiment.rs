@@ -3,8 +3,8 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use vpr_data::Experiment;
 use vpr_pipeline::Pipeline;
+use vpr_project::Experiment;
 
 use crate::context::Context;
 

@@ -3,7 +3,7 @@
 use std::sync::Mutex;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use vpr_data::download::Progress;
+use vpr_project::download::Progress;
 
 /// A bar of `len` steps labelled `what`; hidden when `quiet` or when stderr is not a terminal.
 pub fn bar(len: u64, what: &str, quiet: bool) -> ProgressBar {

@@ -129,7 +129,7 @@ fn folder_error(dir: &Path, e: io::Error) -> DataError {
 /// Between creating the file and locking it, a cleaner in another process may lock and remove
 /// it (it looked abandoned); the file is then checked to still be the one at its path, and made
 /// again if not.
-pub(crate) fn locked_temp_file(dir: &Path) -> Result<tempfile::NamedTempFile> {
+pub fn locked_temp_file(dir: &Path) -> Result<tempfile::NamedTempFile> {
     let mut builder = tempfile::Builder::new();
     builder.prefix(TEMP_PREFIX).suffix(TEMP_SUFFIX);
     #[cfg(unix)]
@@ -189,7 +189,7 @@ pub fn remove_stale_temp_files(dir: &Path) {
 }
 
 /// The folder a file lives in (`.` for a bare file name).
-pub(crate) fn parent_dir(path: &Path) -> &Path {
+pub fn parent_dir(path: &Path) -> &Path {
     match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
@@ -198,9 +198,29 @@ pub(crate) fn parent_dir(path: &Path) -> &Path {
 
 /// Fsyncs a folder so that a rename inside it survives a power cut; best effort, since not every
 /// file system allows opening a folder.
-pub(crate) fn sync_dir(dir: &Path) {
+pub fn sync_dir(dir: &Path) {
     if let Ok(d) = fs::File::open(dir) {
         let _ = d.sync_all();
+    }
+}
+
+/// A name kept to safe path characters (ASCII letters, digits, `-`, `_`, `.`; anything else
+/// becomes `_`, and a name of only dots becomes `_`), so it cannot climb out of a folder.
+pub fn sanitize(name: &str) -> String {
+    let s: String = name
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    if s.is_empty() || s.chars().all(|c| c == '.') {
+        "_".into()
+    } else {
+        s
     }
 }
 

@@ -1,18 +1,19 @@
-//! Datasets in VPR-Bench's layout, their ground truth, manifests, splits and the artifact store.
+//! Datasets in VPR-Bench's layout, their ground truth and splits, `.npy` arrays and crash-safe
+//! writes: the floor every other crate of the toolkit stands on.
 //!
-//! Everything the pipeline reads from disk or writes to it goes through this crate: images are
-//! listed (and decoded lazily) by [`Dataset`], correct matches come from [`GroundTruth`],
-//! VPR-Bench's stored technique outputs from [`read_precomputed`], arrays are `.npy` files
-//! ([`npy`]), and every computed array is kept in the [`ArtifactStore`].
+//! Images are listed (and decoded lazily) by [`Dataset`], correct matches come from
+//! [`GroundTruth`], VPR-Bench's stored technique outputs from [`read_precomputed`], arrays are
+//! `.npy` files ([`npy`]) and every file is written by [`atomic::write_atomic`]. Nothing here
+//! reaches the network or reads a manifest: those, and the artifact store, are `vpr-project`'s.
 //!
 //! # Example
 //!
 //! A two-place dataset in VPR-Bench's layout with the project's CSV ground truth, opened, and
-//! an array computed once into the store:
+//! an array written as `.npy` and read back:
 //!
 //! ```
 //! use ndarray::array;
-//! use vpr_data::{ArtifactKey, ArtifactStore, Dataset, GroundTruth};
+//! use vpr_data::{Dataset, GroundTruth};
 //!
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! let dir = tempfile::tempdir()?;
@@ -28,46 +29,28 @@
 //! assert_eq!((ds.n_queries(), ds.n_refs()), (2, 2));
 //! assert!(ds.ground_truth().is_correct(1, 1) && !ds.ground_truth().is_correct(1, 0));
 //!
-//! let store = ArtifactStore::new(dir.path().join("store"));
-//! let key = ArtifactKey::new(ds.name(), "example", "scores", &"what determines it");
-//! let computed = store.get_or_compute(&key, || Ok::<_, vpr_data::DataError>(array![1.0f32, 2.0]))?;
-//! // It is kept: a later run reads it instead of computing it.
-//! let stored: ndarray::Array1<f32> = store
-//!     .load_array(&key)?
-//!     .expect("stored by get_or_compute");
-//! assert_eq!(computed, stored);
+//! let scores = array![[1.0f32, 0.5], [0.25, 2.0]];
+//! let path = dir.path().join("scores.npy");
+//! vpr_data::npy::write_array(&path, &scores)?;
+//! assert_eq!(vpr_data::npy::read_matrix_f32(&path)?, scores);
 //! # Ok(())
 //! # }
 //! ```
 
-pub mod archive;
 pub mod atomic;
 pub mod dataset;
-pub mod derive;
-pub mod download;
 mod error;
-pub mod fetch;
 pub mod ground_truth;
 pub mod jpeg;
-pub mod manifest;
 pub mod npy;
 mod pickle;
 mod pickle_bounds;
 pub mod split;
-pub mod store;
 pub mod testing;
-pub mod upstream;
 pub mod vpr_bench;
 
 pub use dataset::{Dataset, Gaps, ImageStats, content_checksum, sha256_hex};
-pub use derive::{Recipe, SourcePath};
 pub use error::{DataError, Result};
 pub use ground_truth::{BindReport, GroundTruth};
-pub use manifest::{
-    DatasetEntry, DatasetSource, DifferenceSign, Experiment, ExperimentParams, Manifests, Missing,
-    NeededFile, TechniqueEntry, TechniqueKind,
-};
 pub use split::{DatasetRole, SplitParams, SplitSpec, Splits};
-pub use store::{ArtifactKey, ArtifactRecord, ArtifactStore};
-pub use upstream::{SourceEntry, Upstream};
 pub use vpr_bench::{Precomputed, precomputed_from_bytes, read_precomputed};

@@ -10,8 +10,8 @@
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use image::DynamicImage;
 use vpr_data::Dataset;
-use vpr_data::manifest::TechniqueEntry;
 use vpr_descriptors::onnx::OnnxParams;
+use vpr_project::manifest::TechniqueEntry;
 
 #[derive(serde::Deserialize)]
 struct TechniquesFile {

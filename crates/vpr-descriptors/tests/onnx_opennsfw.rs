@@ -12,9 +12,9 @@ use std::path::{Path, PathBuf};
 use ndarray::Array2;
 use serde::Deserialize;
 use vpr_data::Dataset;
-use vpr_data::manifest::TechniqueEntry;
 use vpr_descriptors::onnx::{OnnxParams, OnnxTechnique, resolve_model_path};
 use vpr_descriptors::{DescriptorError, Technique};
+use vpr_project::manifest::TechniqueEntry;
 
 type BoxError = Box<dyn std::error::Error + Send + Sync>;
 
@@ -40,7 +40,7 @@ fn entries() -> Vec<TechniqueEntry> {
 
 fn params(name: &str) -> OnnxParams {
     let entry = entries().into_iter().find(|e| e.name == name).unwrap();
-    assert_eq!(entry.kind, vpr_data::TechniqueKind::Onnx);
+    assert_eq!(entry.kind, vpr_project::TechniqueKind::Onnx);
     toml::Value::Table(entry.params).try_into().unwrap()
 }
 

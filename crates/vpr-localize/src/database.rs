@@ -115,7 +115,7 @@ pub struct Database {
 
 /// The references file of a technique.
 fn file_name(name: &str) -> String {
-    format!("refs-{}.npy", vpr_data::store::sanitize(name))
+    format!("refs-{}.npy", vpr_data::atomic::sanitize(name))
 }
 
 impl Database {

@@ -7,10 +7,11 @@ use std::time::Instant;
 use ndarray::s;
 use serde_json::json;
 use vpr_classifier::Classifier;
-use vpr_data::{ArtifactKey, read_precomputed};
+use vpr_data::read_precomputed;
 use vpr_eval::cost::{TechniqueCost, strategy_costs};
 use vpr_eval::report::{Costs, DatasetCosts};
 use vpr_eval::strategies::TableTwo;
+use vpr_project::ArtifactKey;
 
 use crate::evaluation::Model;
 use crate::experiment::{DatasetData, ExperimentRun};

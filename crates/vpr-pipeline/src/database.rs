@@ -3,8 +3,9 @@
 
 use std::path::Path;
 
-use vpr_data::{DatasetEntry, DatasetRole, Manifests};
+use vpr_data::DatasetRole;
 use vpr_localize::{Database, Index, Provenance, References};
+use vpr_project::{DatasetEntry, Manifests};
 
 use crate::evaluation::{Model, best_average_pair};
 use crate::experiment::{DatasetData, ExperimentRun, OpenDataset};

@@ -9,6 +9,7 @@ use vpr_descriptors::DescriptorError;
 use vpr_eval::EvalError;
 use vpr_labels::LabelError;
 use vpr_localize::LocalizeError;
+use vpr_project::ProjectError;
 
 /// Everything that can go wrong while running the stages of the pipeline.
 ///
@@ -16,9 +17,12 @@ use vpr_localize::LocalizeError;
 /// not returned as a source, so that a caller printing the whole chain prints each part once.
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
-    /// Reading data or the store failed.
+    /// Reading data failed.
     #[error(transparent)]
     Data(#[from] DataError),
+    /// A manifest, a fetch or the artifact store failed.
+    #[error(transparent)]
+    Project(#[from] ProjectError),
     /// A technique failed.
     #[error(transparent)]
     Descriptor(#[from] DescriptorError),

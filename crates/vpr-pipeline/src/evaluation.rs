@@ -6,9 +6,10 @@ use std::path::PathBuf;
 use ndarray::Array1;
 use vpr_classifier::Classifier;
 use vpr_classifier::features::difference_features;
-use vpr_data::{ArtifactKey, DatasetRole};
+use vpr_data::DatasetRole;
 use vpr_eval::report::{DatasetInfo, Report};
 use vpr_eval::strategies::{DatasetInput, TableTwo, best_pair, table_two};
+use vpr_project::ArtifactKey;
 
 use crate::experiment::{DatasetData, ExperimentRun};
 use crate::{PipelineError, Result};

@@ -7,10 +7,9 @@ use std::path::PathBuf;
 use ndarray::{Array2, Axis, concatenate};
 use serde_json::json;
 use vpr_classifier::{Difference, TrainParams};
-use vpr_data::{
-    ArtifactKey, DatasetEntry, DatasetRole, DifferenceSign, Experiment, Splits, TechniqueEntry,
-};
+use vpr_data::{DatasetRole, Splits};
 use vpr_labels::Labels;
+use vpr_project::{ArtifactKey, DatasetEntry, DifferenceSign, Experiment, TechniqueEntry};
 
 use crate::learned::{Training, training_refs};
 use crate::stage::{Side, StageDataset};

@@ -2,8 +2,8 @@
 //! each query, computed from the similarity matrices and stored.
 
 use serde_json::json;
-use vpr_data::ArtifactKey;
 use vpr_labels::{Labels, label};
+use vpr_project::ArtifactKey;
 
 use crate::Result;
 use crate::experiment::ExperimentRun;

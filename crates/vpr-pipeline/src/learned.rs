@@ -20,10 +20,11 @@ use std::sync::Arc;
 use ndarray::{Array1, Array2, Axis, concatenate, s};
 use rayon::prelude::*;
 use serde_json::{Value, json};
-use vpr_data::{ArtifactKey, DatasetRole, SplitSpec, Splits};
+use vpr_data::{DatasetRole, SplitSpec, Splits};
 use vpr_descriptors::densevlad::{DenseVlad, DenseVladSpec};
 use vpr_descriptors::onnx::Pooling;
 use vpr_descriptors::vlad::{PcaWhitening, Vocabulary};
+use vpr_project::ArtifactKey;
 
 use crate::experiment::OpenDataset;
 use crate::stage::{StageDataset, StageError};
@@ -53,7 +54,10 @@ pub enum Training<'a> {
 
 impl<'a> Training<'a> {
     /// The training split of `experiment`'s combined datasets among `datasets`.
-    pub fn experiment(experiment: &'a vpr_data::Experiment, datasets: &'a [OpenDataset]) -> Self {
+    pub fn experiment(
+        experiment: &'a vpr_project::Experiment,
+        datasets: &'a [OpenDataset],
+    ) -> Self {
         Training::Experiment {
             name: &experiment.params.name,
             split: experiment.split,

@@ -16,7 +16,8 @@
 //! store:
 //!
 //! ```
-//! use vpr_data::{GroundTruth, TechniqueEntry, TechniqueKind, ArtifactStore};
+//! use vpr_data::GroundTruth;
+//! use vpr_project::{ArtifactStore, TechniqueEntry, TechniqueKind};
 //! use vpr_pipeline::{Pipeline, StageDataset, Training};
 //!
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -72,7 +73,7 @@ mod technique;
 
 use std::path::{Path, PathBuf};
 
-use vpr_data::ArtifactStore;
+use vpr_project::ArtifactStore;
 
 pub use cost::classifier_ms;
 pub use error::{PipelineError, Result};

@@ -5,8 +5,9 @@ use std::path::Path;
 
 use ndarray::Array2;
 use serde_json::json;
-use vpr_data::{ArtifactKey, DataError, Dataset, DatasetEntry, content_checksum, read_precomputed};
+use vpr_data::{DataError, Dataset, content_checksum, read_precomputed};
 use vpr_descriptors::{DescriptorError, describe_all};
+use vpr_project::{ArtifactKey, DatasetEntry};
 
 use crate::technique::Built;
 use crate::{Pipeline, PipelineError, Result};

@@ -7,8 +7,8 @@ use std::sync::{Arc, OnceLock};
 
 use serde::de::DeserializeOwned;
 use serde_json::json;
+use vpr_data::DataError;
 use vpr_data::vpr_bench::precomputed_path;
-use vpr_data::{DataError, NeededFile, TechniqueEntry, TechniqueKind};
 use vpr_descriptors::Technique;
 use vpr_descriptors::cohog::CoHogParams;
 use vpr_descriptors::densevlad::DenseVladParams;
@@ -16,6 +16,7 @@ use vpr_descriptors::hog::HogParams;
 use vpr_descriptors::onnx::{OnnxParams, OnnxTechnique, learned_fingerprint, resolve_model_path};
 use vpr_descriptors::sad::SadParams;
 use vpr_descriptors::vlad::{PcaWhitening, Vocabulary};
+use vpr_project::{NeededFile, TechniqueEntry, TechniqueKind};
 
 use crate::learned::{self, Training};
 use crate::{Pipeline, PipelineError, Result};
@@ -234,7 +235,7 @@ fn precomputed(entry: &TechniqueEntry, vpr_bench_dir: &Path) -> Result<Built> {
 
 /// The files a technique needs besides the images (without overrides): an onnx entry's model,
 /// a VPR-Bench import's matrix. `Err` when they cannot be located (the reason, for
-/// [`vpr_data::Missing::Unresolved`]).
+/// [`vpr_project::Missing::Unresolved`]).
 pub fn needed_files(
     entry: &TechniqueEntry,
     vpr_bench_dir: &Path,

@@ -1,8 +1,8 @@
 //! The error type of `vpr-train`.
 
 use vpr_classifier::ClassifierError;
-use vpr_data::DataError;
 use vpr_pipeline::PipelineError;
+use vpr_project::ProjectError;
 
 /// What can go wrong while training.
 #[derive(Debug, thiserror::Error)]
@@ -16,7 +16,7 @@ pub enum TrainError {
     Pipeline(Box<PipelineError>),
     /// The artifact store could not be written.
     #[error(transparent)]
-    Data(#[from] DataError),
+    Project(#[from] ProjectError),
     /// libtorch reported an error while training.
     #[error("training failed: {reason}")]
     Torch {

@@ -4,8 +4,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result, bail};
 use clap::{Args, Subcommand};
-use vpr_data::fetch::{FetchOutcome, FetchPlan, From, fetch, verify};
-use vpr_data::{Dataset, DatasetEntry, GroundTruth, SourceEntry};
+use vpr_data::{Dataset, GroundTruth};
+use vpr_project::fetch::{FetchOutcome, FetchPlan, From, fetch, verify};
+use vpr_project::{DatasetEntry, SourceEntry};
 
 use crate::context::Context;
 use crate::progress;
@@ -82,7 +83,10 @@ pub fn run(ctx: &Context, command: DataCommand) -> Result<()> {
 }
 
 /// The pinned datasets, after saying which user-supplied ones are left out.
-fn pinned_datasets<'a>(ctx: &Context, manifests: &'a vpr_data::Manifests) -> Vec<&'a DatasetEntry> {
+fn pinned_datasets<'a>(
+    ctx: &Context,
+    manifests: &'a vpr_project::Manifests,
+) -> Vec<&'a DatasetEntry> {
     pinned_only(
         ctx,
         manifests.datasets().iter(),

@@ -6,8 +6,9 @@ use std::io::Write;
 use std::path::Path;
 use std::thread;
 
-use vpr_data::fetch::{FetchOutcome, FetchPlan, From};
-use vpr_data::{DatasetEntry, Manifests, content_checksum};
+use vpr_data::content_checksum;
+use vpr_project::fetch::{FetchOutcome, FetchPlan, From};
+use vpr_project::{DatasetEntry, Manifests};
 
 /// Writes a 2x2 grey PNG whose pixels are all `level`.
 fn png(path: &Path, level: u8) {
@@ -33,7 +34,11 @@ fn no_manifests() -> Manifests {
 }
 
 /// Fetches `e` into `root` from `mirror` (or a URL), as `vpr data fetch` does by default.
-fn fetch(e: &DatasetEntry, root: &Path, mirror: Option<&Path>) -> vpr_data::Result<FetchOutcome> {
+fn fetch(
+    e: &DatasetEntry,
+    root: &Path,
+    mirror: Option<&Path>,
+) -> vpr_project::Result<FetchOutcome> {
     let manifests = no_manifests();
     let plan = FetchPlan {
         manifests: &manifests,
@@ -42,7 +47,7 @@ fn fetch(e: &DatasetEntry, root: &Path, mirror: Option<&Path>) -> vpr_data::Resu
         from: From::Any,
         progress: &|_, _| {},
     };
-    vpr_data::fetch::fetch(e, root, &plan)
+    vpr_project::fetch::fetch(e, root, &plan)
 }
 
 fn entry(checksum: String, url: Option<String>) -> DatasetEntry {
@@ -216,7 +221,7 @@ fn a_user_supplied_dataset_names_its_folder_and_where_to_get_it() {
     let tmp = tempfile::tempdir().unwrap();
     let (root, mirror) = (tmp.path().join("data"), tmp.path().join("mirror"));
     let e = DatasetEntry {
-        source: vpr_data::DatasetSource::User,
+        source: vpr_project::DatasetSource::User,
         checksum: None,
         obtain: Some("get it from the lab and put it there".into()),
         n_queries: None,

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use flate2::Compression;
 use flate2::write::GzEncoder;
-use vpr_data::archive::{UnpackReport, unpack_tar_gz};
+use vpr_project::archive::{UnpackReport, unpack_tar_gz};
 
 /// A gzip-compressed tar of `files` (path, content) and folders (paths ending in `/`).
 fn tar_gz(entries: &[(&str, &[u8])]) -> Vec<u8> {

@@ -13,9 +13,11 @@ use ndarray::{Array, Dimension};
 use ndarray_npy::{ReadableElement, WritableElement};
 use serde::{Deserialize, Serialize};
 
-use crate::atomic::write_atomic;
-use crate::npy::{read_array_from_bytes, to_npy_bytes};
-use crate::{DataError, Result};
+use vpr_data::DataError;
+use vpr_data::atomic::{sanitize, write_atomic};
+use vpr_data::npy::{read_array_from_bytes, to_npy_bytes};
+
+use crate::{ProjectError, Result};
 
 /// What identifies one artifact.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -37,33 +39,13 @@ impl ArtifactKey {
         // serde_json writes struct fields in declaration order and maps in key order for
         // BTreeMap, so the same determinants always give the same bytes.
         let json = serde_json::to_vec(determinants).unwrap_or_default();
-        let digest = crate::dataset::sha256_hex(&json);
+        let digest = vpr_data::dataset::sha256_hex(&json);
         ArtifactKey {
             dataset: sanitize(dataset),
             technique: sanitize(technique),
             kind: sanitize(kind),
             fingerprint: digest[..16].to_owned(),
         }
-    }
-}
-
-/// A name kept to safe path characters (ASCII letters, digits, `-`, `_`, `.`; anything else
-/// becomes `_`, and a name of only dots becomes `_`), so it cannot climb out of a folder.
-pub fn sanitize(name: &str) -> String {
-    let s: String = name
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
-    if s.is_empty() || s.chars().all(|c| c == '.') {
-        "_".into()
-    } else {
-        s
     }
 }
 
@@ -84,14 +66,14 @@ impl ArtifactRecord {
     pub fn of(key: &ArtifactKey, data: &[u8]) -> Self {
         ArtifactRecord {
             key: key.clone(),
-            sha256: crate::dataset::sha256_hex(data),
+            sha256: vpr_data::dataset::sha256_hex(data),
             bytes: data.len() as u64,
         }
     }
 
     /// Parses a record file's bytes; `path` names it in errors.
     pub fn from_json(path: &Path, json: &[u8]) -> Result<Self> {
-        serde_json::from_slice(json).map_err(|e| DataError::CorruptArtifact {
+        serde_json::from_slice(json).map_err(|e| ProjectError::CorruptArtifact {
             path: path.to_owned(),
             reason: format!("unreadable record: {e}"),
         })
@@ -101,7 +83,7 @@ impl ArtifactRecord {
     pub fn matches(&self, key: &ArtifactKey, data: &[u8]) -> bool {
         self.key == *key
             && self.bytes == data.len() as u64
-            && self.sha256 == crate::dataset::sha256_hex(data)
+            && self.sha256 == vpr_data::dataset::sha256_hex(data)
     }
 }
 
@@ -147,7 +129,7 @@ impl ArtifactStore {
     /// Locks the folder of `data`: shared to read, exclusive to write. A folder whose lock file
     /// cannot be made (a read-only store) is read without a lock, since nobody writes there.
     fn lock(&self, data: &Path, exclusive: bool) -> Result<Option<fs::File>> {
-        let dir = crate::atomic::parent_dir(data);
+        let dir = vpr_data::atomic::parent_dir(data);
         let lock_path = dir.join(LOCK_FILE);
         let file = if exclusive {
             fs::create_dir_all(dir).map_err(|e| self.write_error(dir, e))?;
@@ -177,24 +159,26 @@ impl ArtifactStore {
         } else {
             file.lock_shared()
         };
-        locked.map_err(|e| DataError::io(&lock_path, e))?;
+        locked.map_err(|e| ProjectError::io(&lock_path, e))?;
         Ok(Some(file))
     }
 
     /// An error writing into `dir`, as a read-only store when it is one.
-    fn write_error(&self, dir: &Path, e: std::io::Error) -> DataError {
+    fn write_error(&self, dir: &Path, e: std::io::Error) -> ProjectError {
         match e.kind() {
             std::io::ErrorKind::PermissionDenied | std::io::ErrorKind::ReadOnlyFilesystem => {
                 DataError::ReadOnly {
                     path: self.root.clone(),
                     reason: format!("artifact store: cannot write {}: {e}", dir.display()),
                 }
+                .into()
             }
             _ if self.root.exists() && !self.root.is_dir() => DataError::NotAFolder {
                 path: self.root.clone(),
                 what: "artifact store",
-            },
-            _ => DataError::io(dir, e),
+            }
+            .into(),
+            _ => ProjectError::io(dir, e),
         }
     }
 
@@ -206,7 +190,8 @@ impl ArtifactStore {
             Ok(meta) if meta.permissions().readonly() => Err(DataError::ReadOnly {
                 path: self.root.clone(),
                 reason: "artifact store has no write permission".into(),
-            }),
+            }
+            .into()),
             _ => Ok(()),
         }
     }
@@ -229,7 +214,7 @@ impl ArtifactStore {
         let bytes = match fs::read(data) {
             Ok(b) => b,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-            Err(e) => return Err(DataError::io(data, e)),
+            Err(e) => return Err(ProjectError::io(data, e)),
         };
         if !record.matches(key, &bytes) {
             tracing::warn!(path = %data.display(), "artifact does not match its record; recomputing");
@@ -244,12 +229,14 @@ impl ArtifactStore {
         let _lock = self.lock(data, true)?;
         write_atomic(data, |w| w.write_all(bytes))?;
         let json = serde_json::to_vec_pretty(&ArtifactRecord::of(key, bytes)).map_err(|e| {
-            DataError::CorruptArtifact {
+            ProjectError::CorruptArtifact {
                 path: data.to_owned(),
                 reason: e.to_string(),
             }
         })?;
-        write_atomic(&Self::record_path(data), |w| w.write_all(&json))
+        Ok(write_atomic(&Self::record_path(data), |w| {
+            w.write_all(&json)
+        })?)
     }
 
     /// Loads the array for `key` if a valid one is stored.
@@ -291,7 +278,7 @@ impl ArtifactStore {
     where
         A: ReadableElement + WritableElement,
         D: Dimension,
-        E: From<DataError>,
+        E: From<ProjectError>,
     {
         if let Some(a) = self.load_array(key)? {
             tracing::debug!(kind = %key.kind, dataset = %key.dataset, "artifact reused");
@@ -324,14 +311,14 @@ impl ArtifactStore {
         for entry in walkdir::WalkDir::new(&self.root).sort_by_file_name() {
             let entry = entry.map_err(|e| {
                 let path = e.path().unwrap_or(&self.root).to_owned();
-                DataError::io(path, std::io::Error::other(e.to_string()))
+                ProjectError::io(path, std::io::Error::other(e.to_string()))
             })?;
             if !entry.file_type().is_file() {
                 continue;
             }
             let path = entry.path();
             let name = entry.file_name().to_string_lossy();
-            if crate::atomic::is_temp_name(&name) {
+            if vpr_data::atomic::is_temp_name(&name) {
                 problems.push(format!("{}: temp file left behind", path.display()));
                 continue;
             }
@@ -360,7 +347,7 @@ impl ArtifactStore {
                         // The extension is what follows the key's own name (`log.json`).
                         let stem = format!("{}-{}.", record.key.kind, record.key.fingerprint);
                         let ext = name.strip_prefix(&stem).unwrap_or_default();
-                        let bytes = fs::read(path).map_err(|e| DataError::io(path, e))?;
+                        let bytes = fs::read(path).map_err(|e| ProjectError::io(path, e))?;
                         if ext.is_empty() || self.path(&record.key, ext) != path {
                             Some("record names another key".into())
                         } else if !record.matches(&record.key, &bytes) {
@@ -396,7 +383,7 @@ mod tests {
         let calls = Cell::new(0);
         let compute = || {
             calls.set(calls.get() + 1);
-            Ok::<_, DataError>(array![[1.0f32, 2.0], [3.0, 4.0]])
+            Ok::<_, ProjectError>(array![[1.0f32, 2.0], [3.0, 4.0]])
         };
         let a: Array2<f32> = store.get_or_compute(&key(1), compute).unwrap();
         let b: Array2<f32> = store.get_or_compute(&key(1), compute).unwrap();
@@ -443,7 +430,8 @@ mod tests {
         let r: Result<Array2<f32>> = store.get_or_compute(&key(3), || {
             Err(DataError::Split {
                 reason: "boom".into(),
-            })
+            }
+            .into())
         });
         assert!(r.is_err());
         assert!(!store.path(&key(3), "npy").exists());

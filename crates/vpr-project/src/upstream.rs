@@ -18,9 +18,9 @@ use globset::{Glob, GlobSet, GlobSetBuilder};
 use serde::{Deserialize, Serialize};
 
 use crate::archive::unpack_tar_gz;
-use crate::atomic::{sync_dir, write_atomic};
 use crate::download::{DownloadOptions, Progress, download, fetch_file};
-use crate::{DataError, Result};
+use crate::{ProjectError, Result};
+use vpr_data::atomic::{sync_dir, write_atomic};
 
 /// One public archive, as a `[[source]]` table of `datasets.toml`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -149,7 +149,7 @@ impl Upstream {
         let archive = self.archive_path(source);
         if !archive.is_file() {
             let downloads = self.cache.join("downloads");
-            fs::create_dir_all(&downloads).map_err(|e| DataError::io(&downloads, e))?;
+            fs::create_dir_all(&downloads).map_err(|e| ProjectError::io(&downloads, e))?;
             match &self.mirror {
                 Some(mirror) => {
                     fetch_file(
@@ -165,7 +165,7 @@ impl Upstream {
                 }
             }
         }
-        let globs = source.globs().map_err(|reason| DataError::Archive {
+        let globs = source.globs().map_err(|reason| ProjectError::Archive {
             path: archive.clone(),
             reason,
         })?;
@@ -176,11 +176,11 @@ impl Upstream {
                 .is_some_and(|rel| globs.is_match(rel.trim_end_matches('/')))
         };
         let parent = self.cache.join("upstream");
-        fs::create_dir_all(&parent).map_err(|e| DataError::io(&parent, e))?;
+        fs::create_dir_all(&parent).map_err(|e| ProjectError::io(&parent, e))?;
         let staging = tempfile::Builder::new()
             .prefix(".unpack-")
             .tempdir_in(&parent)
-            .map_err(|e| DataError::io(&parent, e))?;
+            .map_err(|e| ProjectError::io(&parent, e))?;
         let wrapper = staging.path().join("x");
         if let Err(e) = unpack_tar_gz(&archive, &wrapper, &keep) {
             let _ = fs::remove_file(&archive);
@@ -189,7 +189,7 @@ impl Upstream {
         let inner = wrapper.join(source.prefix());
         if !inner.is_dir() {
             let _ = fs::remove_file(&archive);
-            return Err(DataError::Archive {
+            return Err(ProjectError::Archive {
                 path: archive,
                 reason: format!("holds no folder {prefix} (is it {}?)", source.url),
             });
@@ -197,9 +197,9 @@ impl Upstream {
         let marker = serde_json::to_vec_pretty(&marker_of(source)).unwrap_or_default();
         write_atomic(&inner.join(MARKER), |w| w.write_all(&marker))?;
         if dir.exists() {
-            fs::remove_dir_all(&dir).map_err(|e| DataError::io(&dir, e))?;
+            fs::remove_dir_all(&dir).map_err(|e| ProjectError::io(&dir, e))?;
         }
-        fs::rename(&inner, &dir).map_err(|e| DataError::io(&dir, e))?;
+        fs::rename(&inner, &dir).map_err(|e| ProjectError::io(&dir, e))?;
         sync_dir(&parent);
         Ok(dir)
     }

@@ -18,9 +18,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::derive::Recipe;
-use crate::split::{DatasetRole, SplitParams, SplitSpec};
 use crate::upstream::SourceEntry;
-use crate::{DataError, Result};
+use crate::{ProjectError, Result};
+use vpr_data::split::{DatasetRole, SplitParams, SplitSpec};
 
 /// Where a dataset's content comes from.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -61,7 +61,7 @@ pub struct DatasetEntry {
     #[serde(default, skip_serializing_if = "is_pinned")]
     pub source: DatasetSource,
     /// sha256 over the dataset's decoded content (images and ground truth); see
-    /// [`content_checksum`](crate::dataset::content_checksum). Required when pinned; a
+    /// [`content_checksum`](vpr_data::dataset::content_checksum). Required when pinned; a
     /// user-supplied dataset may have none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub checksum: Option<String>,
@@ -76,18 +76,18 @@ pub struct DatasetEntry {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recipe: Option<Recipe>,
     /// Whether the image numbering may skip and the ground truth name references past the
-    /// last one (see [`Gaps`](crate::Gaps)); say why beside it.
+    /// last one (see [`Gaps`](vpr_data::Gaps)); say why beside it.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub allow_gaps: bool,
 }
 
 impl DatasetEntry {
     /// How gaps in this dataset are treated.
-    pub fn gaps(&self) -> crate::Gaps {
+    pub fn gaps(&self) -> vpr_data::Gaps {
         if self.allow_gaps {
-            crate::Gaps::Allow
+            vpr_data::Gaps::Allow
         } else {
-            crate::Gaps::Refuse
+            vpr_data::Gaps::Refuse
         }
     }
 }
@@ -424,7 +424,7 @@ impl Experiment {
                     out.push(missing(dir.join(sub), layout.into()));
                 }
             }
-            let gt = crate::dataset::GROUND_TRUTH_FILES;
+            let gt = vpr_data::dataset::GROUND_TRUTH_FILES;
             if !gt.iter().any(|g| dir.join(g).is_file()) {
                 out.push(missing(
                     dir.join(gt[0]),
@@ -491,13 +491,13 @@ struct TechniquesFile {
 
 /// Reads and parses one TOML file.
 fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
-    let text = fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    let text = fs::read_to_string(path).map_err(|e| ProjectError::io(path, e))?;
     parse_toml(path, &text)
 }
 
 /// Parses TOML text; `path` names the file in errors.
 fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T> {
-    toml::from_str(text).map_err(|e| DataError::Manifest {
+    toml::from_str(text).map_err(|e| ProjectError::Manifest {
         path: path.to_owned(),
         reason: e.message().to_owned()
             + &e.span()
@@ -518,7 +518,7 @@ pub fn parse_datasets_file(
     text: &str,
 ) -> Result<(Vec<SourceEntry>, Vec<DatasetEntry>)> {
     let file = parse_toml::<DatasetsFile>(path, text)?;
-    let invalid = |reason| DataError::Manifest {
+    let invalid = |reason| ProjectError::Manifest {
         path: path.to_owned(),
         reason,
     };
@@ -558,7 +558,7 @@ fn check_recipes(path: &Path, sources: &[SourceEntry], datasets: &[DatasetEntry]
     for d in datasets {
         for name in d.recipe.iter().flat_map(Recipe::sources) {
             if !sources.iter().any(|s| s.name == name) {
-                return Err(DataError::Manifest {
+                return Err(ProjectError::Manifest {
                     path: path.to_owned(),
                     reason: format!("dataset `{}`: recipe names unknown source `{name}`", d.name),
                 });
@@ -573,7 +573,7 @@ fn check_unique<'a>(path: &Path, names: impl Iterator<Item = &'a str>) -> Result
     let mut seen = BTreeMap::new();
     for name in names {
         if seen.insert(name, ()).is_some() {
-            return Err(DataError::Manifest {
+            return Err(ProjectError::Manifest {
                 path: path.to_owned(),
                 reason: format!("`{name}` is defined twice"),
             });
@@ -588,7 +588,7 @@ impl Manifests {
     pub fn read(dir: &Path) -> Result<Self> {
         let (mut sources, mut datasets) = (Vec::new(), Vec::new());
         for path in &family_files(dir, "datasets")? {
-            let text = fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+            let text = fs::read_to_string(path).map_err(|e| ProjectError::io(path, e))?;
             let (s, d) = parse_datasets_file(path, &text)?;
             sources.extend(s);
             datasets.extend(d);
@@ -598,7 +598,7 @@ impl Manifests {
         }
         let mut techniques = Vec::new();
         for path in &family_files(dir, "techniques")? {
-            let text = fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+            let text = fs::read_to_string(path).map_err(|e| ProjectError::io(path, e))?;
             techniques.extend(parse_techniques(path, &text)?);
             check_unique(path, techniques.iter().map(|t| t.name.as_str()))?;
         }
@@ -637,7 +637,7 @@ impl Manifests {
         self.sources
             .iter()
             .find(|s| s.name == name)
-            .ok_or_else(|| DataError::Unknown {
+            .ok_or_else(|| ProjectError::Unknown {
                 kind: "source",
                 name: name.to_owned(),
                 known: join(self.sources.iter().map(|s| s.name.as_str())),
@@ -659,7 +659,7 @@ impl Manifests {
         self.datasets
             .iter()
             .find(|d| d.name == name)
-            .ok_or_else(|| DataError::Unknown {
+            .ok_or_else(|| ProjectError::Unknown {
                 kind: "dataset",
                 name: name.to_owned(),
                 known: join(self.datasets.iter().map(|d| d.name.as_str())),
@@ -671,7 +671,7 @@ impl Manifests {
         self.techniques
             .iter()
             .find(|t| t.name == name)
-            .ok_or_else(|| DataError::Unknown {
+            .ok_or_else(|| ProjectError::Unknown {
                 kind: "technique",
                 name: name.to_owned(),
                 known: join(self.techniques.iter().map(|t| t.name.as_str())),
@@ -699,7 +699,7 @@ impl Manifests {
 
     /// Checks an experiment against the dataset and technique lists.
     pub fn validate(&self, path: PathBuf, params: ExperimentParams) -> Result<Experiment> {
-        let invalid = |reason: String| DataError::Manifest {
+        let invalid = |reason: String| ProjectError::Manifest {
             path: path.clone(),
             reason,
         };
@@ -718,8 +718,8 @@ impl Manifests {
         check_unique(&path, params.candidates.iter().map(String::as_str))?;
         check_unique(&path, params.datasets.iter().map(|d| d.name.as_str()))?;
         // An unknown dataset or technique is an error in this experiment file: name it.
-        let in_file = |e: DataError| match e {
-            DataError::Unknown { .. } => invalid(e.to_string()),
+        let in_file = |e: ProjectError| match e {
+            ProjectError::Unknown { .. } => invalid(e.to_string()),
             other => other,
         };
         let datasets = params
@@ -762,7 +762,7 @@ impl Manifests {
 /// `STEM.toml`, then `STEM-*.toml` in name order.
 fn family_files(dir: &Path, stem: &str) -> Result<Vec<PathBuf>> {
     let mut families: Vec<PathBuf> = fs::read_dir(dir)
-        .map_err(|e| DataError::io(dir, e))?
+        .map_err(|e| ProjectError::io(dir, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
             p.file_name()
@@ -915,11 +915,11 @@ mod tests {
         assert_eq!(
             all.recipe,
             Some(Recipe::PairedFrames {
-                queries: crate::SourcePath {
+                queries: crate::derive::SourcePath {
                     source: "seqslam".into(),
                     path: "datasets/nordland_trimmed/winter".into()
                 },
-                refs: crate::SourcePath {
+                refs: crate::derive::SourcePath {
                     source: "seqslam".into(),
                     path: "datasets/nordland_trimmed/summer".into()
                 },

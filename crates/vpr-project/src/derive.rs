@@ -22,8 +22,10 @@ use image::RgbImage;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::dataset::{GROUND_TRUTH_FILES, load_image};
-use crate::{DataError, GroundTruth, Result};
+use vpr_data::dataset::{GROUND_TRUTH_FILES, load_image};
+use vpr_data::{DataError, GroundTruth};
+
+use crate::{ProjectError, Result};
 
 /// A file or folder inside an unpacked source.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -112,7 +114,7 @@ impl Recipe {
         let ctx = Ctx { dataset, out };
         for sub in ["query", "ref"] {
             let dir = out.join(sub);
-            fs::create_dir_all(&dir).map_err(|e| DataError::io(&dir, e))?;
+            fs::create_dir_all(&dir).map_err(|e| ProjectError::io(&dir, e))?;
         }
         match self {
             Recipe::Copy {
@@ -148,8 +150,8 @@ struct Ctx<'a> {
 }
 
 impl Ctx<'_> {
-    fn fail(&self, path: &Path, reason: impl Into<String>) -> DataError {
-        DataError::Derive {
+    fn fail(&self, path: &Path, reason: impl Into<String>) -> ProjectError {
+        ProjectError::Derive {
             dataset: self.dataset.to_owned(),
             path: path.to_owned(),
             reason: reason.into(),
@@ -160,7 +162,7 @@ impl Ctx<'_> {
         if !from.is_file() {
             return Err(self.fail(from, "no such file in the source"));
         }
-        fs::copy(from, to).map_err(|e| DataError::io(from, e))?;
+        fs::copy(from, to).map_err(|e| ProjectError::io(from, e))?;
         Ok(())
     }
 
@@ -270,7 +272,7 @@ impl Ctx<'_> {
             .map(|q| (q.saturating_sub(tolerance)..=(q + tolerance).min(n - 1)).collect())
             .collect();
         let path = self.out.join(GROUND_TRUTH_FILES[0]);
-        GroundTruth::from_rows(&path, rows).write_vpr_bench(&path)
+        Ok(GroundTruth::from_rows(&path, rows).write_vpr_bench(&path)?)
     }
 }
 
@@ -335,17 +337,20 @@ pub fn cut_panels(rgb: &RgbImage) -> std::result::Result<[RgbImage; 3], String> 
 
 /// Writes an RGB image as PNG.
 fn save_png(image: &RgbImage, path: &Path) -> Result<()> {
-    image.save(path).map_err(|error| DataError::Image {
-        path: path.to_owned(),
-        error,
+    image.save(path).map_err(|error| {
+        DataError::Image {
+            path: path.to_owned(),
+            error,
+        }
+        .into()
     })
 }
 
 /// The entries of a folder, sorted by name.
 fn read_dir_sorted(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut out = fs::read_dir(dir)
-        .map_err(|e| DataError::io(dir, e))?
-        .map(|e| e.map(|e| e.path()).map_err(|e| DataError::io(dir, e)))
+        .map_err(|e| ProjectError::io(dir, e))?
+        .map(|e| e.map(|e| e.path()).map_err(|e| ProjectError::io(dir, e)))
         .collect::<Result<Vec<_>>>()?;
     out.sort();
     Ok(out)

@@ -1,7 +1,7 @@
 //! Downloading one file over HTTP(S), with retries that resume where the last attempt stopped.
 //!
 //! [`download`] writes into a locked temp file beside the destination (the hidden
-//! `.tmp-*.part` of [`crate::atomic`], so a killed run's leftovers are cleaned up by the next
+//! `.tmp-*.part` of [`vpr_data::atomic`], so a killed run's leftovers are cleaned up by the next
 //! write into the folder) and renames it into place only when the whole body has arrived, so the
 //! destination folder holds complete downloads only. [`fetch_file`] does the same for a file
 //! that comes either from a base URL or from a local folder.
@@ -18,10 +18,10 @@ use std::path::{Component, Path, PathBuf};
 use std::thread;
 use std::time::Duration;
 
-use crate::atomic::{
+use crate::{ProjectError, Result};
+use vpr_data::atomic::{
     locked_temp_file, parent_dir, remove_stale_temp_files, sync_dir, write_atomic,
 };
-use crate::{DataError, Result};
 
 /// How long a download may wait, and how often it tries.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -80,7 +80,7 @@ pub fn download(
         return Err(download_error(url, "not an http:// or https:// url".into()));
     }
     let dir = parent_dir(dest);
-    fs::create_dir_all(dir).map_err(|e| DataError::io(dir, e))?;
+    fs::create_dir_all(dir).map_err(|e| ProjectError::io(dir, e))?;
     let tmp = locked_temp_file(dir)?;
     let agent = agent(options);
     let mut part = Partial {
@@ -117,9 +117,9 @@ pub fn download(
     let done = part.done;
     tmp.as_file()
         .sync_all()
-        .map_err(|e| DataError::io(tmp.path(), e))?;
+        .map_err(|e| ProjectError::io(tmp.path(), e))?;
     tmp.persist(dest)
-        .map_err(|e| DataError::io(dest, e.error))?;
+        .map_err(|e| ProjectError::io(dest, e.error))?;
     sync_dir(dir);
     remove_stale_temp_files(dir);
     Ok(done)
@@ -160,14 +160,14 @@ pub fn fetch_file(
     let folder = Path::new(location);
     let source = folder.join(name);
     if !is_plain_name(name) {
-        return Err(DataError::io(
+        return Err(ProjectError::io(
             &source,
             io::Error::new(io::ErrorKind::InvalidInput, "not a plain file name"),
         ));
     }
-    let meta = fs::metadata(folder).map_err(|e| DataError::io(folder, e))?;
+    let meta = fs::metadata(folder).map_err(|e| ProjectError::io(folder, e))?;
     if !meta.is_dir() {
-        return Err(DataError::io(
+        return Err(ProjectError::io(
             folder,
             io::Error::new(
                 io::ErrorKind::NotADirectory,
@@ -181,10 +181,10 @@ pub fn fetch_file(
 
 /// Copies `source` to `dest` atomically, telling `progress` how far it has come.
 fn copy_file(source: &Path, dest: &Path, progress: &(dyn Fn(Progress) + Sync)) -> Result<u64> {
-    let mut input = File::open(source).map_err(|e| DataError::io(source, e))?;
+    let mut input = File::open(source).map_err(|e| ProjectError::io(source, e))?;
     let total = input
         .metadata()
-        .map_err(|e| DataError::io(source, e))?
+        .map_err(|e| ProjectError::io(source, e))?
         .len();
     // A read error belongs to the source, but `write_atomic` names the destination in whatever
     // its closure returns; the error is kept aside to be reported with the right path.
@@ -215,9 +215,9 @@ fn copy_file(source: &Path, dest: &Path, progress: &(dyn Fn(Progress) + Sync)) -
         }
     });
     if let Some(e) = read_error.take() {
-        return Err(DataError::io(source, e));
+        return Err(ProjectError::io(source, e));
     }
-    written.map(|()| done)
+    Ok(written.map(|()| done)?)
 }
 
 /// The temp file a download is written to, and how much of the file it holds.
@@ -239,7 +239,7 @@ impl Partial<'_> {
                 let mut file = self.file;
                 file.seek(SeekFrom::Start(0)).map(drop)
             })
-            .map_err(|e| Failure::Fatal(DataError::io(self.path, e)))?;
+            .map_err(|e| Failure::Fatal(ProjectError::io(self.path, e)))?;
         self.done = 0;
         Ok(())
     }
@@ -262,7 +262,7 @@ impl Partial<'_> {
 /// Why one attempt did not complete the download.
 enum Failure {
     /// Not worth retrying: the server refused, or the local file cannot be written.
-    Fatal(DataError),
+    Fatal(ProjectError),
     /// Possibly transient; `show_bytes` when the bytes received so far belong in the final
     /// message (the reason does not already say them).
     Retry { reason: String, show_bytes: bool },
@@ -345,7 +345,7 @@ fn try_once(
         };
         let mut file = part.file;
         file.write_all(&buf[..n])
-            .map_err(|e| Failure::Fatal(DataError::io(part.path, e)))?;
+            .map_err(|e| Failure::Fatal(ProjectError::io(part.path, e)))?;
         part.done += n as u64;
         progress(part.progress());
     }
@@ -474,8 +474,8 @@ fn is_plain_name(name: &str) -> bool {
     matches!(components.next(), Some(Component::Normal(_))) && components.next().is_none()
 }
 
-fn download_error(url: &str, reason: String) -> DataError {
-    DataError::Download {
+fn download_error(url: &str, reason: String) -> ProjectError {
+    ProjectError::Download {
         url: url.to_owned(),
         reason,
     }

@@ -3,7 +3,8 @@
 use std::fs;
 use std::path::Path;
 
-use vpr_data::{DatasetRole, Manifests};
+use vpr_data::DatasetRole;
+use vpr_project::Manifests;
 
 fn repo_manifests() -> Manifests {
     Manifests::read(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data-manifests")).unwrap()

@@ -15,8 +15,8 @@ use std::path::{Component, Path, PathBuf};
 use flate2::read::MultiGzDecoder;
 use tar::EntryType;
 
-use crate::atomic::{parent_dir, sync_dir};
-use crate::{DataError, Result};
+use crate::{ProjectError, Result};
+use vpr_data::atomic::{parent_dir, sync_dir};
 
 /// What [`unpack_tar_gz`] wrote.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -47,7 +47,7 @@ pub fn unpack_tar_gz(
     dest: &Path,
     keep: &dyn Fn(&str) -> bool,
 ) -> Result<UnpackReport> {
-    let fail = |reason: String| DataError::Archive {
+    let fail = |reason: String| ProjectError::Archive {
         path: archive.to_owned(),
         reason,
     };
@@ -64,8 +64,8 @@ pub fn unpack_tar_gz(
         )));
     };
     let parent = parent_dir(dest);
-    fs::create_dir_all(parent).map_err(|e| DataError::io(parent, e))?;
-    let file = File::open(archive).map_err(|e| DataError::io(archive, e))?;
+    fs::create_dir_all(parent).map_err(|e| ProjectError::io(parent, e))?;
+    let file = File::open(archive).map_err(|e| ProjectError::io(archive, e))?;
 
     let prefix = format!("{STAGING_PREFIX}{dest_name}-");
     let mut builder = tempfile::Builder::new();
@@ -78,11 +78,11 @@ pub fn unpack_tar_gz(
     }
     let staging = builder
         .tempdir_in(parent)
-        .map_err(|e| DataError::io(parent, e))?;
+        .map_err(|e| ProjectError::io(parent, e))?;
 
     let report = unpack_into(archive, file, staging.path(), keep)?;
 
-    fs::rename(staging.path(), dest).map_err(|e| DataError::io(dest, e))?;
+    fs::rename(staging.path(), dest).map_err(|e| ProjectError::io(dest, e))?;
     // The folder is at `dest` now; nothing is left for the guard to remove.
     let _ = staging.keep();
     sync_dir(parent);
@@ -97,11 +97,11 @@ fn unpack_into(
     root: &Path,
     keep: &dyn Fn(&str) -> bool,
 ) -> Result<UnpackReport> {
-    let corrupt = |e: io::Error| DataError::Archive {
+    let corrupt = |e: io::Error| ProjectError::Archive {
         path: archive.to_owned(),
         reason: format!("is truncated or corrupt: {e}"),
     };
-    let refuse = |name: &str, why: &str| DataError::Archive {
+    let refuse = |name: &str, why: &str| ProjectError::Archive {
         path: archive.to_owned(),
         reason: format!("holds entry `{name}`, which {why}; refused"),
     };
@@ -135,7 +135,7 @@ fn unpack_into(
         let target = root.join(&rel);
         match kind {
             EntryType::Directory => {
-                fs::create_dir_all(&target).map_err(|e| DataError::io(&target, e))?;
+                fs::create_dir_all(&target).map_err(|e| ProjectError::io(&target, e))?;
                 folders.insert(target);
             }
             EntryType::Regular | EntryType::Continuous | EntryType::GNUSparse => {
@@ -143,10 +143,10 @@ fn unpack_into(
                     return Err(refuse(&name, "is a file without a name"));
                 }
                 let dir = parent_dir(&target).to_owned();
-                fs::create_dir_all(&dir).map_err(|e| DataError::io(&dir, e))?;
+                fs::create_dir_all(&dir).map_err(|e| ProjectError::io(&dir, e))?;
                 folders.insert(dir);
                 let expected = entry.size();
-                let mut out = File::create(&target).map_err(|e| DataError::io(&target, e))?;
+                let mut out = File::create(&target).map_err(|e| ProjectError::io(&target, e))?;
                 let mut written = 0u64;
                 loop {
                     let n = match entry.read(&mut buf) {
@@ -156,7 +156,7 @@ fn unpack_into(
                         Err(e) => return Err(corrupt(e)),
                     };
                     out.write_all(&buf[..n])
-                        .map_err(|e| DataError::io(&target, e))?;
+                        .map_err(|e| ProjectError::io(&target, e))?;
                     written += n as u64;
                 }
                 // An entry's reader stops quietly at the end of the stream, so a cut inside a
@@ -167,7 +167,7 @@ fn unpack_into(
                         format!("entry `{name}` ends after {written} of {expected} bytes"),
                     )));
                 }
-                out.sync_all().map_err(|e| DataError::io(&target, e))?;
+                out.sync_all().map_err(|e| ProjectError::io(&target, e))?;
                 report.files += 1;
                 report.bytes += written;
             }

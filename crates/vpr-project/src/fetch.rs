@@ -8,7 +8,7 @@
 //!
 //! A user-supplied dataset (`source = "user"`) has no recipe and no URL: it is copied from the
 //! mirror when the mirror happens to hold it, otherwise [`fetch`] fails with
-//! [`DataError::NotSupplied`], which names the folder it must be in and where to get it.
+//! [`ProjectError::NotSupplied`], which names the folder it must be in and where to get it.
 //!
 //! A fetched dataset is assembled in a temp folder under the data root and renamed into place
 //! only when complete and verified, so an interrupted fetch leaves nothing that looks usable.
@@ -17,13 +17,13 @@ use std::fs;
 use std::io;
 use std::path::{Path, PathBuf};
 
-use crate::atomic::sync_dir;
-use crate::dataset::content_checksum;
 use crate::derive::Recipe;
 use crate::download::Progress;
 use crate::manifest::{DatasetEntry, Manifests};
 use crate::upstream::Upstream;
-use crate::{DataError, Result};
+use crate::{ProjectError, Result};
+use vpr_data::atomic::sync_dir;
+use vpr_data::dataset::content_checksum;
 
 /// How [`fetch`] obtained a dataset.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -74,7 +74,7 @@ pub fn verify(entry: &DatasetEntry, dir: &Path) -> Result<bool> {
     };
     let actual = content_checksum(dir)?;
     if actual != *expected {
-        return Err(DataError::Checksum {
+        return Err(ProjectError::Checksum {
             dataset: entry.name.clone(),
             path: dir.to_owned(),
             expected: expected.clone(),
@@ -104,7 +104,7 @@ pub fn fetch(entry: &DatasetEntry, data_root: &Path, plan: &FetchPlan<'_>) -> Re
         .map(|m| m.join(&entry.folder))
         .filter(|p| p.is_dir() && plan.from != From::Upstream);
     if entry.is_user_supplied() && in_mirror.is_none() {
-        return Err(DataError::NotSupplied {
+        return Err(ProjectError::NotSupplied {
             dataset: entry.name.clone(),
             path: dest,
             obtain: entry.how_to_get(),
@@ -117,11 +117,11 @@ pub fn fetch(entry: &DatasetEntry, data_root: &Path, plan: &FetchPlan<'_>) -> Re
         .or(recipe.map(Way::Recipe))
         .or(url.map(Way::Url))
         .ok_or_else(|| nowhere(entry, &dest, plan))?;
-    fs::create_dir_all(data_root).map_err(|e| DataError::io(data_root, e))?;
+    fs::create_dir_all(data_root).map_err(|e| ProjectError::io(data_root, e))?;
     let staging = tempfile::Builder::new()
         .prefix(&format!(".fetch-{}-", entry.folder))
         .tempdir_in(data_root)
-        .map_err(|e| DataError::io(data_root, e))?;
+        .map_err(|e| ProjectError::io(data_root, e))?;
     let assembled = staging.path().join("d");
     let outcome = match way {
         Way::Mirror(source) => {
@@ -135,7 +135,7 @@ pub fn fetch(entry: &DatasetEntry, data_root: &Path, plan: &FetchPlan<'_>) -> Re
         }
     };
     verify(entry, &assembled)?;
-    fs::rename(&assembled, &dest).map_err(|e| DataError::io(&dest, e))?;
+    fs::rename(&assembled, &dest).map_err(|e| ProjectError::io(&dest, e))?;
     sync_dir(data_root);
     Ok(outcome)
 }
@@ -155,7 +155,7 @@ fn derive(
     out: &Path,
 ) -> Result<FetchOutcome> {
     let Some(upstream) = plan.upstream else {
-        return Err(DataError::Fetch {
+        return Err(ProjectError::Fetch {
             dataset: entry.name.clone(),
             reason:
                 "its recipe needs the public sources, but no cache folder is set (set VPR_CACHE)"
@@ -174,7 +174,7 @@ fn derive(
 }
 
 /// The error for a dataset that no allowed way can supply.
-fn nowhere(entry: &DatasetEntry, dest: &Path, plan: &FetchPlan<'_>) -> DataError {
+fn nowhere(entry: &DatasetEntry, dest: &Path, plan: &FetchPlan<'_>) -> ProjectError {
     let mirror = match plan.mirror {
         Some(m) => format!("not in the mirror {}", m.display()),
         None => "not in the mirror (VPR_DATA_MIRROR is not set)".into(),
@@ -190,7 +190,7 @@ fn nowhere(entry: &DatasetEntry, dest: &Path, plan: &FetchPlan<'_>) -> DataError
             dest.display()
         ),
     };
-    DataError::Fetch {
+    ProjectError::Fetch {
         dataset: entry.name.clone(),
         reason,
     }
@@ -200,13 +200,13 @@ fn nowhere(entry: &DatasetEntry, dest: &Path, plan: &FetchPlan<'_>) -> DataError
 fn copy_tree(from: &Path, to: &Path) -> Result<()> {
     for entry in walkdir::WalkDir::new(from).follow_links(true) {
         let entry =
-            entry.map_err(|e| DataError::io(e.path().unwrap_or(from).to_owned(), e.into()))?;
+            entry.map_err(|e| ProjectError::io(e.path().unwrap_or(from).to_owned(), e.into()))?;
         let rel = entry.path().strip_prefix(from).unwrap_or(entry.path());
         let target = to.join(rel);
         if entry.file_type().is_dir() {
-            fs::create_dir_all(&target).map_err(|e| DataError::io(&target, e))?;
+            fs::create_dir_all(&target).map_err(|e| ProjectError::io(&target, e))?;
         } else {
-            fs::copy(entry.path(), &target).map_err(|e| DataError::io(entry.path(), e))?;
+            fs::copy(entry.path(), &target).map_err(|e| ProjectError::io(entry.path(), e))?;
         }
     }
     Ok(())
@@ -215,7 +215,7 @@ fn copy_tree(from: &Path, to: &Path) -> Result<()> {
 /// Downloads a zip from `url` into `staging`, extracts it, and leaves the dataset at
 /// `staging/d` (the archive may hold the dataset's files or one folder around them).
 fn download_zip(entry: &DatasetEntry, url: &str, staging: &Path) -> Result<()> {
-    let fail = |reason: String| DataError::Fetch {
+    let fail = |reason: String| ProjectError::Fetch {
         dataset: entry.name.clone(),
         reason,
     };
@@ -223,11 +223,11 @@ fn download_zip(entry: &DatasetEntry, url: &str, staging: &Path) -> Result<()> {
     let response = ureq::get(url)
         .call()
         .map_err(|e| fail(format!("download of {url} failed: {e}")))?;
-    let mut file = fs::File::create(&archive).map_err(|e| DataError::io(&archive, e))?;
+    let mut file = fs::File::create(&archive).map_err(|e| ProjectError::io(&archive, e))?;
     io::copy(&mut response.into_body().into_reader(), &mut file)
         .map_err(|e| fail(format!("download of {url} broke off: {e}")))?;
-    file.sync_all().map_err(|e| DataError::io(&archive, e))?;
-    let file = fs::File::open(&archive).map_err(|e| DataError::io(&archive, e))?;
+    file.sync_all().map_err(|e| ProjectError::io(&archive, e))?;
+    let file = fs::File::open(&archive).map_err(|e| ProjectError::io(&archive, e))?;
     let mut zip =
         zip::ZipArchive::new(file).map_err(|e| fail(format!("{url} is not a zip archive: {e}")))?;
     let extracted = staging.join("x");
@@ -235,7 +235,7 @@ fn download_zip(entry: &DatasetEntry, url: &str, staging: &Path) -> Result<()> {
         .map_err(|e| fail(format!("cannot extract {url}: {e}")))?;
     // An archive of the folder itself holds one folder; an archive of its content holds query/.
     let mut children: Vec<PathBuf> = fs::read_dir(&extracted)
-        .map_err(|e| DataError::io(&extracted, e))?
+        .map_err(|e| ProjectError::io(&extracted, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .collect();
     let root = match children.as_mut_slice() {
@@ -243,5 +243,5 @@ fn download_zip(entry: &DatasetEntry, url: &str, staging: &Path) -> Result<()> {
         _ => extracted,
     };
     let dest = staging.join("d");
-    fs::rename(&root, &dest).map_err(|e| DataError::io(&dest, e))
+    fs::rename(&root, &dest).map_err(|e| ProjectError::io(&dest, e))
 }

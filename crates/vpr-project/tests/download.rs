@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 use std::thread;
 use std::time::{Duration, Instant};
 
-use vpr_data::download::{DownloadOptions, Progress, download, fetch_file};
+use vpr_project::download::{DownloadOptions, Progress, download, fetch_file};
 
 /// Short timeouts, so a failing test fails in seconds.
 fn quick(attempts: u32) -> DownloadOptions {
