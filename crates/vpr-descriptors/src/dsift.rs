@@ -180,6 +180,8 @@ fn mod_2pi(mut x: f32) -> f32 {
 }
 
 /// The 8 orientation planes of an image's gradient (`vl_dsift_process`'s first loop).
+// Used only by the reference oracle of the tests.
+#[cfg(test)]
 fn gradient_planes(im: &GreyImage) -> Vec<Vec<f32>> {
     let (w, h) = (im.width, im.height);
     let mut planes = vec![vec![0f32; w * h]; ORIENTATIONS];
@@ -506,6 +508,8 @@ fn frame_corners(geom: &DsiftGeometry, bounds: Bounds) -> (Vec<usize>, Vec<usize
 }
 
 /// VLFeat's histogram normalisation: divide by `fast_sqrt(Σh²) + ε`.
+// Used only by the reference oracle of the tests.
+#[cfg(test)]
 fn normalise(h: &mut [f32]) {
     let ss: f32 = h.iter().map(|v| v * v).sum();
     let norm = fast_sqrt(ss) + EPSILON_F;
@@ -513,6 +517,8 @@ fn normalise(h: &mut [f32]) {
 }
 
 /// Mass, normalisation, clipping and the wrappers' `min(512·h, 255)` of raw descriptors.
+// Used only by the reference oracle of the tests.
+#[cfg(test)]
 fn finish(raw: &mut [f32], frames: &mut [Frame], norm_constant: f32) {
     for (d, f) in raw.chunks_exact_mut(DIM).zip(frames.iter_mut()) {
         let mass: f32 = d.iter().sum();
@@ -878,8 +884,10 @@ pub fn phow_offset(max: usize, s: usize) -> usize {
 }
 
 /// Plain versions of the kernels: the triangular convolution as direct sums in f64 with
-/// clamped indices, the gradient and normalisation as in the optimised path.
-pub mod reference {
+/// clamped indices, the gradient and normalisation as in the optimised path. The oracle of
+/// this module's tests, compiled for them alone.
+#[cfg(test)]
+mod reference {
     use super::*;
 
     /// Dense SIFT as [`dsift`](super::dsift), binning by direct triangular sums.

@@ -202,8 +202,10 @@ pub fn kmeans(data: ArrayView2<'_, f32>, options: &KMeansOptions) -> Result<Arra
     Ok(centres)
 }
 
-/// The same algorithm with plain loops and f64 distances, for tests.
-pub mod reference {
+/// The same algorithm with plain loops and f64 distances: the oracle of this module's tests,
+/// compiled for them alone.
+#[cfg(test)]
+mod reference {
     use super::*;
 
     /// k-means as [`kmeans`](super::kmeans), naively.
