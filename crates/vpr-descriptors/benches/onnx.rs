@@ -7,6 +7,9 @@
 //! `VPR_BENCH_THREADS` (default: all cores), `VPR_BENCH_SPINNING=0` for intra-op threads that do
 //! not spin. Needs the shared fixtures and the model.
 
+#[path = "../tests/common/runtime.rs"]
+mod runtime;
+
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use image::DynamicImage;
 use vpr_data::Dataset;
@@ -34,6 +37,7 @@ fn params(name: &str) -> OnnxParams {
 }
 
 fn bench(c: &mut Criterion) {
+    runtime::name_runtime();
     let Some(shared) = vpr_data::testing::shared_dir() else {
         return;
     };

@@ -3,6 +3,10 @@
 //! intermediate-output path against hand-computed values, and the errors on bad input.
 #![cfg(feature = "onnx")]
 
+mod common {
+    pub mod runtime;
+}
+
 use std::path::{Path, PathBuf};
 
 use image::{DynamicImage, Rgb, RgbImage};
@@ -28,11 +32,11 @@ fn fixture(name: &str) -> PathBuf {
 /// Whether ONNX Runtime can be loaded; outside CI a missing library skips the test (saying
 /// so), under CI it fails.
 fn runtime_present() -> bool {
-    let ok = runtime::library_path().is_some_and(|p| p.is_file());
+    let path = common::runtime::name_runtime();
+    let ok = path.as_ref().is_some_and(|p| p.is_file());
     if !ok {
         let msg = format!(
-            "onnx runtime not found at {:?}: run `cargo xtask setup` or set ORT_DYLIB_PATH",
-            runtime::library_path()
+            "onnx runtime not found at {path:?}: run `cargo xtask setup` or set ORT_DYLIB_PATH"
         );
         assert!(std::env::var_os("CI").is_none(), "{msg}");
         eprintln!("not run: {msg}");
@@ -713,6 +717,7 @@ fn child_loads_a_bad_runtime_library() {
     if std::env::var_os("VPR_ONNX_TEST_CHILD").is_none() {
         return;
     }
+    common::runtime::name_runtime();
     let err = conv().validate().unwrap_err();
     assert!(matches!(err, DescriptorError::OnnxRuntime { .. }), "{err}");
     assert!(err.to_string().contains("cargo xtask setup"), "{err}");

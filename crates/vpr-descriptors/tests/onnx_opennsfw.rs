@@ -7,6 +7,10 @@
 //! either missing skips the test, saying so; under CI it fails.
 #![cfg(feature = "onnx")]
 
+mod common {
+    pub mod runtime;
+}
+
 use std::path::{Path, PathBuf};
 
 use ndarray::Array2;
@@ -48,6 +52,7 @@ fn params(name: &str) -> OnnxParams {
 /// missing outside CI; panics under CI.
 fn setup() -> Option<Dataset> {
     let shared = vpr_data::testing::shared_dir()?;
+    common::runtime::name_runtime();
     let model: PathBuf = resolve_model_path(&params("resnet-s2").model).unwrap();
     if !model.is_file() {
         let msg = format!(

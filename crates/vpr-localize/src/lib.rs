@@ -4,6 +4,79 @@
 //!
 //! Techniques come from the caller (any [`vpr_descriptors::Technique`], ONNX networks included),
 //! so this crate does no image decoding and builds no network itself.
+//!
+//! # Example
+//!
+//! A database of six synthetic references for two SAD variants and a small classifier, then a
+//! query that is one of the references: ours finds it, and the fused score is 1 + 1.
+//!
+//! ```
+//! use image::{DynamicImage, GrayImage, Luma};
+//! use ndarray::{Array1, Array2};
+//! use vpr_classifier::{Classifier, Difference, Layer, ModelConfig, Pca};
+//! use vpr_descriptors::Technique;
+//! use vpr_descriptors::sad::SadParams;
+//! use vpr_localize::{Database, Localizer, Provenance, References};
+//!
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let place = |seed: u32| {
+//!     DynamicImage::ImageLuma8(GrayImage::from_fn(64, 32, |x, y| {
+//!         Luma([if (x + seed * 5) % 11 < 3 { 250 } else { ((x * 7 + y * 3 + seed * 37) % 97) as u8 }])
+//!     }))
+//! };
+//! let refs: Vec<DynamicImage> = (0..6).map(place).collect();
+//! let base = SadParams { patch: 8, ..SadParams::default() }.validate()?;
+//! let other = SadParams { patch: 4, ..SadParams::default() }.validate()?;
+//! let describe = |t: &dyn Technique| -> Result<Array2<f32>, Box<dyn std::error::Error>> {
+//!     let rows = refs.iter().map(|i| t.describe(i)).collect::<Result<Vec<_>, _>>()?;
+//!     Ok(Array2::from_shape_vec((rows.len(), t.dim()), rows.concat())?)
+//! };
+//! let (base_refs, other_refs) = (describe(&base)?, describe(&other)?);
+//!
+//! // A classifier on 4 PCA components of the base's descriptors that always picks `other`.
+//! let config = ModelConfig {
+//!     base: "base".into(),
+//!     candidates: vec!["other".into()],
+//!     none_class: false,
+//!     hidden: vec![2],
+//!     dropout: 0.0,
+//!     difference: Difference::QueryMinusRef,
+//! };
+//! let layers = vec![
+//!     Layer { weight: Array2::zeros((2, 4)), bias: Array1::zeros(2) },
+//!     Layer { weight: Array2::zeros((1, 2)), bias: Array1::ones(1) },
+//! ];
+//! let model = Classifier::new(config, Pca::fit(base_refs.view(), 4, 0)?, layers)?.to_bytes()?;
+//!
+//! let dir = tempfile::tempdir()?;
+//! let provenance = Provenance {
+//!     experiment: "example".into(),
+//!     dataset: "bars".into(),
+//!     dataset_checksum: "0".into(),
+//!     base: "base".into(),
+//!     features: "base".into(),
+//!     candidates: vec!["other".into()],
+//!     static_pair: "other".into(),
+//! };
+//! let records = [
+//!     References { name: "base", fingerprint: base.fingerprint(), descriptors: base_refs.view() },
+//!     References { name: "other", fingerprint: other.fingerprint(), descriptors: other_refs.view() },
+//! ];
+//! Database::write(dir.path(), provenance, &records, &model)?;
+//!
+//! let db = Database::open(dir.path())?;
+//! let (b, o): (&dyn Technique, &dyn Technique) = (&base, &other);
+//! let localizer = Localizer::new(&db, |name| match name {
+//!     "base" => Some(b),
+//!     "other" => Some(o),
+//!     _ => None,
+//! })?;
+//! let found = localizer.localize(&refs[4], 1)?;
+//! assert_eq!(found.chosen.as_deref(), Some("other"));
+//! assert_eq!((found.top[0].ref_idx, found.top[0].score), (4, 2.0));
+//! # Ok(())
+//! # }
+//! ```
 
 pub mod database;
 pub mod localizer;

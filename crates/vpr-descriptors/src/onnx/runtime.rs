@@ -1,10 +1,11 @@
-//! Finding and loading the ONNX Runtime shared library, once per process.
+//! Loading the ONNX Runtime shared library, once per process, from the path the program names.
 //!
-//! The library is loaded at run time (`ort`'s `load-dynamic`), from `$ORT_DYLIB_PATH`, else
-//! from the toolkit's cache where `cargo xtask setup` puts it
-//! (`<cache>/onnxruntime-1.31.1/libonnxruntime.so.1.31.1`). ONNX Runtime allows one
-//! environment per process, so the first successful load is kept in a [`OnceLock`] and shared
-//! by every session; a failed load is not remembered, so it is retried (and reported) next time.
+//! The library is loaded at run time (`ort`'s `load-dynamic`) from the file given to
+//! [`use_library`]; where to look for it (`$ORT_DYLIB_PATH`, the toolkit's cache with
+//! [`in_cache`]) is the program's decision, not this crate's. Nothing is loaded until the first
+//! ONNX technique needs it. ONNX Runtime allows one environment per process, so the first
+//! successful load is kept in a [`OnceLock`] and shared by every session; a failed load is not
+//! remembered, so it is retried (and reported) next time.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, OnceLock};
@@ -18,6 +19,44 @@ pub const ORT_VERSION: &str = "1.31.1";
 
 static ENV: OnceLock<Environment> = OnceLock::new();
 static INIT: Mutex<()> = Mutex::new(());
+static LIBRARY: OnceLock<PathBuf> = OnceLock::new();
+
+/// Names the ONNX Runtime library the ONNX techniques load when they first run; nothing is
+/// loaded now. A process holds one runtime, so the first call decides: naming another file
+/// later is an error, naming the same one again is not.
+pub fn use_library(path: impl Into<PathBuf>) -> Result<()> {
+    let path = path.into();
+    let chosen = LIBRARY.get_or_init(|| path.clone());
+    if *chosen == path {
+        Ok(())
+    } else {
+        Err(DescriptorError::OnnxRuntime {
+            reason: format!(
+                "this process uses {} already, not {}",
+                chosen.display(),
+                path.display()
+            ),
+        })
+    }
+}
+
+/// The library [`use_library`] named, if it was called.
+pub fn library() -> Option<&'static Path> {
+    LIBRARY.get().map(PathBuf::as_path)
+}
+
+/// Where `cargo xtask setup` puts the library under the toolkit's cache folder `cache`
+/// (`<cache>/onnxruntime-1.31.1/libonnxruntime.so.1.31.1` on Linux).
+pub fn in_cache(cache: &Path) -> PathBuf {
+    let name = if cfg!(target_os = "macos") {
+        format!("libonnxruntime.{ORT_VERSION}.dylib")
+    } else if cfg!(windows) {
+        "onnxruntime.dll".to_string()
+    } else {
+        format!("libonnxruntime.so.{ORT_VERSION}")
+    };
+    cache.join(format!("onnxruntime-{ORT_VERSION}")).join(name)
+}
 
 /// The toolkit's cache folder: `$VPR_CACHE`, else `$XDG_CACHE_HOME/vpr-toolkit`, else
 /// `~/.cache/vpr-toolkit` (as `cargo xtask setup` decides it). `None` without a home folder.
@@ -30,21 +69,6 @@ pub fn cache_dir() -> Option<PathBuf> {
     var("VPR_CACHE")
         .or_else(|| var("XDG_CACHE_HOME").map(|d| d.join("vpr-toolkit")))
         .or_else(|| var("HOME").map(|h| h.join(".cache").join("vpr-toolkit")))
-}
-
-/// Where the ONNX Runtime library is looked for: `$ORT_DYLIB_PATH`, else the cache.
-pub fn library_path() -> Option<PathBuf> {
-    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH").filter(|v| !v.is_empty()) {
-        return Some(PathBuf::from(p));
-    }
-    let name = if cfg!(target_os = "macos") {
-        format!("libonnxruntime.{ORT_VERSION}.dylib")
-    } else if cfg!(windows) {
-        "onnxruntime.dll".to_string()
-    } else {
-        format!("libonnxruntime.so.{ORT_VERSION}")
-    };
-    cache_dir().map(|d| d.join(format!("onnxruntime-{ORT_VERSION}")).join(name))
 }
 
 fn how_to_fix() -> &'static str {
@@ -75,14 +99,14 @@ pub fn environment() -> Result<&'static Environment> {
     if let Some(env) = ENV.get() {
         return Ok(env);
     }
-    let path = library_path().ok_or_else(|| DescriptorError::OnnxRuntime {
+    let path = library().ok_or_else(|| DescriptorError::OnnxRuntime {
         reason: format!(
-            "ORT_DYLIB_PATH is not set and there is no home folder; {}",
+            "no library was named (the program calls `onnx::runtime::use_library`); {}",
             how_to_fix()
         ),
     })?;
-    check_library(&path)?;
-    let builder = ort::init_from(&path).map_err(|e| DescriptorError::OnnxRuntime {
+    check_library(path)?;
+    let builder = ort::init_from(path).map_err(|e| DescriptorError::OnnxRuntime {
         reason: format!("cannot load {}: {e}; {}", path.display(), how_to_fix()),
     })?;
     let env =
