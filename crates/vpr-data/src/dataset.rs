@@ -59,6 +59,21 @@ pub struct ImageStats {
     pub max: (u32, u32),
 }
 
+impl ImageStats {
+    /// The smallest and largest of `(width, height)` sizes, each dimension on its own.
+    fn of(sizes: &[(u32, u32)]) -> Self {
+        let fold = |f: fn(u32, u32) -> u32, init: u32| {
+            sizes
+                .iter()
+                .fold((init, init), |(w, h), &(iw, ih)| (f(w, iw), f(h, ih)))
+        };
+        ImageStats {
+            min: fold(u32::min, u32::MAX),
+            max: fold(u32::max, 0),
+        }
+    }
+}
+
 impl Dataset {
     /// Opens the dataset in `root`: lists its images and reads and fits its ground truth; a gap
     /// in the numbering or a reference past the last one is an error (see [`Gaps`]).
@@ -174,15 +189,16 @@ impl Dataset {
                 img.map(|i| (i.width(), i.height()))
             })
             .collect::<Result<Vec<_>>>()?;
-        let fold = |f: fn(u32, u32) -> u32, init: u32| {
-            sizes
-                .iter()
-                .fold((init, init), |(w, h), &(iw, ih)| (f(w, iw), f(h, ih)))
-        };
-        Ok(ImageStats {
-            min: fold(u32::min, u32::MAX),
-            max: fold(u32::max, 0),
-        })
+        Ok(ImageStats::of(&sizes))
+    }
+
+    /// Decodes every image once, in parallel, calling `tick` after each: the dataset's
+    /// [`content_checksum`] (the value that function gives for its folder) and its image sizes,
+    /// for a check that wants both without decoding twice.
+    pub fn checksum_and_stats(&self, tick: &(dyn Fn() + Sync)) -> Result<(String, ImageStats)> {
+        let ground_truth = GroundTruth::read(&ground_truth_path(&self.root)?)?;
+        let (text, sizes) = content_text(&self.queries, &self.refs, &ground_truth, tick)?;
+        Ok((sha256_hex(text.as_bytes()), ImageStats::of(&sizes)))
     }
 
     /// Checks that a `rows`×`cols` similarity matrix read from `path` fits this dataset.
@@ -326,29 +342,50 @@ pub fn content_checksum(root: &Path) -> Result<String> {
     let queries = list_images(&root.join("query"), "query")?;
     let refs = list_images(&root.join("ref"), "ref")?;
     let ground_truth = GroundTruth::read(&ground_truth_path(root)?)?;
-    let mut text = format!("{CONTENT_CHECKSUM_VERSION}\n");
-    for (side, paths) in [("query", &queries), ("ref", &refs)] {
-        let lines = paths
-            .par_iter()
-            .map(|p| image_line(p))
-            .collect::<Result<Vec<_>>>()?;
-        text.push_str(&format!("{side} {}\n", paths.len()));
-        text.extend(lines);
-    }
-    text.push_str(&ground_truth_lines(&ground_truth));
+    let (text, _) = content_text(&queries, &refs, &ground_truth, &|| {})?;
     Ok(sha256_hex(text.as_bytes()))
 }
 
-/// One image's line of [`content_checksum`]'s text.
-fn image_line(path: &Path) -> Result<String> {
+/// The text [`content_checksum`] hashes, and each image's size in the dataset's order; `tick`
+/// after each image.
+fn content_text(
+    queries: &[PathBuf],
+    refs: &[PathBuf],
+    ground_truth: &GroundTruth,
+    tick: &(dyn Fn() + Sync),
+) -> Result<(String, Vec<(u32, u32)>)> {
+    let mut text = format!("{CONTENT_CHECKSUM_VERSION}\n");
+    let mut sizes = Vec::with_capacity(queries.len() + refs.len());
+    for (side, paths) in [("query", queries), ("ref", refs)] {
+        let lines = paths
+            .par_iter()
+            .map(|p| {
+                let line = image_line(p);
+                tick();
+                line
+            })
+            .collect::<Result<Vec<_>>>()?;
+        text.push_str(&format!("{side} {}\n", paths.len()));
+        for (line, size) in lines {
+            text.push_str(&line);
+            sizes.push(size);
+        }
+    }
+    text.push_str(&ground_truth_lines(ground_truth));
+    Ok((text, sizes))
+}
+
+/// One image's line of [`content_checksum`]'s text, and its size.
+fn image_line(path: &Path) -> Result<(String, (u32, u32))> {
     let image = load_image(path)?;
-    Ok(format!(
+    let line = format!(
         "{} {} {:?} {}\n",
         image.width(),
         image.height(),
         image.color(),
         sha256_hex(image.as_bytes())
-    ))
+    );
+    Ok((line, (image.width(), image.height())))
 }
 
 /// The ground-truth part of [`content_checksum`]'s text.
@@ -501,6 +538,19 @@ mod tests {
             hash(&[9; 6])
         );
         assert_eq!(a, hash(text.as_bytes()));
+        // The one-pass check of an opened dataset gives the same checksum, and the sizes.
+        let ticks = std::sync::atomic::AtomicUsize::new(0);
+        let (b, stats) = Dataset::open(root)
+            .unwrap()
+            .checksum_and_stats(&|| {
+                ticks.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            })
+            .unwrap();
+        assert_eq!(
+            (b.as_str(), stats.min, stats.max),
+            (a.as_str(), (2, 1), (2, 1))
+        );
+        assert_eq!(ticks.into_inner(), 2);
 
         // Another encoding of the same pixels, another file name, an extra file: same identity.
         fs::remove_file(root.join("query/0.png")).unwrap();

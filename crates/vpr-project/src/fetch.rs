@@ -69,19 +69,25 @@ pub struct FetchPlan<'a> {
 /// Verifies that the folder `dir` holds exactly the content `entry` records; returns whether
 /// there was a checksum to verify (a user-supplied dataset may have none).
 pub fn verify(entry: &DatasetEntry, dir: &Path) -> Result<bool> {
-    let Some(expected) = &entry.checksum else {
+    if entry.checksum.is_none() {
         return Ok(false);
-    };
-    let actual = content_checksum(dir)?;
-    if actual != *expected {
-        return Err(ProjectError::Checksum {
+    }
+    check_checksum(entry, dir, content_checksum(dir)?)?;
+    Ok(true)
+}
+
+/// Checks that `actual`, the content checksum of the folder `dir`, is the one `entry` records
+/// (if it records one).
+pub fn check_checksum(entry: &DatasetEntry, dir: &Path, actual: String) -> Result<()> {
+    match &entry.checksum {
+        Some(expected) if *expected != actual => Err(ProjectError::Checksum {
             dataset: entry.name.clone(),
             path: dir.to_owned(),
             expected: expected.clone(),
             actual,
-        });
+        }),
+        _ => Ok(()),
     }
-    Ok(true)
 }
 
 /// Makes `entry` present and verified under `data_root`.

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context as _, Result, bail};
 use clap::{Args, Subcommand};
 use vpr_data::{Dataset, GroundTruth};
-use vpr_project::fetch::{FetchOutcome, FetchPlan, From, fetch, verify};
+use vpr_project::fetch::{FetchOutcome, FetchPlan, From, check_checksum, fetch};
 use vpr_project::{DatasetEntry, SourceEntry};
 
 use crate::context::Context;
@@ -200,11 +200,19 @@ fn check_dataset(
     entry: Option<&DatasetEntry>,
     gaps: vpr_data::Gaps,
 ) -> Result<String> {
-    let verified = match entry {
-        Some(entry) => Some(verify(entry, dir)?),
-        None => None,
-    };
     let ds = Dataset::open_with(dir, gaps)?;
+    let bar = progress::bar((ds.n_queries() + ds.n_refs()) as u64, ds.name(), ctx.quiet);
+    let tick = || bar.inc(1);
+    // A pinned checksum is computed in the same pass that decodes every image for the check.
+    let (verified, stats) = match entry {
+        Some(entry) if entry.checksum.is_some() => {
+            let (actual, stats) = ds.checksum_and_stats(&tick)?;
+            check_checksum(entry, dir, actual)?;
+            (Some(true), stats)
+        }
+        _ => (entry.map(|_| false), ds.verify_images(&tick)?),
+    };
+    bar.finish_and_clear();
     if let Some(e) = entry {
         let count = |found: usize, recorded: Option<usize>| recorded.is_none_or(|r| r == found);
         if !count(ds.n_queries(), e.n_queries) || !count(ds.n_refs(), e.n_refs) {
@@ -219,9 +227,6 @@ fn check_dataset(
             );
         }
     }
-    let bar = progress::bar((ds.n_queries() + ds.n_refs()) as u64, ds.name(), ctx.quiet);
-    let stats = ds.verify_images(&|| bar.inc(1))?;
-    bar.finish_and_clear();
     let size = if stats.min == stats.max {
         format!("{}x{}", stats.min.0, stats.min.1)
     } else {
