@@ -3,15 +3,39 @@
 
 use ndarray::{Array2, ArrayView2, Axis};
 
+use crate::Result;
+
 /// `a · bᵀ` for row-major `a` (m×k) and `b` (n×k), as one f32 GEMM (the `gemm` crate, using
-/// rayon's threads when the product is large enough to gain from them).
+/// rayon's threads when the product is large enough to gain from them). For the kernels' own
+/// products, whose sizes are bounded (blocks, tiles, vocabularies); a query × reference matrix,
+/// whose size comes from the data, is [`similarity_dot`], which refuses what cannot be
+/// allocated.
 pub fn dot_products(a: ArrayView2<'_, f32>, b: ArrayView2<'_, f32>) -> Array2<f32> {
+    let mut out = Array2::<f32>::zeros((a.nrows(), b.nrows()));
+    gemm_into(a, b, &mut out);
+    out
+}
+
+/// [`dot_products`] for technique `technique`'s query × reference similarity: an error rather
+/// than an abort when the matrix cannot be allocated.
+pub fn similarity_dot(
+    technique: &'static str,
+    a: ArrayView2<'_, f32>,
+    b: ArrayView2<'_, f32>,
+) -> Result<Array2<f32>> {
+    let mut out = crate::technique::zeros(technique, a.nrows(), b.nrows())?;
+    gemm_into(a, b, &mut out);
+    Ok(out)
+}
+
+/// `out = a · bᵀ`, `out` being `a.nrows() × b.nrows()`.
+fn gemm_into(a: ArrayView2<'_, f32>, b: ArrayView2<'_, f32>, out: &mut Array2<f32>) {
     let (m, k) = a.dim();
     let (n, k2) = b.dim();
     assert_eq!(k, k2, "descriptor lengths differ");
-    let mut out = Array2::<f32>::zeros((m, n));
+    assert_eq!(out.dim(), (m, n), "output shape");
     if m == 0 || n == 0 {
-        return out;
+        return;
     }
     let a = a.as_standard_layout();
     let b = b.as_standard_layout();
@@ -47,24 +71,29 @@ pub fn dot_products(a: ArrayView2<'_, f32>, b: ArrayView2<'_, f32>) -> Array2<f3
             parallelism,
         );
     }
-    out
 }
 
-/// Cosine similarity of every row of `a` with every row of `b`; a zero row has similarity 0
-/// with everything (it has no direction), never NaN.
-pub fn cosine_similarity(a: ArrayView2<'_, f32>, b: ArrayView2<'_, f32>) -> Array2<f32> {
+/// Cosine similarity of every row of `a` with every row of `b`, technique `technique`'s query ×
+/// reference matrix (an error where it cannot be allocated); a zero row has similarity 0 with
+/// everything (it has no direction), never NaN.
+pub fn cosine_similarity(
+    technique: &'static str,
+    a: ArrayView2<'_, f32>,
+    b: ArrayView2<'_, f32>,
+) -> Result<Array2<f32>> {
     let inv_norms = |m: ArrayView2<'_, f32>| {
         m.map_axis(Axis(1), |r| {
             let n = r.dot(&r).sqrt();
             if n > 0.0 { 1.0 / n } else { 0.0 }
         })
     };
+    // The product first: it is the allocation that can be too large.
+    let mut s = similarity_dot(technique, a, b)?;
     let (na, nb) = (inv_norms(a), inv_norms(b));
-    let mut s = dot_products(a, b);
     for (mut row, &ia) in s.outer_iter_mut().zip(&na) {
         row.zip_mut_with(&nb, |v, &ib| *v *= ia * ib);
     }
-    s
+    Ok(s)
 }
 
 #[cfg(test)]
@@ -114,10 +143,26 @@ mod tests {
     }
 
     #[test]
+    fn a_similarity_too_large_to_allocate_is_an_error() {
+        // 2^40 rows of no values each take no memory; their 2^80-cell product cannot exist.
+        let huge = Array2::<f32>::zeros((1 << 40, 0));
+        for result in [
+            similarity_dot("sad", huge.view(), huge.view()),
+            cosine_similarity("sad", huge.view(), huge.view()),
+        ] {
+            let err = result.unwrap_err().to_string();
+            assert!(
+                err.contains("sad") && err.contains("1099511627776"),
+                "{err}"
+            );
+        }
+    }
+
+    #[test]
     fn cosine_of_zero_rows_is_zero() {
         let a = array![[3.0f32, 4.0], [0.0, 0.0]];
         let b = array![[3.0f32, 4.0], [-4.0, 3.0]];
-        let s = cosine_similarity(a.view(), b.view());
+        let s = cosine_similarity("test", a.view(), b.view()).unwrap();
         assert!((s[[0, 0]] - 1.0).abs() < 1e-6 && s[[0, 1]].abs() < 1e-6);
         assert_eq!(s.row(1).to_vec(), vec![0.0, 0.0]);
     }

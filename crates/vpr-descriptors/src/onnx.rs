@@ -1281,9 +1281,9 @@ impl Technique for OnnxTechnique {
         queries: ArrayView2<'_, f32>,
         refs: ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
-        Ok(match self.params.matching {
-            Matching::Cosine => crate::matching::cosine_similarity(queries, refs),
-            Matching::Dot => crate::matching::dot_products(queries, refs),
-        })
+        match self.params.matching {
+            Matching::Cosine => crate::matching::cosine_similarity(self.kind(), queries, refs),
+            Matching::Dot => crate::matching::similarity_dot(self.kind(), queries, refs),
+        }
     }
 }

@@ -45,7 +45,7 @@ pub trait Technique: Send + Sync {
         queries: ArrayView2<'_, f32>,
         refs: ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
-        Ok(crate::matching::cosine_similarity(queries, refs))
+        crate::matching::cosine_similarity(self.kind(), queries, refs)
     }
 
     /// Describes one image into a new row.
