@@ -1,5 +1,5 @@
 //! What the `vpr` and `vpr-train` programs share: the global options, the context they give,
-//! the arguments of experiment commands and the progress bars. `vpr-train` is a program of its
+//! the arguments of experiment commands and the pipeline's progress bars. `vpr-train` is a program of its
 //! own because it links libtorch, whose start-up every other command would otherwise pay.
 
 pub mod context;
@@ -67,14 +67,18 @@ impl GlobalArgs {
     /// These options as arguments of another program of the toolkit, so that it sees what this
     /// one was given, whether from the command line or the environment.
     pub fn to_args(&self) -> Vec<OsString> {
-        let mut args: Vec<OsString> = vec![
-            "--data-root".into(),
-            self.data_root.clone().into(),
-            "--artifacts".into(),
-            self.artifacts.clone().into(),
+        // `--name=value` in one argument, so that a value starting with `-` stays a value.
+        let option = |name: &str, value: &PathBuf| {
+            let mut arg = OsString::from(format!("--{name}="));
+            arg.push(value);
+            arg
+        };
+        let mut args = vec![
+            option("data-root", &self.data_root),
+            option("artifacts", &self.artifacts),
         ];
         if let Some(dir) = &self.manifests {
-            args.extend(["--manifests".into(), dir.clone().into()]);
+            args.push(option("manifests", dir));
         }
         if self.quiet {
             args.push("--quiet".into());

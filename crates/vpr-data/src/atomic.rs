@@ -179,6 +179,10 @@ pub fn remove_stale_temp_files(dir: &Path) {
         if !name.to_str().is_some_and(is_temp_name) {
             continue;
         }
+        // Only regular files: opening a FIFO of that name would block.
+        if !entry.file_type().is_ok_and(|t| t.is_file()) {
+            continue;
+        }
         let path = entry.path();
         if let Ok(f) = fs::File::open(&path)
             && f.try_lock().is_ok()

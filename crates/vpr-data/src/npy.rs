@@ -524,6 +524,11 @@ impl MatrixReader {
                 "Fortran-ordered arrays are not supported; save in C order".into(),
             ));
         }
+        // Rows of no values claim no bytes whatever their count, which a reader would then
+        // step through one block at a time: a matrix has values.
+        if cols == 0 && rows > 0 {
+            return Err(npy_err(format!("shape [{rows}, 0]: rows without columns")));
+        }
         let claimed = (rows as u64)
             .checked_mul(cols as u64)
             .and_then(|n| n.checked_mul(dtype.size() as u64));
@@ -640,5 +645,15 @@ mod reader_tests {
         write_array(&q, &array![[0.5f32, 1.5]]).unwrap();
         let bytes = fs::read(&q).unwrap();
         assert_eq!(&bytes[..bytes.len() - 8], &f32_matrix_header(1, 2)[..]);
+    }
+
+    #[test]
+    fn rows_without_columns_are_refused() {
+        // 2^60 rows of nothing claim no data bytes; a reader would step through them forever.
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("empty-rows.npy");
+        fs::write(&p, f32_matrix_header(1 << 60, 0)).unwrap();
+        let err = MatrixReader::open(&p).unwrap_err().to_string();
+        assert!(err.contains("rows without columns"), "{err}");
     }
 }

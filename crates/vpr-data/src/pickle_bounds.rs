@@ -363,14 +363,19 @@ impl Machine<'_> {
                 self.push_scalar(0);
             }
             REDUCE => {
-                // The decoder copies the argument tuple (if memoised) and then the argument it
-                // keeps; the result is at most the tuple.
+                // The decoder resolves every memo reference inside the argument tuple by copying
+                // the value it names (all the arguments of an unknown global, the last one of
+                // `set`, `list`, `int` or `bytearray`), so a call costs the tuple expanded, and
+                // its result holds those copies, not references: at most the expanded tuple.
                 let args = self.pop()?;
                 let args = self.resolve(args)?;
                 let callable = self.pop()?;
                 self.resolve(callable)?;
-                self.materialised += args.own;
-                self.stack.push(Slot::Value(args));
+                self.materialised += args.expanded;
+                self.stack.push(Slot::Value(Summary {
+                    own: args.expanded,
+                    ..args
+                }));
             }
             INST | OBJ => {
                 if code == INST {
@@ -664,6 +669,27 @@ mod tests {
         body.extend([b'2'; 20_000]);
         let (_, breach) = check(&pickle(&body)).unwrap_err();
         assert!(matches!(breach, Breach::TooLarge { .. }));
+    }
+
+    #[test]
+    fn calls_that_copy_memoised_arguments_count_the_copies() {
+        // A memoised list of 20,000 Nones, then 200 times `set(ref)`: serde-pickle copies the
+        // whole list into each call's arguments, about 200 times the list in all, from 24 KB.
+        let mut body = b"](".to_vec();
+        body.extend([b'N'; 20_000]);
+        body.extend(b"eq\x00");
+        for _ in 0..200 {
+            body.extend(b"cbuiltins\nset\nh\x00\x85R");
+        }
+        let bytes = pickle(&body);
+        assert!(bytes.len() < 25_000, "{}", bytes.len());
+        let (_, breach) = check(&bytes).unwrap_err();
+        assert!(matches!(breach, Breach::TooLarge { .. }), "{breach:?}");
+        // One such call is what an honest file makes.
+        let mut one = b"](".to_vec();
+        one.extend([b'N'; 20_000]);
+        one.extend(b"eq\x00cbuiltins\nset\nh\x00\x85R");
+        assert_eq!(check(&pickle(&one)), Ok(()));
     }
 
     #[test]

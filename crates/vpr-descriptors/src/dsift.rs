@@ -27,7 +27,7 @@
 //! (MATLAB's 1-based offset, 0-based here) so the frames of all sizes share centres, and
 //! descriptors of contrast below `contrast_threshold` set to zero.
 //!
-//! [`reference`](mod@reference) holds plain versions (direct triangular sums in f64) the optimised ones are
+//! A test-only `reference` module holds plain versions (direct triangular sums in f64) the optimised ones are
 //! property-tested against; `tests/fixtures/dsift/` compares both with cyvlfeat.
 
 #[cfg(target_arch = "x86_64")]

@@ -7,7 +7,7 @@
 //! the rows split across rayon's threads; the new centres are f64 sums taken in row order, so
 //! the result does not depend on the split. An empty cluster takes the row farthest from its
 //! centre (the lowest such row). Iteration stops when no assignment changes or after
-//! `max_iterations`. [`reference`](mod@reference) is the same algorithm with plain loops, which the property
+//! `max_iterations`. A test-only `reference` module is the same algorithm with plain loops, which the property
 //! tests compare against.
 
 use ndarray::{Array2, ArrayView2, Axis};

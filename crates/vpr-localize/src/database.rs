@@ -118,6 +118,21 @@ fn file_name(name: &str) -> String {
     format!("refs-{}.npy", vpr_data::atomic::sanitize(name))
 }
 
+/// The first entry of the folder `dir` that a database does not write (its index, model,
+/// reference files and their temp files), if any: the folder is then not the database's to
+/// replace files in. A missing or unreadable folder has none.
+fn foreign_entry(dir: &Path) -> Option<String> {
+    let entries = std::fs::read_dir(dir).ok()?;
+    entries.flatten().find_map(|entry| {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let ours = name == INDEX
+            || name == MODEL
+            || (name.starts_with("refs-") && name.ends_with(".npy"))
+            || vpr_data::atomic::is_temp_name(&name);
+        (!ours).then_some(name)
+    })
+}
+
 impl Database {
     /// Writes a database into `dir`: every technique's references, the model bytes, then the
     /// index. The base, the features technique and every candidate must be among `refs`, all
@@ -185,6 +200,12 @@ impl Database {
         // An unchanged database is left as it is, so that what depends on it stays fresh.
         if Self::open(dir).is_ok_and(|db| db.index == index) {
             return Ok(index);
+        }
+        if let Some(name) = foreign_entry(dir) {
+            return Err(bad(format!(
+                "the folder holds `{name}`, which is not part of a database: a database is \
+                 written into a new or empty folder, or over a database"
+            )));
         }
         std::fs::create_dir_all(dir).map_err(|e| bad(format!("cannot create: {e}")))?;
         // The index goes last and names every file's checksum: a database interrupted while

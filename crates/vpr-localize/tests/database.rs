@@ -168,6 +168,42 @@ fn an_unchanged_database_is_not_rewritten() {
 }
 
 #[test]
+fn a_folder_holding_other_files_is_not_written_into() {
+    let f = fixture();
+    let db = Database::open(f.dir.path()).unwrap();
+    let base = db.refs("base").unwrap().to_owned();
+    let candidate = db.refs("candidate").unwrap().to_owned();
+    let model = std::fs::read(f.dir.path().join("model.safetensors")).unwrap();
+    let records = [
+        References {
+            name: "base",
+            fingerprint: f.base.fingerprint(),
+            descriptors: base.view(),
+        },
+        References {
+            name: "candidate",
+            fingerprint: f.candidate.fingerprint(),
+            descriptors: candidate.view(),
+        },
+    ];
+    // Someone else's folder with an index.json of its own: left exactly as it was.
+    let other = tempfile::tempdir().unwrap();
+    std::fs::write(other.path().join("index.json"), "{\"site\": true}").unwrap();
+    std::fs::write(other.path().join("README.md"), "mine").unwrap();
+    let err = Database::write(other.path(), provenance(), &records, &model).unwrap_err();
+    assert!(err.to_string().contains("`README.md`"), "{err}");
+    assert_eq!(
+        std::fs::read_to_string(other.path().join("index.json")).unwrap(),
+        "{\"site\": true}"
+    );
+    assert_eq!(std::fs::read_dir(other.path()).unwrap().count(), 2);
+    // A database interrupted before its index was written is written again.
+    std::fs::remove_file(f.dir.path().join("index.json")).unwrap();
+    Database::write(f.dir.path(), provenance(), &records, &model).unwrap();
+    assert!(Database::open(f.dir.path()).is_ok());
+}
+
+#[test]
 fn changed_or_missing_files_and_other_techniques_are_refused() {
     let f = fixture();
     // A technique with other parameters than the database was built with.

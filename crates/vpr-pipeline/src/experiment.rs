@@ -68,7 +68,7 @@ pub fn train_params(experiment: &Experiment) -> Result<TrainParams> {
     Ok(params)
 }
 
-/// The difference sign an experiment asks for (the manifest checks it is one of the two).
+/// The classifier's difference sign for the one an experiment asks for.
 pub fn difference(experiment: &Experiment) -> Difference {
     match experiment.params.classifier.difference {
         DifferenceSign::QueryMinusRef => Difference::QueryMinusRef,

@@ -7,8 +7,8 @@
 //! [`ExperimentRun`] opens an experiment's datasets and builds its techniques once, and every
 //! stage asks it for what it needs. Each stage reads what the store holds and computes only what
 //! it lacks, so a rerun computes nothing again. The `vpr` binary parses arguments and prints;
-//! everything it computes is here. Training needs the `train` feature (libtorch); nothing else
-//! does.
+//! everything it computes is here, except training, which links libtorch and so lives in
+//! `vpr-train`.
 //!
 //! # Example
 //!

@@ -201,19 +201,8 @@ fn check_dataset(
     gaps: vpr_data::Gaps,
 ) -> Result<String> {
     let ds = Dataset::open_with(dir, gaps)?;
-    let bar = progress::bar((ds.n_queries() + ds.n_refs()) as u64, ds.name(), ctx.quiet);
-    let tick = || bar.inc(1);
-    // A pinned checksum is computed in the same pass that decodes every image for the check.
-    let (verified, stats) = match entry {
-        Some(entry) if entry.checksum.is_some() => {
-            let (actual, stats) = ds.checksum_and_stats(&tick)?;
-            check_checksum(entry, dir, actual)?;
-            (Some(true), stats)
-        }
-        _ => (entry.map(|_| false), ds.verify_images(&tick)?),
-    };
-    bar.finish_and_clear();
-    if let Some(e) = entry {
+    let counts = || -> Result<()> {
+        let Some(e) = entry else { return Ok(()) };
         let count = |found: usize, recorded: Option<usize>| recorded.is_none_or(|r| r == found);
         if !count(ds.n_queries(), e.n_queries) || !count(ds.n_refs(), e.n_refs) {
             let shown = |n: Option<usize>| n.map_or("any".to_owned(), |n| n.to_string());
@@ -226,7 +215,26 @@ fn check_dataset(
                 shown(e.n_refs)
             );
         }
-    }
+        Ok(())
+    };
+    let bar = progress::bar((ds.n_queries() + ds.n_refs()) as u64, ds.name(), ctx.quiet);
+    let tick = || bar.inc(1);
+    // A pinned checksum is computed in the same pass that decodes every image for the check,
+    // and a mismatch is said before the counts (which it explains); without one, the counts
+    // are checked before anything is decoded.
+    let (verified, stats) = match entry {
+        Some(entry) if entry.checksum.is_some() => {
+            let (actual, stats) = ds.checksum_and_stats(&tick)?;
+            check_checksum(entry, dir, actual)?;
+            counts()?;
+            (Some(true), stats)
+        }
+        _ => {
+            counts()?;
+            (entry.map(|_| false), ds.verify_images(&tick)?)
+        }
+    };
+    bar.finish_and_clear();
     let size = if stats.min == stats.max {
         format!("{}x{}", stats.min.0, stats.min.1)
     } else {
