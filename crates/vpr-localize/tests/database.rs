@@ -105,6 +105,36 @@ fn fixture() -> Fixture {
     }
 }
 
+/// The fixture's database as stored: the base's and the candidate's references and the model.
+fn read_back(f: &Fixture) -> (Array2<f32>, Array2<f32>, Vec<u8>) {
+    let db = Database::open(f.dir.path()).unwrap();
+    (
+        db.refs("base").unwrap().to_owned(),
+        db.refs("candidate").unwrap().to_owned(),
+        std::fs::read(f.dir.path().join("model.safetensors")).unwrap(),
+    )
+}
+
+/// The fixture's two techniques with the given references, as `Database::write` takes them.
+fn records<'a>(
+    f: &Fixture,
+    base: &'a Array2<f32>,
+    candidate: &'a Array2<f32>,
+) -> [References<'a>; 2] {
+    [
+        References {
+            name: "base",
+            fingerprint: f.base.fingerprint(),
+            descriptors: base.view(),
+        },
+        References {
+            name: "candidate",
+            fingerprint: f.candidate.fingerprint(),
+            descriptors: candidate.view(),
+        },
+    ]
+}
+
 #[test]
 fn a_reference_localises_to_itself_under_every_strategy() {
     let f = fixture();
@@ -144,22 +174,8 @@ fn an_unchanged_database_is_not_rewritten() {
     let index = f.dir.path().join("index.json");
     let before = std::fs::metadata(&index).unwrap().modified().unwrap();
     std::thread::sleep(std::time::Duration::from_millis(20));
-    let db = Database::open(f.dir.path()).unwrap();
-    let base = db.refs("base").unwrap().to_owned();
-    let candidate = db.refs("candidate").unwrap().to_owned();
-    let records = [
-        References {
-            name: "base",
-            fingerprint: f.base.fingerprint(),
-            descriptors: base.view(),
-        },
-        References {
-            name: "candidate",
-            fingerprint: f.candidate.fingerprint(),
-            descriptors: candidate.view(),
-        },
-    ];
-    let model = std::fs::read(f.dir.path().join("model.safetensors")).unwrap();
+    let (base, candidate, model) = read_back(&f);
+    let records = records(&f, &base, &candidate);
     Database::write(f.dir.path(), provenance(), &records, &model).unwrap();
     assert_eq!(
         std::fs::metadata(&index).unwrap().modified().unwrap(),
@@ -170,22 +186,8 @@ fn an_unchanged_database_is_not_rewritten() {
 #[test]
 fn a_folder_holding_other_files_is_not_written_into() {
     let f = fixture();
-    let db = Database::open(f.dir.path()).unwrap();
-    let base = db.refs("base").unwrap().to_owned();
-    let candidate = db.refs("candidate").unwrap().to_owned();
-    let model = std::fs::read(f.dir.path().join("model.safetensors")).unwrap();
-    let records = [
-        References {
-            name: "base",
-            fingerprint: f.base.fingerprint(),
-            descriptors: base.view(),
-        },
-        References {
-            name: "candidate",
-            fingerprint: f.candidate.fingerprint(),
-            descriptors: candidate.view(),
-        },
-    ];
+    let (base, candidate, model) = read_back(&f);
+    let records = records(&f, &base, &candidate);
     // Someone else's folder with an index.json of its own: left exactly as it was.
     let other = tempfile::tempdir().unwrap();
     std::fs::write(other.path().join("index.json"), "{\"site\": true}").unwrap();
