@@ -1,4 +1,5 @@
-//! Training settings and the ranges they must lie in, checked before libtorch sees them.
+//! The classifier's settings, as an experiment's `[classifier]` table gives them, and the
+//! ranges they must lie in, checked before libtorch sees them.
 //!
 //! libtorch panics or aborts on settings a manifest can easily hold (a hidden layer of width 0,
 //! a learning rate of 1e308) and allocates whatever a width asks for (4e9 wide is 16 GB before
@@ -9,7 +10,7 @@ use std::ops::RangeInclusive;
 
 use serde::{Deserialize, Serialize};
 
-use crate::{ClassifierError, Result};
+use crate::{ClassifierError, Difference, Result};
 
 /// Widths a hidden layer may have.
 pub const WIDTHS: RangeInclusive<usize> = 1..=4096;
@@ -19,12 +20,19 @@ pub const MAX_HIDDEN_LAYERS: usize = 8;
 pub const LEARNING_RATES: RangeInclusive<f64> = 1e-8..=1.0;
 /// Mini-batch sizes.
 pub const BATCH_SIZES: RangeInclusive<usize> = 1..=65_536;
+/// PCA components the base descriptor may be reduced to.
+pub const PCA_DIMS: RangeInclusive<usize> = 1..=65_536;
 /// Bounds on the number of epochs.
 pub const EPOCHS: RangeInclusive<usize> = 1..=100_000;
 
-/// Training settings, as the experiment manifest gives them.
+/// Classifier settings of an experiment, not yet checked (the paper's final model by default):
+/// the features' PCA, the network's shape, how it is trained and which way the difference is
+/// taken.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TrainParams {
+#[serde(deny_unknown_fields, default)]
+pub struct ClassifierParams {
+    /// PCA components of the base descriptor.
+    pub pca_dims: usize,
     /// Widths of the hidden layers.
     pub hidden: Vec<usize>,
     /// Dropout after each hidden layer.
@@ -35,31 +43,43 @@ pub struct TrainParams {
     pub batch_size: usize,
     /// Upper bound on epochs.
     pub max_epochs: usize,
-    /// Seed of libtorch's generator (initial weights, shuffling, dropout).
+    /// Seed of every random choice in training (libtorch's generator: initial weights,
+    /// shuffling, dropout).
     pub seed: u64,
+    /// Whether the network has an extra output for "no candidate localises the query".
+    pub none_class: bool,
+    /// The difference vector's sign.
+    pub difference: Difference,
 }
 
-impl Default for TrainParams {
+impl Default for ClassifierParams {
     /// The paper's final model.
     fn default() -> Self {
-        TrainParams {
+        ClassifierParams {
+            pca_dims: 128,
             hidden: vec![32],
             dropout: 0.126450,
             learning_rate: 4.550325e-4,
             batch_size: 8,
             max_epochs: 100,
             seed: 0,
+            none_class: false,
+            difference: Difference::QueryMinusRef,
         }
     }
 }
 
-impl TrainParams {
+impl ClassifierParams {
     /// Checks every setting against its range; the error names the first one outside it.
     pub fn validate(&self) -> Result<()> {
         let outside = |param: &'static str, value: String, range: String| ClassifierError::Config {
             param,
             reason: format!("{value} lies outside {range}"),
         };
+        if !PCA_DIMS.contains(&self.pca_dims) {
+            let range = format!("[{}, {}]", PCA_DIMS.start(), PCA_DIMS.end());
+            return Err(outside("pca_dims", self.pca_dims.to_string(), range));
+        }
         if self.hidden.len() > MAX_HIDDEN_LAYERS {
             return Err(ClassifierError::Config {
                 param: "hidden",
@@ -104,94 +124,98 @@ impl TrainParams {
 mod tests {
     use super::*;
 
-    fn reason(params: TrainParams) -> String {
+    fn reason(params: ClassifierParams) -> String {
         params.validate().unwrap_err().to_string()
     }
 
     #[test]
     fn the_paper_and_its_sweep_lie_inside_the_ranges() {
-        TrainParams::default().validate().unwrap();
-        let widest = TrainParams {
+        ClassifierParams::default().validate().unwrap();
+        let widest = ClassifierParams {
             hidden: vec![256; 3],
             dropout: 0.5,
             learning_rate: 1e-2,
             batch_size: 64,
-            ..TrainParams::default()
+            ..ClassifierParams::default()
         };
         widest.validate().unwrap();
-        let linear = TrainParams {
+        let linear = ClassifierParams {
             hidden: vec![],
-            ..TrainParams::default()
+            ..ClassifierParams::default()
         };
         linear.validate().unwrap();
     }
 
     #[test]
     fn settings_libtorch_cannot_take_are_refused_by_name() {
-        let p = TrainParams::default;
+        let p = ClassifierParams::default;
         let cases = [
             (
-                TrainParams {
+                ClassifierParams {
                     hidden: vec![0],
                     ..p()
                 },
                 "invalid classifier setting `hidden`: width 0 lies outside [1, 4096]",
             ),
             (
-                TrainParams {
+                ClassifierParams {
                     hidden: vec![4_000_000_000],
                     ..p()
                 },
                 "invalid classifier setting `hidden`: width 4000000000 lies outside [1, 4096]",
             ),
             (
-                TrainParams {
+                ClassifierParams {
                     hidden: vec![8; 9],
                     ..p()
                 },
                 "invalid classifier setting `hidden`: 9 layers, more than 8",
             ),
             (
-                TrainParams {
+                ClassifierParams {
                     learning_rate: 1e308,
                     ..p()
                 },
                 "invalid classifier setting `learning_rate`: 1e308 lies outside [1e-8, 1]",
             ),
             (
-                TrainParams {
+                ClassifierParams {
                     learning_rate: f64::NAN,
                     ..p()
                 },
                 "invalid classifier setting `learning_rate`: NaN lies outside [1e-8, 1]",
             ),
             (
-                TrainParams {
+                ClassifierParams {
                     learning_rate: 0.0,
                     ..p()
                 },
                 "invalid classifier setting `learning_rate`: 0e0 lies outside [1e-8, 1]",
             ),
             (
-                TrainParams {
+                ClassifierParams {
                     dropout: 1.0,
                     ..p()
                 },
                 "invalid classifier setting `dropout`: 1 lies outside [0, 1)",
             ),
             (
-                TrainParams {
+                ClassifierParams {
                     batch_size: 0,
                     ..p()
                 },
                 "invalid classifier setting `batch_size`: 0 lies outside [1, 65536]",
             ),
             (
-                TrainParams {
+                ClassifierParams {
                     max_epochs: 1 << 40,
                     ..p()
                 },
                 "invalid classifier setting `max_epochs`: 1099511627776 lies outside [1, 100000]",
+            ),
+            (
+                ClassifierParams { pca_dims: 0, ..p() },
+                "invalid classifier setting `pca_dims`: 0 lies outside [1, 65536]",
             ),
         ];
         for (params, expected) in cases {

@@ -33,8 +33,6 @@ impl ExperimentArgs {
 
     /// Reads and validates the experiment, its classifier settings included.
     pub fn read(&self, ctx: &Context) -> Result<Experiment> {
-        let experiment = ctx.manifests()?.experiment(&self.experiment)?;
-        vpr_pipeline::train_params(&experiment)?;
-        Ok(experiment)
+        Ok(ctx.manifests()?.experiment(&self.experiment)?)
     }
 }

@@ -227,11 +227,36 @@ pub fn ground_truth_path(root: &Path) -> Result<PathBuf> {
         })
 }
 
+/// The largest image file read, the `image` crate's default decoding limit (512 MiB): a larger
+/// one is refused before it is read.
+pub const MAX_IMAGE_FILE: u64 = 512 << 20;
+
 /// Decodes one image file: JPEG (recognised by its first bytes, whatever the extension) with
 /// libjpeg-turbo (see [`crate::jpeg`]), every other format with the `image` crate, both within
-/// the `image` crate's default memory limit.
+/// the `image` crate's default memory limit. Only a regular file of at most [`MAX_IMAGE_FILE`]
+/// bytes is read, so a device or a FIFO given as an image (`/dev/zero`) is an error, not an
+/// endless read.
 pub fn load_image(path: &Path) -> Result<DynamicImage> {
-    let bytes = fs::read(path).map_err(|e| DataError::io(path, e))?;
+    let refuse = |reason: String| {
+        let error = std::io::Error::new(std::io::ErrorKind::InvalidInput, reason);
+        DataError::io(path, error)
+    };
+    let file = fs::File::open(path).map_err(|e| DataError::io(path, e))?;
+    let meta = file.metadata().map_err(|e| DataError::io(path, e))?;
+    if !meta.is_file() {
+        return Err(refuse("not a regular file, not an image".into()));
+    }
+    if meta.len() > MAX_IMAGE_FILE {
+        return Err(refuse(format!(
+            "{} bytes, more than the {MAX_IMAGE_FILE} an image file may have",
+            meta.len()
+        )));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    // Bounded even if the file grows while it is read.
+    file.take(MAX_IMAGE_FILE)
+        .read_to_end(&mut bytes)
+        .map_err(|e| DataError::io(path, e))?;
     if bytes.is_empty() {
         let empty =
             std::io::Error::new(std::io::ErrorKind::InvalidData, "empty file, not an image");
@@ -426,6 +451,13 @@ pub fn file_sha256(path: &Path) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[cfg(unix)]
+    #[test]
+    fn a_device_is_not_read_as_an_image() {
+        let e = load_image(Path::new("/dev/zero")).unwrap_err().to_string();
+        assert_eq!(e, "/dev/zero: not a regular file, not an image");
+    }
 
     #[test]
     fn index_is_the_last_digit_run() {

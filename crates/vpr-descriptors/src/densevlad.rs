@@ -14,17 +14,20 @@
 //!
 //! The vocabulary (k-means++ seeded by `seed`, `kmeans_iterations` Lloyd iterations, on at most
 //! `training_descriptors` RootSIFT descriptors sampled evenly over the training images) and
-//! the PCA are learned by the caller from training images with [`DenseVladSpec`]'s methods
-//! and handed to [`DenseVlad::new`]; this module does no file IO.
+//! the PCA are learned from training images by [`DenseVladSpec::fit`], which returns the
+//! fitted [`DenseVlad`] (the caller's [`Training`] loads the images and may keep what was
+//! learned); [`DenseVladSpec`]'s other methods are its steps. This module does no file IO.
 
 use image::DynamicImage;
 use image::imageops::FilterType;
-use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut1, ArrayViewMut2, Axis};
+use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut1, ArrayViewMut2, Axis, concatenate, s};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
 use crate::dsift::{self, GreyImage, PhowOptions};
 use crate::kmeans::KMeansOptions;
+use crate::learn::{self, Learned, Training, stack_whitening, unstack_whitening};
 use crate::technique::{MAX_SIDE, MAX_TRAINING_ROWS, Technique};
 use crate::vlad::{self, HardVlad, PcaWhitening, Vocabulary};
 use crate::{DescriptorError, Result};
@@ -97,6 +100,15 @@ fn param(param: &str, reason: impl Into<String>) -> DescriptorError {
 }
 
 impl DenseVladParams {
+    /// What DenseVLAD learns from training images: its vocabulary, and a whitening when
+    /// `pca_dims > 0`.
+    pub fn learns(&self) -> crate::spec::Learns {
+        crate::spec::Learns {
+            vocabulary: true,
+            whitening: self.pca_dims > 0,
+        }
+    }
+
     /// Checks the parameters.
     pub fn validate(self) -> Result<DenseVladSpec> {
         if self.longer_side > MAX_SIDE {
@@ -288,6 +300,100 @@ impl DenseVladSpec {
             return Ok(None);
         }
         PcaWhitening::fit(vlads, self.params.pca_dims).map(Some)
+    }
+
+    /// Fits DenseVLAD on `training`: the vocabulary, by k-means on a share of every training
+    /// image's descriptors (at most `training_descriptors` in all), then, when `pca_dims > 0`,
+    /// the whitening of the training images' VLAD vectors. Each part is learned only when
+    /// `training` has not kept it.
+    pub fn fit<T: Training>(self, training: &T) -> std::result::Result<DenseVlad, T::Error> {
+        let n = training.n_images();
+        let identity = json!({ "spec": self.vocabulary_fingerprint(), "version": learn::VERSION });
+        let centres = training.learned(Learned::Vocabulary, identity, &mut || {
+            let all = self.vocabulary_sample(training)?;
+            training.say(&format!(
+                "learning {} words from {} descriptors of {n} training images",
+                self.params.words,
+                all.nrows()
+            ));
+            Ok(self.train_vocabulary(all.view())?.centres().to_owned())
+        })?;
+        let vocabulary = Vocabulary::new(centres)?;
+        let pca = if self.params.learns().whitening {
+            let identity = json!({
+                "vocabulary": vocabulary.checksum(),
+                "pca_dims": self.params.pca_dims,
+                "version": learn::VERSION,
+            });
+            let stacked = training.learned(Learned::Whitening, identity, &mut || {
+                let rows = self.training_vlads(training, &vocabulary)?;
+                training.say(&format!("learning the pca-whitening of {n} vlad vectors"));
+                let p = self
+                    .train_pca(rows.view())?
+                    .ok_or(DescriptorError::Training {
+                        what: "pca-whitening",
+                        reason: "no whitening was fitted".into(),
+                    })?;
+                Ok(stack_whitening(&p))
+            })?;
+            Some(unstack_whitening(&stacked)?)
+        } else {
+            None
+        };
+        Ok(DenseVlad::new(self, vocabulary, pca)?)
+    }
+
+    /// The vocabulary's training sample: an even share of every training image's descriptors,
+    /// capped at `training_descriptors`.
+    fn vocabulary_sample<T: Training>(
+        &self,
+        training: &T,
+    ) -> std::result::Result<Array2<f32>, T::Error> {
+        let n = training.n_images();
+        let quota = self.params.training_descriptors.div_ceil(n.max(1));
+        let bar = training.start(n, "vocabulary samples");
+        let samples = (0..n)
+            .into_par_iter()
+            .map(|i| -> std::result::Result<Array2<f32>, T::Error> {
+                let s = self.training_sample(&training.load(i)?, quota)?;
+                bar.inc();
+                Ok(s)
+            })
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        bar.finish();
+        let views: Vec<_> = samples.iter().map(|s| s.view()).collect();
+        let all = concatenate(Axis(0), &views).map_err(|e| DescriptorError::Training {
+            what: "vocabulary",
+            reason: format!("the training images' descriptors do not stack: {e}"),
+        })?;
+        let cap = self.params.training_descriptors;
+        Ok(if all.nrows() > cap {
+            all.slice(s![..cap, ..]).to_owned()
+        } else {
+            all
+        })
+    }
+
+    /// The VLAD vector of every training image on `vocabulary`: what the whitening is learned
+    /// from.
+    fn training_vlads<T: Training>(
+        &self,
+        training: &T,
+        vocabulary: &Vocabulary,
+    ) -> std::result::Result<Array2<f32>, T::Error> {
+        let n = training.n_images();
+        let bar = training.start(n, "pca vlad");
+        let mut rows = Array2::<f32>::zeros((n, vocabulary.vlad_dim()));
+        rows.outer_iter_mut()
+            .into_par_iter()
+            .enumerate()
+            .try_for_each(|(i, mut row)| -> std::result::Result<(), T::Error> {
+                row.assign(&self.vlad(&training.load(i)?, vocabulary)?);
+                bar.inc();
+                Ok(())
+            })?;
+        bar.finish();
+        Ok(rows)
     }
 }
 
@@ -511,6 +617,83 @@ mod tests {
             ndarray::stack(Axis(0), &vlads.iter().map(|v| v.view()).collect::<Vec<_>>()).unwrap();
         let pca = spec.train_pca(rows.view()).unwrap();
         DenseVlad::new(spec, voc, pca).unwrap()
+    }
+
+    /// A training set that keeps what was learned in memory and counts the parts it learned.
+    struct Kept<'a> {
+        images: crate::learn::InMemory<'a>,
+        kept: std::sync::Mutex<std::collections::BTreeMap<String, Array2<f32>>>,
+        learned: std::sync::atomic::AtomicUsize,
+    }
+
+    impl Training for Kept<'_> {
+        type Error = DescriptorError;
+
+        fn n_images(&self) -> usize {
+            self.images.n_images()
+        }
+
+        fn load(&self, i: usize) -> Result<DynamicImage> {
+            self.images.load(i)
+        }
+
+        fn learned(
+            &self,
+            part: Learned,
+            identity: Value,
+            learn: &mut dyn FnMut() -> Result<Array2<f32>>,
+        ) -> Result<Array2<f32>> {
+            let key = format!("{}{identity}", part.key());
+            if let Some(kept) = self.kept.lock().unwrap().get(&key) {
+                return Ok(kept.clone());
+            }
+            let value = learn()?;
+            self.learned
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            self.kept.lock().unwrap().insert(key, value.clone());
+            Ok(value)
+        }
+
+        fn start(&self, len: usize, label: &str) -> Box<dyn learn::Progress> {
+            self.images.start(len, label)
+        }
+
+        fn say(&self, _line: &str) {}
+    }
+
+    #[test]
+    fn fit_is_the_steps_composed() {
+        let images: Vec<DynamicImage> = (0..5).map(|s| textured(80, 60, s)).collect();
+        let fitted = small().fit(&crate::learn::InMemory::new(&images)).unwrap();
+        let by_hand = trained();
+        assert_eq!(fitted.fingerprint(), by_hand.fingerprint());
+        let probe = textured(80, 60, 9);
+        assert_eq!(
+            fitted.describe(&probe).unwrap(),
+            by_hand.describe(&probe).unwrap()
+        );
+    }
+
+    #[test]
+    fn fit_learns_only_what_its_training_has_not_kept() {
+        let images: Vec<DynamicImage> = (0..5).map(|s| textured(80, 60, s)).collect();
+        let kept = Kept {
+            images: crate::learn::InMemory::new(&images),
+            kept: Default::default(),
+            learned: Default::default(),
+        };
+        let first = small().fit(&kept).unwrap();
+        assert_eq!(kept.learned.load(std::sync::atomic::Ordering::Relaxed), 2);
+        let second = small().fit(&kept).unwrap();
+        assert_eq!(kept.learned.load(std::sync::atomic::Ordering::Relaxed), 2);
+        assert_eq!(first.fingerprint(), second.fingerprint());
+        // Another vocabulary size is another vocabulary, and so another whitening.
+        let other = DenseVladParams {
+            words: 5,
+            ..small().params().clone()
+        };
+        other.validate().unwrap().fit(&kept).unwrap();
+        assert_eq!(kept.learned.load(std::sync::atomic::Ordering::Relaxed), 4);
     }
 
     #[test]

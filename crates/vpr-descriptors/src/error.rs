@@ -3,6 +3,13 @@
 /// What can go wrong while describing images or scoring them.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DescriptorError {
+    /// The caller's loading of image `index` failed; [`describe_all`](crate::describe_all) and
+    /// [`describe_blocks`](crate::describe_blocks) return the caller's own error in its place.
+    #[error("image {index} could not be loaded")]
+    Load {
+        /// The image's index among those being described.
+        index: usize,
+    },
     /// A technique parameter is out of range or unknown.
     #[error("technique `{technique}`: parameter `{param}`: {reason}")]
     Param {

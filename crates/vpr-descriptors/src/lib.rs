@@ -36,16 +36,19 @@ mod error;
 pub mod hog;
 pub mod kmeans;
 mod lanes;
+pub mod learn;
 pub mod matching;
 pub mod nearest;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod sad;
 mod simd;
+pub mod spec;
 pub mod technique;
 pub mod vlad;
 
 pub use error::{DescriptorError, Result};
 pub use technique::{
-    MAX_SIDE, MAX_TRAINING_ROWS, Technique, check_dim, check_dims, describe_all, describe_blocks,
+    LoadImage, MAX_SIDE, MAX_TRAINING_ROWS, Technique, check_dim, check_dims, describe_all,
+    describe_blocks,
 };

@@ -24,9 +24,9 @@
 //! features of the training images ([`OnnxTechnique::local_features_all`],
 //! [`OnnxTechnique::train_vocabulary`]); `pca_whiten` needs a [`PcaWhitening`] of the pooled
 //! rows of the training images ([`OnnxTechnique::describe_pooled_all`],
-//! [`OnnxTechnique::fit_pca`]). The caller keeps both (the pipeline keeps them as artifacts)
-//! and hands them over with [`OnnxTechnique::set_vocabulary`] and
-//! [`OnnxTechnique::set_pca`]; their checksums enter the fingerprint. A row is: the output
+//! [`OnnxTechnique::fit_pca`]); [`LazyOnnx::fit`] runs these steps, each only when the
+//! caller's [`Training`] has not kept its result, and returns the fitted technique, whose
+//! network is loaded on first use. Their checksums enter the fingerprint. A row is: the output
 //! tensor pooled (or VLAD-aggregated: intra-normalised, then L2), L2-normalised when
 //! `l2_normalise`, then PCA-whitened and L2-normalised again when `pca_whiten`.
 //!
@@ -39,10 +39,10 @@ pub mod proto;
 pub mod runtime;
 
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use image::{DynamicImage, RgbImage};
-use ndarray::{Array2, Array4, ArrayView2, ArrayViewD, ArrayViewMut1, Axis};
+use ndarray::{Array2, Array4, ArrayView2, ArrayViewD, ArrayViewMut1, ArrayViewMut2, Axis};
 use ort::session::{OutputSelector, RunOptions, Session};
 use ort::value::{TensorRef, ValueType};
 use rayon::prelude::*;
@@ -51,6 +51,7 @@ use serde_json::{Value, json};
 use sha2::{Digest, Sha256};
 
 use crate::kmeans::KMeansOptions;
+use crate::learn::{self, Learned, Training, stack_whitening, unstack_whitening};
 use crate::technique::{MAX_SIDE, MAX_TRAINING_ROWS, Technique};
 use crate::vlad::{Assignment, PcaWhitening, Vocabulary};
 use crate::{DescriptorError, Result};
@@ -467,9 +468,13 @@ impl OnnxParams {
         Ok(())
     }
 
-    /// Whether the technique learns state from training images (a vocabulary or a whitening).
-    pub fn learns(&self) -> bool {
-        self.pooling == Pooling::Vlad || self.pca_whiten.is_some()
+    /// What the technique learns from training images: a vocabulary for `vlad` pooling, a
+    /// whitening for `pca_whiten`.
+    pub fn learns(&self) -> crate::spec::Learns {
+        crate::spec::Learns {
+            vocabulary: self.pooling == Pooling::Vlad,
+            whitening: self.pca_whiten.is_some(),
+        }
     }
 
     /// The `vlad` pooling's word count.
@@ -1174,6 +1179,127 @@ impl OnnxTechnique {
     }
 }
 
+/// An ONNX technique whose network is loaded (read, checked, given a session) only when it first
+/// has images to describe, so that a run that finds everything it needs kept never pays for it;
+/// what it learned ([`LazyOnnx::fit`]) is fixed from then on.
+pub struct LazyOnnx {
+    /// Its checked parameters.
+    params: OnnxParams,
+    /// What determines its descriptors, without the learned state.
+    base_fingerprint: Value,
+    /// The `vlad` pooling's vocabulary, once learned.
+    vocabulary: Option<Vocabulary>,
+    /// The whitening, once learned.
+    pca: Option<Arc<PcaWhitening>>,
+    /// The loaded technique.
+    loaded: OnceLock<OnnxTechnique>,
+}
+
+impl std::fmt::Debug for LazyOnnx {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LazyOnnx")
+            .field("model", &self.params.model)
+            .field("output", &self.params.output)
+            .field("loaded", &self.loaded.get().is_some())
+            .finish_non_exhaustive()
+    }
+}
+
+impl LazyOnnx {
+    /// The technique of `params`, checked without touching the model; `found_sha256` is the
+    /// sha256 the model file was found to have when the parameters pin none (it keys the
+    /// descriptors in the parameter's place).
+    pub fn new(params: OnnxParams, found_sha256: Option<&str>) -> Result<Self> {
+        params.check()?;
+        Ok(LazyOnnx {
+            base_fingerprint: params.fingerprint(found_sha256),
+            params,
+            vocabulary: None,
+            pca: None,
+            loaded: OnceLock::new(),
+        })
+    }
+
+    /// What determines its descriptors (no model loading needed).
+    pub fn fingerprint(&self) -> Value {
+        learned_fingerprint(
+            self.base_fingerprint.clone(),
+            self.vocabulary.as_ref(),
+            self.pca.as_deref(),
+        )
+    }
+
+    /// Its checked parameters.
+    pub fn params(&self) -> &OnnxParams {
+        &self.params
+    }
+
+    /// The loaded technique, loading it on the first call.
+    pub fn get(&self) -> Result<&OnnxTechnique> {
+        if let Some(t) = self.loaded.get() {
+            return Ok(t);
+        }
+        let mut t = self.params.clone().validate()?;
+        if let Some(v) = &self.vocabulary {
+            t.set_vocabulary(v.clone())?;
+        }
+        if let Some(p) = &self.pca {
+            t.set_pca(Arc::clone(p))?;
+        }
+        Ok(self.loaded.get_or_init(|| t))
+    }
+
+    /// Fits what the technique learns on `training`: the `vlad` vocabulary (k-means on an even
+    /// share of the training images' local features), then the whitening of their pooled rows.
+    /// Each part is learned only when `training` has not kept it, and the network is loaded
+    /// only to learn one.
+    pub fn fit<T: Training>(mut self, training: &T) -> std::result::Result<Self, T::Error> {
+        let n = training.n_images();
+        let learns = self.params.learns();
+        if learns.vocabulary {
+            let identity = json!({ "technique": self.fingerprint(), "version": learn::VERSION });
+            let centres = training.learned(Learned::Vocabulary, identity, &mut || {
+                let t = self.get()?;
+                let bar = training.start(n, "vocabulary samples");
+                let load = |i: usize| training.load(i);
+                let features = t.local_features_all(n, t.vlad_quota(n), load, &|| bar.inc())?;
+                bar.finish();
+                training.say(&format!(
+                    "learning the vlad vocabulary from {} local features of {n} training images",
+                    features.nrows()
+                ));
+                Ok(t.train_vocabulary(features.view())?.centres().to_owned())
+            })?;
+            let vocabulary = Vocabulary::new(centres)?;
+            if let Some(t) = self.loaded.get_mut() {
+                t.set_vocabulary(vocabulary.clone())?;
+            }
+            self.vocabulary = Some(vocabulary);
+        }
+        if learns.whitening {
+            let identity = json!({ "technique": self.fingerprint(), "version": learn::VERSION });
+            let stacked = training.learned(Learned::Whitening, identity, &mut || {
+                let t = self.get()?;
+                let bar = training.start(n, "pca rows");
+                let rows = t.describe_pooled_all(n, |i| training.load(i), &|| bar.inc())?;
+                bar.finish();
+                training.say(&format!("learning the pca-whitening of {n} training rows"));
+                let p = t.fit_pca(rows.view())?.ok_or(DescriptorError::Training {
+                    what: "pca-whitening",
+                    reason: "no whitening was fitted".into(),
+                })?;
+                Ok(stack_whitening(&p))
+            })?;
+            let pca = Arc::new(unstack_whitening(&stacked)?);
+            if let Some(t) = self.loaded.get_mut() {
+                t.set_pca(Arc::clone(&pca))?;
+            }
+            self.pca = Some(pca);
+        }
+        Ok(self)
+    }
+}
+
 /// A fingerprint of [`OnnxParams::fingerprint`] with the checksums of the learned state added
 /// (what [`OnnxTechnique`]'s fingerprint is once the state is set).
 pub fn learned_fingerprint(
@@ -1273,6 +1399,20 @@ impl Technique for OnnxTechnique {
         }
         let rows = self.describe_refs(&[image])?;
         out.assign(&rows.row(0));
+        Ok(())
+    }
+
+    /// In batches of `batch_size`, each loaded and pre-processed while the previous one runs
+    /// (as [`OnnxTechnique::describe_all`]).
+    fn describe_rows(
+        &self,
+        start: usize,
+        mut out: ArrayViewMut2<'_, f32>,
+        load: &crate::LoadImage<'_>,
+        tick: &(dyn Fn() + Sync),
+    ) -> Result<()> {
+        let pooled = self.describe_pooled_all(out.nrows(), |i| load(start + i), tick)?;
+        out.assign(&self.finish(pooled)?);
         Ok(())
     }
 

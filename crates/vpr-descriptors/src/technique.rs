@@ -82,7 +82,26 @@ pub trait Technique: Send + Sync {
         out.assign(&rows);
         Ok(())
     }
+
+    /// Describes images `start..start + out.nrows()` into `out` (rows × [`dim`](Self::dim)),
+    /// `load(i)` decoding image `i` and `tick` called once per image: how [`describe_all`] and
+    /// [`describe_blocks`] describe many images. By default the images are described in
+    /// parallel, each alone (a two-stage technique finishing its rows in blocks); a technique
+    /// that runs best on batches of images (a network) describes them so instead.
+    fn describe_rows(
+        &self,
+        start: usize,
+        out: ArrayViewMut2<'_, f32>,
+        load: &LoadImage<'_>,
+        tick: &(dyn Fn() + Sync),
+    ) -> Result<()> {
+        describe_into_rows(self, start, out, load, tick)
+    }
 }
+
+/// Decodes image `i` of the images being described: the caller's IO. An error the caller's
+/// own type carries reaches [`describe_all`]'s caller unchanged (see [`DescriptorError::Load`]).
+pub type LoadImage<'a> = dyn Fn(usize) -> Result<DynamicImage> + Sync + 'a;
 
 /// A shared technique is the technique (so one loaded with large learned state can be handed
 /// out many times).
@@ -130,24 +149,31 @@ impl<T: Technique + ?Sized> Technique for std::sync::Arc<T> {
     fn finish_rows(&self, rows: ArrayView2<'_, f32>, out: ArrayViewMut2<'_, f32>) -> Result<()> {
         (**self).finish_rows(rows, out)
     }
+
+    fn describe_rows(
+        &self,
+        start: usize,
+        out: ArrayViewMut2<'_, f32>,
+        load: &LoadImage<'_>,
+        tick: &(dyn Fn() + Sync),
+    ) -> Result<()> {
+        (**self).describe_rows(start, out, load, tick)
+    }
 }
 
 /// Images described together when a technique has two stages: the first-stage rows of a
 /// block (64 × 16,384 values for DenseVLAD, 4 MiB) then go through one matrix product.
 const STAGE_BLOCK: usize = 64;
 
-/// Describes images `start..start + out.nrows()` into `out`, in parallel, through the
-/// technique's two stages when it has them.
-fn describe_into_rows<E>(
-    technique: &dyn Technique,
+/// [`Technique::describe_rows`]' default: images `start..start + out.nrows()` into `out`, in
+/// parallel, through the technique's two stages when it has them.
+fn describe_into_rows<T: Technique + ?Sized>(
+    technique: &T,
     start: usize,
     mut out: ArrayViewMut2<'_, f32>,
-    load: &(impl Fn(usize) -> std::result::Result<DynamicImage, E> + Sync),
+    load: &LoadImage<'_>,
     tick: &(dyn Fn() + Sync),
-) -> std::result::Result<(), E>
-where
-    E: From<DescriptorError> + Send,
-{
+) -> Result<()> {
     let one = |(i, row): (usize, ArrayViewMut1<'_, f32>), first: bool| {
         let image = load(start + i)?;
         if first {
@@ -218,8 +244,40 @@ where
     E: From<DescriptorError> + Send,
 {
     let mut out = zeros(technique.kind(), n, technique.dim())?;
-    describe_into_rows(technique, 0, out.view_mut(), &load, tick)?;
+    with_callers_errors(&load, |load| {
+        technique.describe_rows(0, out.view_mut(), load, tick)
+    })?;
     Ok(out)
+}
+
+/// Runs `describe` with `load` seen as a [`LoadImage`]: an error of the caller's type `E` that
+/// `load` returns is kept aside and returned in place of the [`DescriptorError::Load`] that
+/// stopped the describing, so the caller's errors come back as they were.
+fn with_callers_errors<E>(
+    load: &(impl Fn(usize) -> std::result::Result<DynamicImage, E> + Sync),
+    describe: impl FnOnce(&LoadImage<'_>) -> Result<()>,
+) -> std::result::Result<(), E>
+where
+    E: From<DescriptorError> + Send,
+{
+    let caller = std::sync::Mutex::new(None);
+    let dyn_load = |i: usize| {
+        load(i).map_err(|e| {
+            let mut first = caller.lock().unwrap_or_else(|p| p.into_inner());
+            first.get_or_insert(e);
+            DescriptorError::Load { index: i }
+        })
+    };
+    match describe(&dyn_load) {
+        Ok(()) => Ok(()),
+        Err(e) => {
+            let kept = caller.into_inner().unwrap_or_else(|p| p.into_inner());
+            Err(match (e, kept) {
+                (DescriptorError::Load { .. }, Some(kept)) => kept,
+                (e, _) => e.into(),
+            })
+        }
+    }
 }
 
 /// Describes `n` images `block` at a time, each block in parallel, handing every block's rows
@@ -242,13 +300,10 @@ where
     let mut start = 0;
     while start < n {
         let len = block.min(n - start);
-        describe_into_rows(
-            technique,
-            start,
-            rows.slice_mut(ndarray::s![..len, ..]),
-            &load,
-            tick,
-        )?;
+        let part = rows.slice_mut(ndarray::s![..len, ..]);
+        with_callers_errors(&load, |load| {
+            technique.describe_rows(start, part, load, tick)
+        })?;
         sink(start, rows.slice(ndarray::s![..len, ..]))?;
         start += len;
     }
@@ -308,6 +363,49 @@ mod tests {
         DynamicImage::ImageLuma8(GrayImage::from_fn(24, 16, |x, y| {
             Luma([((x * 7 + y * 13 + i * 31) % 251) as u8])
         }))
+    }
+
+    /// The caller's error type, as a pipeline's image-reading error would be.
+    #[derive(Debug, PartialEq)]
+    enum CallersError {
+        Unreadable(usize),
+        Descriptor(String),
+    }
+
+    impl From<DescriptorError> for CallersError {
+        fn from(e: DescriptorError) -> Self {
+            CallersError::Descriptor(e.to_string())
+        }
+    }
+
+    #[test]
+    fn a_failed_load_comes_back_as_the_callers_own_error() {
+        let t = SadParams {
+            width: 16,
+            height: 8,
+            patch: 4,
+        }
+        .validate()
+        .unwrap();
+        let load = |i: usize| {
+            if i == 5 {
+                Err(CallersError::Unreadable(i))
+            } else {
+                Ok(image(i))
+            }
+        };
+        assert_eq!(
+            describe_all(&t, 9, load, &|| {}).unwrap_err(),
+            CallersError::Unreadable(5)
+        );
+        let e = describe_blocks(&t, 9, 4, load, &|| {}, |_, _| Ok(())).unwrap_err();
+        assert_eq!(e, CallersError::Unreadable(5));
+        // The technique's own errors still arrive, converted.
+        let tiny = |_: usize| Ok::<_, CallersError>(DynamicImage::new_luma8(0, 0));
+        assert!(matches!(
+            describe_all(&t, 2, tiny, &|| {}).unwrap_err(),
+            CallersError::Descriptor(_)
+        ));
     }
 
     #[test]

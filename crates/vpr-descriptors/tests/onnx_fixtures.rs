@@ -13,8 +13,9 @@ use image::{DynamicImage, Rgb, RgbImage};
 use std::sync::Arc;
 
 use ndarray::{Array1, Array2};
+use vpr_descriptors::learn::InMemory;
 use vpr_descriptors::onnx::{
-    ColourOrder, Layout, Matching, OnnxParams, Pooling, ResizePolicy, runtime, sha256_hex,
+    ColourOrder, Layout, LazyOnnx, Matching, OnnxParams, Pooling, ResizePolicy, runtime, sha256_hex,
 };
 use vpr_descriptors::vlad::{Vocabulary, l2_normalise};
 use vpr_descriptors::{DescriptorError, Technique};
@@ -253,7 +254,7 @@ fn vlad_pooling_aggregates_the_normalised_local_features_against_the_vocabulary(
         vlad_training_features: Some(4),
         ..conv()
     };
-    assert!(p.learns());
+    assert!(p.learns().any());
     let mut t = p.validate().unwrap();
     assert_eq!((t.dim(), t.pooled_dim()), (4, 4));
     // Without its vocabulary the technique says so instead of describing.
@@ -373,6 +374,51 @@ fn pca_whitening_is_learned_from_the_pooled_rows_and_applied_after_them() {
     assert_close(
         &t.describe(&images[2]).unwrap(),
         rows.row(2).as_slice().unwrap(),
+    );
+}
+
+/// `LazyOnnx::fit` learns the vocabulary, then the whitening, exactly as the steps composed by
+/// hand, and loads the network only when it learns something.
+#[test]
+fn a_lazy_technique_fits_as_its_steps_compose() {
+    if !runtime_present() {
+        return;
+    }
+    let p = OnnxParams {
+        output: "mid".into(),
+        pooling: Pooling::Vlad,
+        vlad_words: Some(2),
+        vlad_training_features: Some(12),
+        pca_whiten: Some(3),
+        ..conv()
+    };
+    let images: Vec<DynamicImage> = (0..6u8)
+        .map(|k| {
+            DynamicImage::ImageRgb8(RgbImage::from_fn(3, 2, |x, y| {
+                let v = ((x * 37 + y * 91 + u32::from(k) * 53) % 251) as u8;
+                Rgb([v, v.wrapping_mul(3), 255 - v])
+            }))
+        })
+        .collect();
+    let load = |i: usize| Ok::<_, DescriptorError>(images[i].clone());
+    let mut by_hand = p.clone().validate().unwrap();
+    let features = by_hand
+        .local_features_all(6, by_hand.vlad_quota(6), load, &|| {})
+        .unwrap();
+    let vocabulary = by_hand.train_vocabulary(features.view()).unwrap();
+    by_hand.set_vocabulary(vocabulary).unwrap();
+    let pooled = by_hand.describe_pooled_all(6, load, &|| {}).unwrap();
+    let pca = by_hand.fit_pca(pooled.view()).unwrap().unwrap();
+    by_hand.set_pca(Arc::new(pca)).unwrap();
+
+    let lazy = LazyOnnx::new(p, None).unwrap();
+    let fitted = lazy.fit(&InMemory::new(&images)).unwrap();
+    assert_eq!(fitted.fingerprint(), by_hand.fingerprint());
+    let t = fitted.get().unwrap();
+    assert_eq!(t.dim(), 3);
+    assert_eq!(
+        t.describe_all(6, load, &|| {}).unwrap(),
+        by_hand.describe_all(6, load, &|| {}).unwrap()
     );
 }
 

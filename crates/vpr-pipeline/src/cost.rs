@@ -98,12 +98,9 @@ impl Pipeline {
             .iter()
             .map(|&q| Ok((q, vpr_data::dataset::load_image(&sd.ds.queries()[q])?)))
             .collect::<Result<std::collections::BTreeMap<_, _>>>()?;
+        // A network's one image is a batch of one.
         let describe_ms = median_ms(&queries, |q| {
-            match built {
-                // A network describes in batches: one image is a batch of one.
-                Built::Onnx(t) => drop(t.get()?.describe_batch(std::slice::from_ref(&images[&q]))?),
-                _ => drop(technique.describe(&images[&q])?),
-            }
+            drop(technique.describe(&images[&q])?);
             Ok(())
         })?;
         let descriptors = self.descriptors(sd, name, built, Side::Query)?;
@@ -154,7 +151,7 @@ impl ExperimentRun<'_> {
             .map(|((d, row), trace)| {
                 let measured = techniques
                     .iter()
-                    .map(|t| self.pipeline.technique_cost(d.sd, &t.name, self.built(t)))
+                    .map(|t| self.pipeline.technique_cost(d.sd, &t.name, self.built(t)?))
                     .collect::<Result<Vec<_>>>()?;
                 let classifier_ms = classifier_ms(&model.classifier, d)?;
                 let specific = position(row.dataset_pair.as_deref().unwrap_or_default());

@@ -48,7 +48,7 @@ impl ExperimentRun<'_> {
         techniques.extend(&exp.candidates);
         let mut described = Vec::new();
         for t in techniques {
-            let built = self.built(t);
+            let built = self.built(t)?;
             if built.is_precomputed() {
                 return Err(PipelineError::Database {
                     reason: format!(
@@ -102,15 +102,21 @@ impl Pipeline {
                     })
             })
             .collect::<Result<Vec<_>>>()?;
-        // Each technique is built once: without training first, and only the ones that ask for
-        // it again, from the experiment's training split.
+        // Each technique is built once: the ones that learn from the experiment's training
+        // split, the others without it.
         let mut techniques = Techniques::default();
         let mut learned = Vec::new();
         for entry in entries {
-            match self.build(entry, &toml::Table::new(), &Training::None) {
-                Ok(built) => techniques.insert(&entry.name, built),
-                Err(PipelineError::NoTraining) => learned.push(entry),
-                Err(e) => return Err(e),
+            if crate::technique::entry_spec(entry, &toml::Table::new())?
+                .learns()
+                .any()
+            {
+                learned.push(entry);
+            } else {
+                techniques.insert(
+                    &entry.name,
+                    self.build(entry, &toml::Table::new(), &Training::None)?,
+                );
             }
         }
         if learned.is_empty() {

@@ -66,13 +66,12 @@ pub enum PipelineError {
         /// The deserialiser's message.
         reason: String,
     },
-    /// A `vpr-bench-precomputed` entry lacks one of its string parameters.
-    #[error("technique `{technique}`: parameter `{param}` (a string) is missing")]
-    MissingParam {
+    /// A technique was asked of a set it is not in (an experiment's techniques are its base,
+    /// features and candidates).
+    #[error("technique `{technique}` is not one of those built")]
+    NotBuilt {
         /// The technique.
         technique: String,
-        /// The parameter.
-        param: &'static str,
     },
     /// A file a technique needs is absent.
     #[error("technique `{technique}`: {what} {} is missing: {how}", .path.display())]
@@ -130,14 +129,6 @@ pub enum PipelineError {
         how: String,
         /// What went wrong.
         error: Box<PipelineError>,
-    },
-    /// An experiment's classifier settings are out of range.
-    #[error("{}: invalid manifest: {error}", .path.display())]
-    ClassifierSettings {
-        /// The experiment's manifest.
-        path: PathBuf,
-        /// What is wrong.
-        error: Box<ClassifierError>,
     },
     /// No model of the experiment is stored.
     #[error(

@@ -64,7 +64,7 @@ impl ExperimentRun<'_> {
     /// when there is none).
     pub fn model(&self, given: &str) -> Result<Model> {
         let exp = &self.experiment;
-        let key = self.model_key();
+        let key = self.model_key()?;
         let store = self.pipeline.store();
         let path = store.path(&key, "safetensors");
         let Some(bytes) = store.load_bytes(&key, "safetensors")? else {

@@ -6,10 +6,10 @@ use std::path::PathBuf;
 
 use ndarray::{Array2, Axis, concatenate};
 use serde_json::json;
-use vpr_classifier::{Difference, TrainParams};
+use vpr_classifier::ClassifierParams;
 use vpr_data::{DatasetRole, Splits};
 use vpr_labels::Labels;
-use vpr_project::{ArtifactKey, DatasetEntry, DifferenceSign, Experiment, TechniqueEntry};
+use vpr_project::{ArtifactKey, DatasetEntry, Experiment, TechniqueEntry};
 
 use crate::learned::{Training, training_refs};
 use crate::stage::{Side, StageDataset};
@@ -48,34 +48,6 @@ impl OpenDataset {
     }
 }
 
-/// The experiment's classifier settings, checked against the ranges training can take.
-pub fn train_params(experiment: &Experiment) -> Result<TrainParams> {
-    let c = &experiment.params.classifier;
-    let params = TrainParams {
-        hidden: c.hidden.clone(),
-        dropout: c.dropout,
-        learning_rate: c.learning_rate,
-        batch_size: c.batch_size,
-        max_epochs: c.max_epochs,
-        seed: c.seed,
-    };
-    params
-        .validate()
-        .map_err(|error| PipelineError::ClassifierSettings {
-            path: experiment.path.clone(),
-            error: Box::new(error),
-        })?;
-    Ok(params)
-}
-
-/// The classifier's difference sign for the one an experiment asks for.
-pub fn difference(experiment: &Experiment) -> Difference {
-    match experiment.params.classifier.difference {
-        DifferenceSign::QueryMinusRef => Difference::QueryMinusRef,
-        DifferenceSign::RefMinusQuery => Difference::RefMinusQuery,
-    }
-}
-
 /// One dataset of an experiment, ready for training and prediction.
 pub struct DatasetData<'r> {
     /// The dataset's name.
@@ -101,16 +73,13 @@ pub struct DatasetData<'r> {
 pub struct ExperimentRun<'p> {
     pub(crate) pipeline: &'p Pipeline,
     pub(crate) experiment: Experiment,
-    pub(crate) train_params: TrainParams,
     pub(crate) datasets: Vec<OpenDataset>,
     pub(crate) techniques: Techniques,
 }
 
 impl<'p> ExperimentRun<'p> {
-    /// Checks the experiment's classifier settings, opens its datasets and builds its
-    /// techniques (learned ones learn from the training split, or load what the store holds).
+    /// Opens the experiment's datasets and builds its techniques (learned ones learn from the training split, or load what the store holds).
     pub fn open(pipeline: &'p Pipeline, experiment: Experiment) -> Result<Self> {
-        let train_params = train_params(&experiment)?;
         let datasets = OpenDataset::open_all(pipeline, &experiment.datasets)?;
         let training = Training::experiment(&experiment, &datasets);
         let entries = [&experiment.features, &experiment.base]
@@ -120,7 +89,6 @@ impl<'p> ExperimentRun<'p> {
         Ok(ExperimentRun {
             pipeline,
             experiment,
-            train_params,
             datasets,
             techniques,
         })
@@ -136,9 +104,9 @@ impl<'p> ExperimentRun<'p> {
         &self.experiment
     }
 
-    /// Its checked classifier settings.
-    pub fn train_params(&self) -> &TrainParams {
-        &self.train_params
+    /// Its classifier settings (checked when the experiment was read).
+    pub fn classifier(&self) -> &ClassifierParams {
+        &self.experiment.params.classifier
     }
 
     /// Its datasets, in the experiment's order.
@@ -151,8 +119,8 @@ impl<'p> ExperimentRun<'p> {
         &self.techniques
     }
 
-    /// The built technique of `entry`, one of the experiment's.
-    pub fn built(&self, entry: &TechniqueEntry) -> &Built {
+    /// The built technique of `entry`, one of the experiment's (an error for any other).
+    pub fn built(&self, entry: &TechniqueEntry) -> Result<&Built> {
         self.techniques.get(&entry.name)
     }
 
@@ -172,13 +140,14 @@ impl<'p> ExperimentRun<'p> {
 
     /// A technique's similarity matrix on one dataset, through the store.
     pub fn similarity(&self, sd: &StageDataset, entry: &TechniqueEntry) -> Result<Array2<f32>> {
-        self.pipeline.similarity(sd, &entry.name, self.built(entry))
+        self.pipeline
+            .similarity(sd, &entry.name, self.built(entry)?)
     }
 
     /// Every dataset's data (computing what the artifact store lacks).
     pub fn load(&self) -> Result<Vec<DatasetData<'_>>> {
         let exp = &self.experiment;
-        let features = self.built(&exp.features);
+        let features = self.built(&exp.features)?;
         self.datasets
             .iter()
             .map(|d| {
@@ -207,7 +176,7 @@ impl<'p> ExperimentRun<'p> {
 
     /// The stored model of exactly these inputs, if the store holds one.
     pub fn model_is_stored(&self) -> Result<Option<PathBuf>> {
-        let key = self.model_key();
+        let key = self.model_key()?;
         let store = self.pipeline.store();
         Ok(store
             .load_bytes(&key, "safetensors")?
@@ -217,7 +186,7 @@ impl<'p> ExperimentRun<'p> {
     /// The artifact key of the experiment's model: it depends on the experiment's settings, on
     /// what every technique computes (which decides labels and features) and on every
     /// dataset's content.
-    pub fn model_key(&self) -> ArtifactKey {
+    pub fn model_key(&self) -> Result<ArtifactKey> {
         let exp = &self.experiment;
         let checksums: Vec<&str> = self
             .datasets
@@ -227,9 +196,9 @@ impl<'p> ExperimentRun<'p> {
         let fingerprints: Vec<_> = [&exp.base, &exp.features]
             .into_iter()
             .chain(&exp.candidates)
-            .map(|t| self.built(t).fingerprint())
-            .collect();
-        ArtifactKey::new(
+            .map(|t| Ok(self.built(t)?.fingerprint()))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(ArtifactKey::new(
             "_",
             &exp.params.name,
             "model",
@@ -239,7 +208,7 @@ impl<'p> ExperimentRun<'p> {
                 "datasets": checksums,
                 "version": MODEL_VERSION,
             }),
-        )
+        ))
     }
 }
 

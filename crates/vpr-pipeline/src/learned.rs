@@ -1,38 +1,33 @@
 //! Learned state of techniques (DenseVLAD's vocabulary and PCA-whitening; an ONNX technique's
-//! `vlad` vocabulary and `pca_whiten` whitening): learned from training images and kept in the
-//! artifact store.
+//! `vlad` vocabulary and `pca_whiten` whitening): the techniques fit themselves
+//! ([`vpr_descriptors::learn`]) on the training images this module picks, and what they learn
+//! is kept in the artifact store.
 //!
 //! Which images train a technique ([`Training`]): in an experiment, the training split of every
 //! combined dataset — the training queries and the same leading share of the references, as the
 //! classifier's PCA uses ([`crate::experiment::pca_rows`]); for one dataset outside an
 //! experiment, that dataset's reference images (documented fallback: the references are the
-//! map, never the queries under test). The vocabulary is keyed by the technique's
-//! vocabulary-determining parameters and the training images' identity (each dataset's content
-//! checksum and the index ranges used); the PCA additionally by the vocabulary's checksum. The
-//! technique's fingerprint holds both checksums, so its descriptors are re-keyed whenever the
-//! learned state changes. An ONNX technique's state is keyed the same way by its fingerprint
-//! (model checksum and parameters) and the training images; its network is loaded only when
-//! something is not yet in the store.
+//! map, never the queries under test). Each learned part is keyed by what the technique says
+//! determines it (its vocabulary-determining parameters, or its fingerprint; a whitening also
+//! by the vocabulary's checksum) and the training images' identity (each dataset's content
+//! checksum and the index ranges used). The technique's fingerprint holds the learned state's
+//! checksums, so its descriptors are re-keyed whenever that state changes; an ONNX technique's
+//! network is loaded only when something is not yet in the store.
 
 use std::path::PathBuf;
-use std::sync::Arc;
 
-use ndarray::{Array1, Array2, Axis, concatenate, s};
-use rayon::prelude::*;
+use image::DynamicImage;
+use ndarray::Array2;
 use serde_json::{Value, json};
 use vpr_data::{DatasetRole, SplitSpec, Splits};
 use vpr_descriptors::densevlad::{DenseVlad, DenseVladSpec};
-use vpr_descriptors::onnx::Pooling;
-use vpr_descriptors::vlad::{PcaWhitening, Vocabulary};
+use vpr_descriptors::learn::{Learned, Progress};
+use vpr_descriptors::onnx::LazyOnnx;
 use vpr_project::ArtifactKey;
 
 use crate::experiment::OpenDataset;
-use crate::stage::{StageDataset, StageError};
-use crate::technique::LazyOnnx;
+use crate::stage::StageDataset;
 use crate::{Pipeline, PipelineError, Result};
-
-/// Bumped whenever the way learned state is computed from the same inputs changes.
-const VERSION: u32 = 1;
 
 /// Where a learned technique's training images come from.
 #[derive(Clone, Copy)]
@@ -120,206 +115,84 @@ fn training_images(training: &Training<'_>) -> Result<TrainingImages> {
     }
 }
 
-/// A whitening as the store keeps it: one array, the mean, then the projection's rows.
-fn stack_pca(p: &PcaWhitening) -> Array2<f32> {
-    let mut out = Array2::<f32>::zeros((p.output_dim() + 1, p.input_dim()));
-    out.row_mut(0).assign(&p.mean());
-    out.slice_mut(s![1.., ..]).assign(&p.projection());
-    out
+/// A technique's training as the pipeline gives it: the images from the dataset folders, the
+/// learned parts kept in the store, progress and lines through the pipeline's observer.
+struct Learning<'a> {
+    pipeline: &'a Pipeline,
+    /// The technique's manifest name: keys its learned parts, names it in messages.
+    technique: &'a str,
+    images: TrainingImages,
 }
 
-/// The whitening [`stack_pca`] stored.
-fn unstack_pca(stacked: &Array2<f32>) -> Result<PcaWhitening> {
-    let mean: Array1<f32> = stacked.row(0).to_owned();
-    let projection = stacked.slice(s![1.., ..]).to_owned();
-    Ok(PcaWhitening::new(mean, projection)?)
-}
-
-/// `error`, as an error learning `what` of technique `technique`.
-fn learning(technique: &str, what: &'static str) -> impl FnOnce(PipelineError) -> PipelineError {
-    move |error| PipelineError::Learning {
-        technique: technique.to_owned(),
-        what,
-        error: Box::new(error),
-    }
-}
-
-/// Learns what an ONNX technique learns — its `vlad` vocabulary, then its whitening of the
-/// pooled rows — on `training`, or loads it from the store, and sets it on `lazy`.
-pub(crate) fn onnx(
-    pipeline: &Pipeline,
-    lazy: &mut LazyOnnx,
-    training: &Training<'_>,
-) -> Result<()> {
-    let images = training_images(training)?;
-    let n = images.paths.len();
-    let name = lazy.name().to_owned();
-    let load = |i: usize| -> std::result::Result<_, StageError> {
-        Ok(vpr_data::dataset::load_image(&images.paths[i])?)
-    };
-    let key = |what: &str, lazy: &LazyOnnx| {
-        ArtifactKey::new(
-            "_",
-            &name,
-            what,
-            &json!({ "technique": lazy.fingerprint(), "images": images.identity, "version": VERSION }),
-        )
-    };
-    if lazy.params().pooling == Pooling::Vlad {
-        let centres = pipeline
-            .store()
-            .get_or_compute(&key("vocabulary", lazy), || -> Result<Array2<f32>> {
-                let t = lazy.get()?;
-                let quota = t.vlad_quota(n);
-                let bar = pipeline.observer().start(n as u64, &format!("{name} vocabulary samples"));
-                let features = t.local_features_all(n, quota, load, &|| bar.inc())?;
-                bar.finish();
-                pipeline.say(format!(
-                    "{name}: learning the vlad vocabulary from {} local features of {n} training images",
-                    features.nrows()
-                ));
-                Ok(t.train_vocabulary(features.view())?.centres().to_owned())
-            })
-            .map_err(learning(&name, "vocabulary"))?;
-        lazy.set_vocabulary(Vocabulary::new(centres)?)?;
-    }
-    if lazy.params().pca_whiten.is_some() {
-        let stacked = pipeline
-            .store()
-            .get_or_compute(&key("pca", lazy), || -> Result<Array2<f32>> {
-                let t = lazy.get()?;
-                let bar = pipeline
-                    .observer()
-                    .start(n as u64, &format!("{name} pca rows"));
-                let rows = t.describe_pooled_all(n, load, &|| bar.inc())?;
-                bar.finish();
-                pipeline.say(format!(
-                    "{name}: learning the pca-whitening of {n} training rows"
-                ));
-                // `pca_whiten` is set, so the fit gives a whitening.
-                let p = t
-                    .fit_pca(rows.view())?
-                    .ok_or_else(|| PipelineError::NoWhitening {
-                        technique: name.clone(),
-                    })?;
-                Ok(stack_pca(&p))
-            })
-            .map_err(learning(&name, "pca-whitening"))?;
-        lazy.set_pca(Arc::new(unstack_pca(&stacked)?))?;
-    }
-    Ok(())
-}
-
-/// The vocabulary training sample of DenseVLAD: a share of every training image's descriptors,
-/// capped at the technique's `training_descriptors`.
-fn densevlad_sample(
-    pipeline: &Pipeline,
-    name: &str,
-    spec: &DenseVladSpec,
-    images: &TrainingImages,
-) -> Result<Array2<f32>> {
-    let n = images.paths.len();
-    let quota = spec.params().training_descriptors.div_ceil(n.max(1));
-    let bar = pipeline
-        .observer()
-        .start(n as u64, &format!("{name} vocabulary samples"));
-    let samples = (0..n)
-        .into_par_iter()
-        .map(|i| -> Result<Array2<f32>> {
-            let image = vpr_data::dataset::load_image(&images.paths[i])?;
-            let s = spec.training_sample(&image, quota)?;
-            bar.inc();
-            Ok(s)
+impl<'a> Learning<'a> {
+    fn new(pipeline: &'a Pipeline, technique: &'a str, training: &Training<'_>) -> Result<Self> {
+        Ok(Learning {
+            pipeline,
+            technique,
+            images: training_images(training)?,
         })
-        .collect::<Result<Vec<_>>>()?;
-    bar.finish();
-    let views: Vec<_> = samples.iter().map(|s| s.view()).collect();
-    let all = concatenate(Axis(0), &views).map_err(|e| PipelineError::Shape {
-        what: "vocabulary samples",
-        reason: e.to_string(),
-    })?;
-    let cap = spec.params().training_descriptors;
-    Ok(if all.nrows() > cap {
-        all.slice(s![..cap, ..]).to_owned()
-    } else {
-        all
-    })
+    }
 }
 
-/// DenseVLAD with its vocabulary and PCA learned on `training` (from the store when there).
+impl vpr_descriptors::learn::Training for Learning<'_> {
+    type Error = PipelineError;
+
+    fn n_images(&self) -> usize {
+        self.images.paths.len()
+    }
+
+    fn load(&self, i: usize) -> Result<DynamicImage> {
+        Ok(vpr_data::dataset::load_image(&self.images.paths[i])?)
+    }
+
+    fn learned(
+        &self,
+        part: Learned,
+        mut identity: Value,
+        learn: &mut dyn FnMut() -> Result<Array2<f32>>,
+    ) -> Result<Array2<f32>> {
+        if let Some(fields) = identity.as_object_mut() {
+            fields.insert("images".into(), self.images.identity.clone());
+        }
+        let key = ArtifactKey::new("_", self.technique, part.key(), &identity);
+        self.pipeline
+            .store()
+            .get_or_compute(&key, learn)
+            .map_err(|error| PipelineError::Learning {
+                technique: self.technique.to_owned(),
+                what: part.what(),
+                error: Box::new(error),
+            })
+    }
+
+    fn start(&self, len: usize, label: &str) -> Box<dyn Progress> {
+        self.pipeline
+            .observer()
+            .start(len as u64, &format!("{} {label}", self.technique))
+    }
+
+    fn say(&self, line: &str) {
+        self.pipeline.say(format!("{}: {line}", self.technique));
+    }
+}
+
+/// DenseVLAD fitted on `training` (its parts from the store when there).
 pub(crate) fn densevlad(
     pipeline: &Pipeline,
     name: &str,
     spec: DenseVladSpec,
     training: &Training<'_>,
 ) -> Result<DenseVlad> {
-    let images = training_images(training)?;
-    let n = images.paths.len();
-    let voc_key = ArtifactKey::new(
-        "_",
-        name,
-        "vocabulary",
-        &json!({ "spec": spec.vocabulary_fingerprint(), "images": images.identity, "version": VERSION }),
-    );
-    let centres = pipeline
-        .store()
-        .get_or_compute(&voc_key, || -> Result<Array2<f32>> {
-            let all = densevlad_sample(pipeline, name, &spec, &images)?;
-            pipeline.say(format!(
-                "{name}: learning {} words from {} descriptors of {n} training images",
-                spec.params().words,
-                all.nrows()
-            ));
-            Ok(spec.train_vocabulary(all.view())?.centres().to_owned())
-        })
-        .map_err(learning(name, "vocabulary"))?;
-    let vocabulary = Vocabulary::new(centres)?;
-    let pca_key = ArtifactKey::new(
-        "_",
-        name,
-        "pca",
-        &json!({
-            "vocabulary": vocabulary.checksum(),
-            "pca_dims": spec.params().pca_dims,
-            "images": images.identity,
-            "version": VERSION,
-        }),
-    );
-    let pca = if spec.params().pca_dims == 0 {
-        None
-    } else {
-        // Stored as one array: the mean, then the projection's rows.
-        let stacked = pipeline
-            .store()
-            .get_or_compute(&pca_key, || -> Result<Array2<f32>> {
-                let bar = pipeline
-                    .observer()
-                    .start(n as u64, &format!("{name} pca vlad"));
-                let d = vocabulary.vlad_dim();
-                let mut rows = Array2::<f32>::zeros((n, d));
-                rows.outer_iter_mut()
-                    .into_par_iter()
-                    .enumerate()
-                    .try_for_each(|(i, mut row)| -> Result<()> {
-                        let image = vpr_data::dataset::load_image(&images.paths[i])?;
-                        row.assign(&spec.vlad(&image, &vocabulary)?);
-                        bar.inc();
-                        Ok(())
-                    })?;
-                bar.finish();
-                pipeline.say(format!(
-                    "{name}: learning the pca-whitening of {n} vlad vectors"
-                ));
-                // `pca_dims` is positive, so the fit gives a whitening.
-                let p = spec
-                    .train_pca(rows.view())?
-                    .ok_or_else(|| PipelineError::NoWhitening {
-                        technique: name.to_owned(),
-                    })?;
-                Ok(stack_pca(&p))
-            })
-            .map_err(learning(name, "pca-whitening"))?;
-        Some(unstack_pca(&stacked)?)
-    };
-    Ok(DenseVlad::new(spec, vocabulary, pca)?)
+    spec.fit(&Learning::new(pipeline, name, training)?)
+}
+
+/// An ONNX technique fitted on `training`: its `vlad` vocabulary, then its whitening of the
+/// pooled rows (each from the store when there).
+pub(crate) fn onnx(
+    pipeline: &Pipeline,
+    name: &str,
+    lazy: LazyOnnx,
+    training: &Training<'_>,
+) -> Result<LazyOnnx> {
+    lazy.fit(&Learning::new(pipeline, name, training)?)
 }

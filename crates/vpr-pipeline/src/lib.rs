@@ -78,11 +78,11 @@ use vpr_project::ArtifactStore;
 pub use cost::classifier_ms;
 pub use error::{PipelineError, Result};
 pub use evaluation::{Model, best_average_pair, choose};
-pub use experiment::{DatasetData, ExperimentRun, OpenDataset, difference, pca_rows, train_params};
+pub use experiment::{DatasetData, ExperimentRun, OpenDataset, pca_rows};
 pub use learned::Training;
 pub use observer::{Observer, Progress, Silent};
 pub use stage::{Side, StageDataset};
-pub use technique::{Built, LazyOnnx, Techniques, needed_files};
+pub use technique::{Built, Techniques, entry_spec, needed_files};
 
 /// Where the pipeline reads and writes, and whom it tells what it does.
 pub struct Pipeline {

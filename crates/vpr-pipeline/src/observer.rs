@@ -1,13 +1,7 @@
 //! How a long stage tells its caller what it does: a progress count per stage and summary lines.
 //! The library draws nothing itself; the command line shows bars and lines on stderr.
 
-/// A counter of one stage's steps, advanced from any thread.
-pub trait Progress: Send + Sync {
-    /// One more step is done.
-    fn inc(&self);
-    /// The stage is over.
-    fn finish(&self);
-}
+pub use vpr_descriptors::learn::Progress;
 
 /// Receives what the pipeline reports while it runs.
 pub trait Observer: Send + Sync {

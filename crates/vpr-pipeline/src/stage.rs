@@ -77,16 +77,7 @@ impl Pipeline {
                     Ok(vpr_data::dataset::load_image(&paths[i])?)
                 };
                 let tick = || bar.inc();
-                let out = match built {
-                    Built::Precomputed { .. } => {
-                        return Err(PipelineError::Precomputed {
-                            technique: name.to_owned(),
-                        });
-                    }
-                    // A network describes in batches.
-                    Built::Onnx(t) => t.get()?.describe_all(paths.len(), load, &tick),
-                    Built::Native(t) => describe_all(t.as_ref(), paths.len(), load, &tick),
-                }?;
+                let out = describe_all(built.technique(name)?, paths.len(), load, &tick)?;
                 bar.finish();
                 Ok(out)
             })

@@ -3,20 +3,13 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, OnceLock};
 
-use serde::de::DeserializeOwned;
 use serde_json::json;
-use vpr_data::DataError;
 use vpr_data::vpr_bench::precomputed_path;
 use vpr_descriptors::Technique;
-use vpr_descriptors::cohog::CoHogParams;
-use vpr_descriptors::densevlad::DenseVladParams;
-use vpr_descriptors::hog::HogParams;
-use vpr_descriptors::onnx::{OnnxParams, OnnxTechnique, learned_fingerprint, resolve_model_path};
-use vpr_descriptors::sad::SadParams;
-use vpr_descriptors::vlad::{PcaWhitening, Vocabulary};
-use vpr_project::{NeededFile, TechniqueEntry, TechniqueKind};
+use vpr_descriptors::onnx::{LazyOnnx, OnnxParams, resolve_model_path};
+use vpr_descriptors::spec::{PrecomputedParams, TechniqueSpec};
+use vpr_project::{NeededFile, TechniqueEntry};
 
 use crate::learned::{self, Training};
 use crate::{Pipeline, PipelineError, Result};
@@ -43,7 +36,10 @@ impl Built {
     pub fn technique(&self, name: &str) -> Result<&dyn Technique> {
         match self {
             Built::Native(t) => Ok(t.as_ref()),
-            Built::Onnx(t) => Ok(t.get()?),
+            Built::Onnx(t) => t
+                .get()
+                .map(|t| t as &dyn Technique)
+                .map_err(|e| PipelineError::from(e).in_technique(name)),
             Built::Precomputed { .. } => Err(PipelineError::Precomputed {
                 technique: name.to_owned(),
             }),
@@ -67,83 +63,6 @@ impl Built {
     }
 }
 
-/// An ONNX technique whose model is loaded (read, checked and given a session) only when it
-/// first has images to describe, so that a run that finds everything in the store never pays
-/// for it. Learned state (a `vlad` vocabulary, a whitening) is held here and handed to the
-/// technique when it loads.
-pub struct LazyOnnx {
-    /// The technique's manifest name, for messages.
-    name: String,
-    /// Its checked parameters.
-    params: OnnxParams,
-    /// What determines its descriptors, without the learned state.
-    base_fingerprint: serde_json::Value,
-    /// The `vlad` pooling's vocabulary, once learned.
-    vocabulary: Option<Vocabulary>,
-    /// The whitening, once learned.
-    pca: Option<Arc<PcaWhitening>>,
-    /// The loaded technique.
-    loaded: OnceLock<OnnxTechnique>,
-}
-
-impl LazyOnnx {
-    /// What determines its descriptors (no model loading needed).
-    pub fn fingerprint(&self) -> serde_json::Value {
-        learned_fingerprint(
-            self.base_fingerprint.clone(),
-            self.vocabulary.as_ref(),
-            self.pca.as_deref(),
-        )
-    }
-
-    /// The technique's manifest name.
-    pub fn name(&self) -> &str {
-        &self.name
-    }
-
-    /// Its checked parameters.
-    pub fn params(&self) -> &OnnxParams {
-        &self.params
-    }
-
-    /// The loaded technique, loading it on the first call.
-    pub fn get(&self) -> Result<&OnnxTechnique> {
-        if let Some(t) = self.loaded.get() {
-            return Ok(t);
-        }
-        let load = || -> vpr_descriptors::Result<OnnxTechnique> {
-            let mut t = self.params.clone().validate()?;
-            if let Some(v) = &self.vocabulary {
-                t.set_vocabulary(v.clone())?;
-            }
-            if let Some(p) = &self.pca {
-                t.set_pca(Arc::clone(p))?;
-            }
-            Ok(t)
-        };
-        let t = load().map_err(|e| PipelineError::from(e).in_technique(&self.name))?;
-        Ok(self.loaded.get_or_init(|| t))
-    }
-
-    /// Sets the learned vocabulary (also on the technique, if loaded).
-    pub(crate) fn set_vocabulary(&mut self, vocabulary: Vocabulary) -> Result<()> {
-        if let Some(t) = self.loaded.get_mut() {
-            t.set_vocabulary(vocabulary.clone())?;
-        }
-        self.vocabulary = Some(vocabulary);
-        Ok(())
-    }
-
-    /// Sets the learned whitening (also on the technique, if loaded).
-    pub(crate) fn set_pca(&mut self, pca: Arc<PcaWhitening>) -> Result<()> {
-        if let Some(t) = self.loaded.get_mut() {
-            t.set_pca(Arc::clone(&pca))?;
-        }
-        self.pca = Some(pca);
-        Ok(())
-    }
-}
-
 /// Wraps an error about `entry`'s parameters with where they come from: its manifest file, and
 /// `--set` when overridden.
 fn from_entry(
@@ -159,29 +78,40 @@ fn from_entry(
     }
 }
 
-/// The entry's parameters with `overrides` on them, as `T`.
-fn params<T: DeserializeOwned>(entry: &TechniqueEntry, overrides: &toml::Table) -> Result<T> {
+/// The entry's specification: its kind with its parameters, `overrides` on them, deserialised
+/// as the kind's parameters.
+pub fn entry_spec(entry: &TechniqueEntry, overrides: &toml::Table) -> Result<TechniqueSpec> {
+    let invalid = |reason: String| {
+        let error = PipelineError::InvalidParams {
+            technique: entry.name.clone(),
+            reason,
+        };
+        from_entry(entry, overrides, error)
+    };
     let mut table = entry.params.clone();
     table.extend(overrides.clone());
+    // The kind is the entry's; a parameter of that name would change the implementation.
+    if table.contains_key(KIND) {
+        return Err(invalid(format!(
+            "unknown field `{KIND}`: the kind is the entry's, not a parameter"
+        )));
+    }
+    table.insert(KIND.to_owned(), entry.kind.as_str().into());
     toml::Value::Table(table)
         .try_into()
-        .map_err(|e: toml::de::Error| {
-            let error = PipelineError::InvalidParams {
-                technique: entry.name.clone(),
-                reason: e.to_string(),
-            };
-            from_entry(entry, overrides, error)
-        })
+        .map_err(|e: toml::de::Error| invalid(e.to_string()))
 }
 
-/// [`params`], then the implementation's own check of them; either error names where the
-/// parameters come from.
-fn checked<T: DeserializeOwned, V>(
+/// The field that names a spec's kind.
+const KIND: &str = "kind";
+
+/// A validation's error, naming where the parameters come from.
+fn checked<V>(
     entry: &TechniqueEntry,
     overrides: &toml::Table,
-    validate: impl FnOnce(T) -> vpr_descriptors::Result<V>,
+    validated: vpr_descriptors::Result<V>,
 ) -> Result<V> {
-    validate(params(entry, overrides)?).map_err(|e| from_entry(entry, overrides, e.into()))
+    validated.map_err(|e| from_entry(entry, overrides, e.into()))
 }
 
 /// How to get a technique's model file when its entry does not say.
@@ -193,9 +123,8 @@ const PRECOMPUTED_HOW: &str = "run `vpr data source vpr-bench` (VPR-Bench's arch
     cache), or set VPR_BENCH_DIR (or --vpr-bench-dir) to VPR-Bench's files (precomputed_matches/ \
     as VPR-Bench ships them)";
 
-/// The model file of an onnx entry, resolved (with `overrides`), and how to get it.
-fn onnx_model(entry: &TechniqueEntry, overrides: &toml::Table) -> Result<(OnnxParams, NeededFile)> {
-    let p: OnnxParams = params(entry, overrides)?;
+/// The model file of an onnx entry with parameters `p`, resolved, and how to get it.
+fn onnx_model(entry: &TechniqueEntry, p: &OnnxParams) -> Result<NeededFile> {
     let path = resolve_model_path(&p.model)
         .map_err(|e| PipelineError::from(e).in_technique(&entry.name))?;
     let how = entry
@@ -203,34 +132,21 @@ fn onnx_model(entry: &TechniqueEntry, overrides: &toml::Table) -> Result<(OnnxPa
         .as_deref()
         .unwrap_or(DEFAULT_MODEL_HOW)
         .to_owned();
-    let file = NeededFile {
+    Ok(NeededFile {
         what: "model file".into(),
         path,
         how,
-    };
-    Ok((p, file))
+    })
 }
 
 /// A `vpr-bench-precomputed` entry's matrix under `vpr_bench_dir`.
-fn precomputed(entry: &TechniqueEntry, vpr_bench_dir: &Path) -> Result<Built> {
-    let get = |param: &'static str| {
-        entry
-            .params
-            .get(param)
-            .and_then(|v| v.as_str())
-            .map(str::to_owned)
-            .ok_or_else(|| PipelineError::MissingParam {
-                technique: entry.name.clone(),
-                param,
-            })
-    };
-    let (dataset, folder) = (get("dataset")?, get("folder")?);
-    let path = precomputed_path(vpr_bench_dir, &dataset, &folder);
-    Ok(Built::Precomputed {
-        dataset,
-        folder,
+fn precomputed(p: PrecomputedParams, vpr_bench_dir: &Path) -> Built {
+    let path = precomputed_path(vpr_bench_dir, &p.dataset, &p.folder);
+    Built::Precomputed {
+        dataset: p.dataset,
+        folder: p.folder,
         path,
-    })
+    }
 }
 
 /// The files a technique needs besides the images (without overrides): an onnx entry's model,
@@ -240,21 +156,21 @@ pub fn needed_files(
     entry: &TechniqueEntry,
     vpr_bench_dir: &Path,
 ) -> std::result::Result<Vec<NeededFile>, String> {
-    match entry.kind {
-        TechniqueKind::Onnx => onnx_model(entry, &toml::Table::new())
-            .map(|(_, f)| vec![f])
-            .map_err(|e| e.to_string()),
-        TechniqueKind::VprBenchPrecomputed => match precomputed(entry, vpr_bench_dir) {
-            Ok(Built::Precomputed { path, .. }) => Ok(vec![NeededFile {
+    let needed = || -> Result<Vec<NeededFile>> {
+        Ok(match entry_spec(entry, &toml::Table::new())? {
+            TechniqueSpec::Onnx(p) => vec![onnx_model(entry, &p)?],
+            TechniqueSpec::VprBenchPrecomputed(p) => vec![NeededFile {
                 what: "precomputed matrix".into(),
-                path,
+                path: precomputed_path(vpr_bench_dir, &p.dataset, &p.folder),
                 how: PRECOMPUTED_HOW.into(),
-            }]),
-            Ok(_) => Ok(Vec::new()),
-            Err(e) => Err(e.to_string()),
-        },
-        _ => Ok(Vec::new()),
-    }
+            }],
+            TechniqueSpec::Sad(_)
+            | TechniqueSpec::Hog(_)
+            | TechniqueSpec::CoHog(_)
+            | TechniqueSpec::DenseVlad(_) => Vec::new(),
+        })
+    };
+    needed().map_err(|e| e.to_string())
 }
 
 impl Pipeline {
@@ -271,9 +187,9 @@ impl Pipeline {
         training: &Training<'_>,
     ) -> Result<Built> {
         let native = |t: Box<dyn Technique>| Ok(Built::Native(t));
-        match entry.kind {
-            TechniqueKind::DenseVlad => {
-                let spec = checked(entry, overrides, DenseVladParams::validate)?;
+        match entry_spec(entry, overrides)? {
+            TechniqueSpec::DenseVlad(p) => {
+                let spec = checked(entry, overrides, p.validate())?;
                 // Overridden parameters learn state of their own (the name keys the artifacts).
                 native(Box::new(learned::densevlad(
                     self,
@@ -282,13 +198,11 @@ impl Pipeline {
                     training,
                 )?))
             }
-            TechniqueKind::Sad => native(Box::new(checked(entry, overrides, SadParams::validate)?)),
-            TechniqueKind::Hog => native(Box::new(checked(entry, overrides, HogParams::validate)?)),
-            TechniqueKind::CoHog => {
-                native(Box::new(checked(entry, overrides, CoHogParams::validate)?))
-            }
-            TechniqueKind::Onnx => self.build_onnx(entry, overrides, training),
-            TechniqueKind::VprBenchPrecomputed => precomputed(entry, self.vpr_bench_dir()),
+            TechniqueSpec::Sad(p) => native(Box::new(checked(entry, overrides, p.validate())?)),
+            TechniqueSpec::Hog(p) => native(Box::new(checked(entry, overrides, p.validate())?)),
+            TechniqueSpec::CoHog(p) => native(Box::new(checked(entry, overrides, p.validate())?)),
+            TechniqueSpec::Onnx(p) => self.build_onnx(entry, overrides, p, training),
+            TechniqueSpec::VprBenchPrecomputed(p) => Ok(precomputed(p, self.vpr_bench_dir())),
         }
     }
 
@@ -298,9 +212,10 @@ impl Pipeline {
         &self,
         entry: &TechniqueEntry,
         overrides: &toml::Table,
+        p: OnnxParams,
         training: &Training<'_>,
     ) -> Result<Built> {
-        let (p, model) = onnx_model(entry, overrides)?;
+        let model = onnx_model(entry, &p)?;
         if !model.path.is_file() {
             return Err(PipelineError::MissingFile {
                 technique: entry.name.clone(),
@@ -309,16 +224,13 @@ impl Pipeline {
                 how: model.how,
             });
         }
+        // The parameters are checked before the model is read.
         p.check()
             .map_err(|e| from_entry(entry, overrides, e.into()))?;
         // An unpinned model is identified by the sha256 it is found to have; a pinned one by
         // its entry alone, so that nothing is read until the network runs.
         let found = if p.sha256.is_none() {
-            let bytes = std::fs::read(&model.path).map_err(|error| DataError::Io {
-                path: model.path.clone(),
-                error,
-            })?;
-            let sha = vpr_descriptors::onnx::sha256_hex(&bytes);
+            let sha = vpr_data::dataset::file_sha256(&model.path)?;
             tracing::warn!(
                 "technique `{}`: model {} is not pinned by a sha256 in its manifest entry; its sha256 {sha} keys the artifacts",
                 entry.name,
@@ -328,17 +240,13 @@ impl Pipeline {
         } else {
             None
         };
-        let mut lazy = LazyOnnx {
-            name: entry.name.clone(),
-            base_fingerprint: p.fingerprint(found.as_deref()),
-            params: p,
-            vocabulary: None,
-            pca: None,
-            loaded: OnceLock::new(),
+        let lazy = LazyOnnx::new(p, found.as_deref())
+            .map_err(|e| from_entry(entry, overrides, e.into()))?;
+        let lazy = if lazy.params().learns().any() {
+            learned::onnx(self, &entry.name, lazy, training)?
+        } else {
+            lazy
         };
-        if lazy.params.learns() {
-            learned::onnx(self, &mut lazy, training)?;
-        }
         Ok(Built::Onnx(Box::new(lazy)))
     }
 }
@@ -371,19 +279,77 @@ impl Techniques {
         self.built.insert(name.to_owned(), built);
     }
 
-    /// The technique called `name`.
-    ///
-    /// # Panics
-    /// When `name` was not built: the set is built from the entries its caller then asks for.
-    pub fn get(&self, name: &str) -> &Built {
-        match self.built.get(name) {
-            Some(b) => b,
-            None => panic!("technique `{name}` was not built"),
-        }
+    /// The technique called `name`, or an error naming it when it is not in the set.
+    pub fn get(&self, name: &str) -> Result<&Built> {
+        self.built.get(name).ok_or_else(|| PipelineError::NotBuilt {
+            technique: name.to_owned(),
+        })
     }
 
     /// Every technique, by name.
     pub fn iter(&self) -> impl Iterator<Item = (&str, &Built)> {
         self.built.iter().map(|(n, b)| (n.as_str(), b))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use vpr_project::TechniqueKind;
+
+    use super::*;
+
+    fn entry(kind: TechniqueKind, params: toml::Table) -> TechniqueEntry {
+        TechniqueEntry {
+            name: "t".into(),
+            kind,
+            description: String::new(),
+            obtain: None,
+            params,
+            manifest: "techniques.toml".into(),
+        }
+    }
+
+    /// Every kind a manifest may name deserialises to its own spec: the match is exhaustive,
+    /// so a kind added to the manifests without a spec fails to compile here.
+    #[test]
+    fn every_manifest_kind_has_its_spec() {
+        use TechniqueKind::*;
+        for kind in [Sad, Hog, CoHog, DenseVlad, Onnx, VprBenchPrecomputed] {
+            let (params, is_its_spec): (toml::Table, fn(&TechniqueSpec) -> bool) = match kind {
+                Sad => (toml::Table::new(), |s| matches!(s, TechniqueSpec::Sad(_))),
+                Hog => (toml::Table::new(), |s| matches!(s, TechniqueSpec::Hog(_))),
+                CoHog => (toml::Table::new(), |s| matches!(s, TechniqueSpec::CoHog(_))),
+                DenseVlad => (toml::Table::new(), |s| {
+                    matches!(s, TechniqueSpec::DenseVlad(_))
+                }),
+                Onnx => (
+                    toml::toml! { model = "m.onnx"
+                    input = "x"
+                    width = 224
+                    height = 224
+                    output = "y" },
+                    |s| matches!(s, TechniqueSpec::Onnx(_)),
+                ),
+                VprBenchPrecomputed => (
+                    toml::toml! { dataset = "d"
+                    folder = "f" },
+                    |s| matches!(s, TechniqueSpec::VprBenchPrecomputed(_)),
+                ),
+            };
+            let spec = entry_spec(&entry(kind, params), &toml::Table::new()).unwrap();
+            assert!(is_its_spec(&spec), "{kind}: {spec:?}");
+        }
+    }
+
+    #[test]
+    fn overrides_apply_and_cannot_change_the_kind() {
+        let hog = entry(TechniqueKind::Hog, toml::Table::new());
+        let spec = entry_spec(&hog, &toml::toml! { size = 256 }).unwrap();
+        assert!(matches!(spec, TechniqueSpec::Hog(p) if p.size == 256));
+        let e = entry_spec(&hog, &toml::toml! { kind = "sad" }).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "techniques.toml: entry `t` with --set: technique `t`: invalid parameters: unknown field `kind`: the kind is the entry's, not a parameter"
+        );
     }
 }

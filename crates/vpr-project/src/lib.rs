@@ -40,8 +40,8 @@ pub mod upstream;
 pub use derive::{Recipe, SourcePath};
 pub use error::{ProjectError, Result};
 pub use manifest::{
-    DatasetEntry, DatasetSource, DifferenceSign, Experiment, ExperimentParams, Manifests, Missing,
-    NeededFile, TechniqueEntry, TechniqueKind,
+    DatasetEntry, DatasetSource, Experiment, ExperimentParams, Manifests, Missing, NeededFile,
+    TechniqueEntry, TechniqueKind,
 };
 pub use store::{ArtifactKey, ArtifactRecord, ArtifactStore};
 pub use upstream::{SourceEntry, Upstream};

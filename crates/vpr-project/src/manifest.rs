@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::derive::Recipe;
 use crate::upstream::SourceEntry;
 use crate::{ProjectError, Result};
+use vpr_classifier::ClassifierParams;
 use vpr_data::split::{DatasetRole, SplitParams, SplitSpec};
 
 /// Where a dataset's content comes from.
@@ -226,58 +227,6 @@ pub struct ExperimentDataset {
     pub name: String,
     /// Combined (train/val/test) or unseen (test only).
     pub role: DatasetRole,
-}
-
-/// Classifier settings of an experiment (the paper's final model by default).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ClassifierParams {
-    /// PCA components of the base descriptor.
-    pub pca_dims: usize,
-    /// Width of each hidden layer.
-    pub hidden: Vec<usize>,
-    /// Dropout after each hidden layer.
-    pub dropout: f64,
-    /// Adam's learning rate.
-    pub learning_rate: f64,
-    /// Mini-batch size.
-    pub batch_size: usize,
-    /// Upper bound on epochs.
-    pub max_epochs: usize,
-    /// Seed of every random choice in training.
-    pub seed: u64,
-    /// Whether the network has an extra output for "no candidate localises the query".
-    pub none_class: bool,
-    /// The difference vector's sign.
-    pub difference: DifferenceSign,
-}
-
-/// Which way the classifier's difference vector is taken, as experiments write it; the
-/// classifier's own `Difference` is this choice in a trained model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum DifferenceSign {
-    /// `query-minus-ref`: z_q − z_r, as the paper writes it.
-    #[default]
-    QueryMinusRef,
-    /// `ref-minus-query`: z_r − z_q, as the authors' code computes it.
-    RefMinusQuery,
-}
-
-impl Default for ClassifierParams {
-    fn default() -> Self {
-        ClassifierParams {
-            pca_dims: 128,
-            hidden: vec![32],
-            dropout: 0.126450,
-            learning_rate: 4.550325e-4,
-            batch_size: 8,
-            max_epochs: 100,
-            seed: 0,
-            none_class: false,
-            difference: DifferenceSign::QueryMinusRef,
-        }
-    }
 }
 
 /// An experiment as written in `experiments/NAME.toml`, not yet checked.
@@ -737,12 +686,11 @@ impl Manifests {
             .technique(params.features.as_deref().unwrap_or(&params.base))
             .map_err(in_file)?
             .clone();
-        let c = &params.classifier;
-        // The training settings' ranges are the classifier's (`vpr_classifier::TrainParams`),
-        // checked where an experiment is read for training.
-        if c.pca_dims == 0 {
-            return Err(invalid("pca_dims must be positive".into()));
-        }
+        // The classifier's settings are checked against the ranges training can take.
+        params
+            .classifier
+            .validate()
+            .map_err(|e| invalid(e.to_string()))?;
         let split = params
             .split
             .validate()

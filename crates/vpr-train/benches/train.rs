@@ -5,7 +5,7 @@ use ndarray::Array2;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
-use vpr_classifier::{Difference, ModelConfig, Pca, TrainParams};
+use vpr_classifier::{ClassifierParams, Difference, ModelConfig, Pca};
 use vpr_train::classifier::train;
 
 fn random(rows: usize, cols: usize, seed: u64) -> Array2<f32> {
@@ -39,7 +39,7 @@ fn bench(c: &mut Criterion) {
             train(
                 config.clone(),
                 pca.clone(),
-                &TrainParams::default(),
+                &ClassifierParams::default(),
                 (x.view(), y.view()),
                 (vx.view(), vy.view()),
             )

@@ -7,7 +7,7 @@ use serde::Serialize;
 use tch::nn::{self, ModuleT, OptimizerConfig};
 use tch::{Device, Kind, Reduction, Tensor};
 
-pub use vpr_classifier::TrainParams;
+pub use vpr_classifier::ClassifierParams;
 use vpr_classifier::{Classifier, ClassifierError, Layer, ModelConfig, Pca};
 
 use crate::{Result, TrainError};
@@ -95,7 +95,7 @@ fn torch_err(e: tch::TchError) -> TrainError {
 pub fn train(
     config: ModelConfig,
     pca: Pca,
-    params: &TrainParams,
+    params: &ClassifierParams,
     (train_x, train_y): (ArrayView2<'_, f32>, ArrayView2<'_, f32>),
     (val_x, val_y): (ArrayView2<'_, f32>, ArrayView2<'_, f32>),
 ) -> Result<(Classifier, TrainingLog)> {
@@ -312,7 +312,7 @@ mod tests {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Trial {
     /// The settings tried.
-    pub params: TrainParams,
+    pub params: ClassifierParams,
     /// The best validation loss over its epochs.
     pub val_loss: f64,
     /// Epochs it ran.
@@ -325,7 +325,7 @@ pub struct Trial {
 pub fn sweep(
     config: &ModelConfig,
     pca: &Pca,
-    base: &TrainParams,
+    base: &ClassifierParams,
     trials: usize,
     seed: u64,
     train_xy: (ArrayView2<'_, f32>, ArrayView2<'_, f32>),
@@ -344,7 +344,7 @@ pub fn sweep(
     for _ in 0..trials {
         let width = [32, 64, 128, 256][pick(&mut rng, 4)];
         let layers = 1 + pick(&mut rng, 3);
-        let params = TrainParams {
+        let params = ClassifierParams {
             hidden: vec![width; layers],
             dropout: 0.5 * unit(&mut rng),
             // Log-uniform over [1e-5, 1e-2].

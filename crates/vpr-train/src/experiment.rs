@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use ndarray::{Array2, Axis, concatenate};
 use vpr_classifier::features::difference_features;
 use vpr_classifier::{ModelConfig, Pca};
-use vpr_pipeline::{DatasetData, ExperimentRun, PipelineError, difference, pca_rows};
+use vpr_pipeline::{DatasetData, ExperimentRun, PipelineError, pca_rows};
 
 use crate::Result;
 use crate::classifier::{TrainingLog, Trial, sweep, train};
@@ -58,7 +58,7 @@ fn split_rows(
             .collect();
         xs.push(difference_features(
             pca,
-            difference(run.experiment()),
+            run.classifier().difference,
             d.queries.view(),
             d.refs.view(),
             &pairs,
@@ -103,10 +103,10 @@ pub fn train_experiment(
         none_class: c.none_class,
         hidden: c.hidden.clone(),
         dropout: c.dropout,
-        difference: difference(exp),
+        difference: c.difference,
     };
     // The model's shape is whatever the (swept) settings say; train() records it.
-    let mut params = run.train_params().clone();
+    let mut params = run.classifier().clone();
     let trials = match sweep_trials {
         Some(n) => sweep(
             &config,
@@ -129,7 +129,7 @@ pub fn train_experiment(
         (train_x.view(), train_y.view()),
         (val_x.view(), val_y.view()),
     )?;
-    let key = run.model_key();
+    let key = run.model_key()?;
     let store = run.pipeline().store();
     let model_path = store.save_bytes(&key, "safetensors", &model.to_bytes()?)?;
     let log_bytes = serde_json::to_vec_pretty(&log).map_err(|e| PipelineError::Json {

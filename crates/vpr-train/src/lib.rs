@@ -14,7 +14,7 @@
 //!
 //! ```
 //! use ndarray::Array2;
-//! use vpr_classifier::{Difference, ModelConfig, Pca, TrainParams};
+//! use vpr_classifier::{Difference, ModelConfig, Pca, ClassifierParams};
 //! use vpr_train::classifier::train;
 //!
 //! let x = Array2::from_shape_fn((200, 4), |(i, j)| ((i * 7 + j * 3) % 11) as f32 - 5.0);
@@ -32,7 +32,7 @@
 //!     dropout: 0.0,
 //!     difference: Difference::QueryMinusRef,
 //! };
-//! let params = TrainParams { hidden: vec![8], dropout: 0.0, learning_rate: 1e-2, ..TrainParams::default() };
+//! let params = ClassifierParams { hidden: vec![8], dropout: 0.0, learning_rate: 1e-2, ..ClassifierParams::default() };
 //! let (model, log) = train(config, pca, &params, (x.view(), y.view()), (x.view(), y.view()))?;
 //! let first = log.epochs.first().map(|e| e.val_loss).unwrap_or(f64::NAN);
 //! let last = log.epochs.last().map(|e| e.val_loss).unwrap_or(f64::NAN);

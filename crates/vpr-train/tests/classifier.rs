@@ -5,7 +5,7 @@ use ndarray::{Array2, Axis};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
-use vpr_classifier::{ClassifierError, Difference, ModelConfig, Pca, TrainParams};
+use vpr_classifier::{ClassifierError, ClassifierParams, Difference, ModelConfig, Pca};
 use vpr_train::TrainError;
 use vpr_train::classifier::{bce_with_logits, torch_logits, train};
 
@@ -40,7 +40,7 @@ fn config(outputs: usize) -> ModelConfig {
 fn converges_deterministically_and_matches_libtorch() {
     let (x, y) = data(1500, 128, 4, 1);
     let (vx, vy) = data(300, 128, 4, 2);
-    let params = TrainParams::default();
+    let params = ClassifierParams::default();
     let run = || {
         train(
             config(4),
@@ -100,9 +100,9 @@ fn converges_deterministically_and_matches_libtorch() {
 #[test]
 fn refuses_bad_training_data() {
     let (x, y) = data(40, 8, 2, 3);
-    let p = TrainParams {
+    let p = ClassifierParams {
         max_epochs: 2,
-        ..TrainParams::default()
+        ..ClassifierParams::default()
     };
     let fit = |x: &Array2<f32>, y: &Array2<f32>| {
         train(
@@ -137,9 +137,9 @@ fn sweep_is_seeded_and_ranked_by_validation_loss() {
     use vpr_train::classifier::sweep;
     let (x, y) = data(300, 16, 3, 5);
     let (vx, vy) = data(100, 16, 3, 6);
-    let base = TrainParams {
+    let base = ClassifierParams {
         max_epochs: 8,
-        ..TrainParams::default()
+        ..ClassifierParams::default()
     };
     let run = || {
         sweep(

@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result, bail};
 use clap::{Args, Subcommand};
+use vpr_data::dataset::ImageStats;
 use vpr_data::{Dataset, GroundTruth};
 use vpr_project::fetch::{FetchOutcome, FetchPlan, From, check_checksum, fetch};
 use vpr_project::{DatasetEntry, SourceEntry};
@@ -201,22 +202,6 @@ fn check_dataset(
     gaps: vpr_data::Gaps,
 ) -> Result<String> {
     let ds = Dataset::open_with(dir, gaps)?;
-    let counts = || -> Result<()> {
-        let Some(e) = entry else { return Ok(()) };
-        let count = |found: usize, recorded: Option<usize>| recorded.is_none_or(|r| r == found);
-        if !count(ds.n_queries(), e.n_queries) || !count(ds.n_refs(), e.n_refs) {
-            let shown = |n: Option<usize>| n.map_or("any".to_owned(), |n| n.to_string());
-            bail!(
-                "{}: {} queries and {} references, but the manifest records {} and {}",
-                dir.display(),
-                ds.n_queries(),
-                ds.n_refs(),
-                shown(e.n_queries),
-                shown(e.n_refs)
-            );
-        }
-        Ok(())
-    };
     let bar = progress::bar((ds.n_queries() + ds.n_refs()) as u64, ds.name(), ctx.quiet);
     let tick = || bar.inc(1);
     // A pinned checksum is computed in the same pass that decodes every image for the check,
@@ -226,15 +211,40 @@ fn check_dataset(
         Some(entry) if entry.checksum.is_some() => {
             let (actual, stats) = ds.checksum_and_stats(&tick)?;
             check_checksum(entry, dir, actual)?;
-            counts()?;
+            check_counts(dir, &ds, Some(entry))?;
             (Some(true), stats)
         }
         _ => {
-            counts()?;
+            check_counts(dir, &ds, entry)?;
             (entry.map(|_| false), ds.verify_images(&tick)?)
         }
     };
     bar.finish_and_clear();
+    Ok(checked_line(&ds, &stats, verified))
+}
+
+/// Refuses a dataset whose query or reference count differs from what its manifest entry
+/// records (when it records one).
+fn check_counts(dir: &Path, ds: &Dataset, entry: Option<&DatasetEntry>) -> Result<()> {
+    let Some(e) = entry else { return Ok(()) };
+    let count = |found: usize, recorded: Option<usize>| recorded.is_none_or(|r| r == found);
+    if !count(ds.n_queries(), e.n_queries) || !count(ds.n_refs(), e.n_refs) {
+        let shown = |n: Option<usize>| n.map_or("any".to_owned(), |n| n.to_string());
+        bail!(
+            "{}: {} queries and {} references, but the manifest records {} and {}",
+            dir.display(),
+            ds.n_queries(),
+            ds.n_refs(),
+            shown(e.n_queries),
+            shown(e.n_refs)
+        );
+    }
+    Ok(())
+}
+
+/// The line `data check` prints for a dataset that passed: its counts, image sizes, ground
+/// truth and, when `verified` says, its checksum.
+fn checked_line(ds: &Dataset, stats: &ImageStats, verified: Option<bool>) -> String {
     let size = if stats.min == stats.max {
         format!("{}x{}", stats.min.0, stats.min.1)
     } else {
@@ -252,7 +262,7 @@ fn check_dataset(
     } else {
         String::new()
     };
-    Ok(format!(
+    format!(
         "{}: {} queries, {} references, images {size}, ground truth ok ({} without a true match{clipped}){}",
         ds.name(),
         ds.n_queries(),
@@ -263,7 +273,7 @@ fn check_dataset(
             Some(false) => ", no pinned checksum (user-supplied)",
             None => "",
         }
-    ))
+    )
 }
 
 fn fetch_all(ctx: &Context, args: FetchArgs) -> Result<()> {

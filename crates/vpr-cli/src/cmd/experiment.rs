@@ -57,7 +57,7 @@ fn similarity(ctx: &Context, args: CheckArgs) -> Result<()> {
                 start.elapsed().as_secs_f64()
             );
         }
-        let features = run.built(&exp.features);
+        let features = run.built(&exp.features)?;
         for side in [Side::Query, Side::Ref] {
             pipeline.descriptors(&d.sd, &exp.features.name, features, side)?;
         }

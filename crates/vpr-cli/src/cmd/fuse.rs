@@ -70,67 +70,13 @@ pub fn run(ctx: &Context, args: FuseArgs) -> Result<()> {
         .map(|p| Ok(NpySource(MatrixReader::open(p)?)))
         .collect::<Result<Vec<_>>>()?;
     let (rows, cols) = (sources[0].n_rows(), sources[0].n_cols());
-    let name = |e: SourceError| -> anyhow::Error {
-        match e {
-            SourceError::Fusion(FusionError::ShapeMismatch {
-                technique,
-                rows: r,
-                cols: c,
-                ..
-            }) => {
-                anyhow::anyhow!(
-                    "{}: {r}x{c} matrix, but {} is {rows}x{cols}",
-                    args.similarities[technique].display(),
-                    args.similarities[0].display()
-                )
-            }
-            SourceError::Fusion(FusionError::NonFinite {
-                technique,
-                query,
-                ref_idx,
-            }) => {
-                anyhow::anyhow!(
-                    "{}: non-finite value at row {query}, column {ref_idx}",
-                    args.similarities[technique].display()
-                )
-            }
-            other => other.into(),
-        }
-    };
+    let name = |e: SourceError| named(&args.similarities, e);
     match args.top_k {
-        Some(k) => {
-            let k = k.min(cols);
-            let mut best = Array2::<i64>::zeros((rows, k));
-            fuse_streamed(&mut sources, args.block, |start, block| {
-                for (q, row) in block.axis_iter(Axis(0)).enumerate() {
-                    for (j, r) in top_k(row, k).into_iter().enumerate() {
-                        best[[start + q, j]] = r as i64;
-                    }
-                }
-                Ok(())
-            })
-            .map_err(name)?;
-            write_array(&args.out, &best)?;
-        }
-        None => {
-            // The fused matrix is written block by block inside one atomic write.
-            let mut failure = None;
-            write_atomic(&args.out, |w| {
-                w.write_all(&f32_matrix_header(rows, cols))?;
-                let result = fuse_streamed(&mut sources, args.block, |_, block| {
-                    for v in block.iter() {
-                        w.write_all(&v.to_le_bytes())
-                            .map_err(|e| DataError::io(&args.out, e))?;
-                    }
-                    Ok(())
-                });
-                result.map_err(|e| {
-                    failure = Some(e);
-                    std::io::Error::other("fusion failed")
-                })
-            })
-            .map_err(|e| failure.take().map_or_else(|| e.into(), name))?;
-        }
+        Some(k) => write_top_k(&mut sources, &args, k.min(cols)).map_err(name)?,
+        None => write_fused(&mut sources, &args).map_err(|e| match e {
+            Failure::Source(e) => name(e),
+            Failure::Write(e) => e.into(),
+        })?,
     }
     ctx.say(format!(
         "fused {} matrices of {rows}x{cols} into {}",
@@ -138,4 +84,71 @@ pub fn run(ctx: &Context, args: FuseArgs) -> Result<()> {
         args.out.display()
     ));
     Ok(())
+}
+
+/// A fusion error with the files it is about named (`paths` in the order fused).
+fn named(paths: &[PathBuf], e: SourceError) -> anyhow::Error {
+    match e {
+        SourceError::Fusion(FusionError::ShapeMismatch {
+            technique,
+            rows,
+            cols,
+            expected_rows,
+            expected_cols,
+        }) => anyhow::anyhow!(
+            "{}: {rows}x{cols} matrix, but {} is {expected_rows}x{expected_cols}",
+            paths[technique].display(),
+            paths[0].display()
+        ),
+        SourceError::Fusion(FusionError::NonFinite {
+            technique,
+            query,
+            ref_idx,
+        }) => anyhow::anyhow!(
+            "{}: non-finite value at row {query}, column {ref_idx}",
+            paths[technique].display()
+        ),
+        other => other.into(),
+    }
+}
+
+/// Fuses the sources and writes each query's `k` best references, best first.
+fn write_top_k(sources: &mut [NpySource], args: &FuseArgs, k: usize) -> Result<(), SourceError> {
+    let mut best = Array2::<i64>::zeros((sources[0].n_rows(), k));
+    fuse_streamed(sources, args.block, |start, block| {
+        for (q, row) in block.axis_iter(Axis(0)).enumerate() {
+            for (j, r) in top_k(row, k).into_iter().enumerate() {
+                best[[start + q, j]] = r as i64;
+            }
+        }
+        Ok(())
+    })?;
+    Ok(write_array(&args.out, &best)?)
+}
+
+/// Why writing the fused matrix failed: a source, or the output itself.
+enum Failure {
+    Source(SourceError),
+    Write(DataError),
+}
+
+/// Fuses the sources and writes the fused matrix block by block inside one atomic write.
+fn write_fused(sources: &mut [NpySource], args: &FuseArgs) -> Result<(), Failure> {
+    let (rows, cols) = (sources[0].n_rows(), sources[0].n_cols());
+    let mut failure = None;
+    write_atomic(&args.out, |w| {
+        w.write_all(&f32_matrix_header(rows, cols))?;
+        let result = fuse_streamed(sources, args.block, |_, block| {
+            for v in block.iter() {
+                w.write_all(&v.to_le_bytes())
+                    .map_err(|e| DataError::io(&args.out, e))?;
+            }
+            Ok(())
+        });
+        result.map_err(|e| {
+            failure = Some(e);
+            std::io::Error::other("fusion failed")
+        })
+    })
+    .map_err(|e| failure.take().map_or(Failure::Write(e), Failure::Source))
 }

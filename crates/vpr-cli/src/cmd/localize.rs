@@ -97,13 +97,6 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
         techniques.insert(name, b.technique(name)?);
     }
     let localizer = Localizer::new(&db, |name| techniques.get(name).copied())?;
-    let static_pair = db
-        .index
-        .candidates
-        .iter()
-        .position(|c| *c == db.index.static_pair)
-        .context("the database's static pair is not one of its candidates")?;
-
     let (paths, ground_truth) = queries(&pipeline, ctx, &args, &db)?;
     let mut printer = Printer {
         out: std::io::stdout().lock(),
@@ -114,6 +107,12 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
     };
     let k = args.top.get();
     if args.compare {
+        let static_pair = db
+            .index
+            .candidates
+            .iter()
+            .position(|c| *c == db.index.static_pair)
+            .context("the database's static pair is not one of its candidates")?;
         compare(&localizer, static_pair, k, paths, &mut printer)?;
     } else {
         for (i, path) in paths.enumerate() {
@@ -126,6 +125,17 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
             printer.emit(i, &path, outcome)?;
         }
     }
+    finish(ctx, &args, &db, &printer)
+}
+
+/// After the last query: the summaries, said and written with `--summary`; an error when no
+/// query was given or some failed.
+fn finish<W: Write>(
+    ctx: &Context,
+    args: &LocalizeArgs,
+    db: &Database,
+    printer: &Printer<W>,
+) -> Result<()> {
     let (n, failed) = (printer.n, printer.failed);
     if n == 0 {
         bail!("no queries: give image paths, `-` to read them from stdin, or --own-queries");
@@ -252,46 +262,53 @@ impl<W: Write> Printer<W> {
     }
 }
 
-/// Ours, the static pair and brute force on every query. Every strategy runs as its own pass
-/// over the decoded queries, so that the threads of one strategy winding down do not slow the
-/// next one's timed steps.
+/// Queries decoded and localised together under `--compare`: memory stays bounded however many
+/// queries stream in.
+const COMPARE_CHUNK: usize = 64;
+
+/// Ours, the static pair and brute force on every query, [`COMPARE_CHUNK`] queries at a time.
+/// Within a chunk every strategy runs as its own pass over the decoded queries, so that the
+/// threads of one strategy winding down do not slow the next one's timed steps.
 fn compare<W: Write>(
     localizer: &Localizer<'_>,
     static_pair: usize,
     k: usize,
-    paths: Paths,
+    mut paths: Paths,
     printer: &mut Printer<W>,
 ) -> Result<()> {
-    let decoded = paths
-        .map(|path| {
-            let path = path.context("cannot read query paths from stdin")?;
-            let image = vpr_data::dataset::load_image(&path).map_err(|e| format!("{e:#}"));
-            Ok((path, image))
-        })
-        .collect::<Result<Vec<_>>>()?;
-    let pass =
-        |f: &dyn Fn(&DynamicImage) -> Result<Localization>| -> Vec<Result<Localization, String>> {
+    let mut i = 0;
+    loop {
+        let decoded = paths
+            .by_ref()
+            .take(COMPARE_CHUNK)
+            .map(|path| {
+                let path = path.context("cannot read query paths from stdin")?;
+                let image = vpr_data::dataset::load_image(&path).map_err(|e| format!("{e:#}"));
+                Ok((path, image))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        if decoded.is_empty() {
+            return Ok(());
+        }
+        let pass = |f: &dyn Fn(&DynamicImage) -> Result<Localization>| {
             decoded
                 .iter()
                 .map(|(_, image)| {
                     let image = image.as_ref().map_err(Clone::clone)?;
                     f(image).map_err(|e| format!("{e:#}"))
                 })
-                .collect()
+                .collect::<Vec<Result<Localization, String>>>()
         };
-    let ours = pass(&|image| Ok(localizer.localize(image, k)?));
-    let pairs = pass(&|image| Ok(localizer.static_pair(image, static_pair, k)?));
-    let brute = pass(&|image| Ok(localizer.brute_force(image, k)?));
-    for (i, (((path, _), ours), (pair, brute))) in decoded
-        .iter()
-        .zip(ours)
-        .zip(pairs.into_iter().zip(brute))
-        .enumerate()
-    {
-        let outcome = ours.and_then(|o| Ok((o, Some(pair?), Some(brute?))));
-        printer.emit(i, path, outcome)?;
+        let ours = pass(&|image| Ok(localizer.localize(image, k)?));
+        let pairs = pass(&|image| Ok(localizer.static_pair(image, static_pair, k)?));
+        let brute = pass(&|image| Ok(localizer.brute_force(image, k)?));
+        let outcomes = ours.into_iter().zip(pairs.into_iter().zip(brute));
+        for ((path, _), (ours, (pair, brute))) in decoded.iter().zip(outcomes) {
+            let outcome = ours.and_then(|o| Ok((o, Some(pair?), Some(brute?))));
+            printer.emit(i, path, outcome)?;
+            i += 1;
+        }
     }
-    Ok(())
 }
 
 /// A strategy's summary as `online.json` holds it.
