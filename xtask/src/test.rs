@@ -18,7 +18,8 @@ pub struct TestArgs {
 /// documentation with rustdoc's warnings as errors).
 ///
 /// Clippy and the tests cover every crate and feature, since setup has fetched the native
-/// libraries; `--skip-torch` leaves out `vpr-train`, the one crate that links libtorch.
+/// libraries; `--skip-torch` leaves out `vpr-train`, the one crate that links libtorch, and
+/// the tests of `vpr-tests`, whose end-to-end runs train through `vpr train`.
 fn steps(skip_torch: bool) -> Vec<(&'static str, Vec<&'static str>)> {
     let features: &[&str] = if skip_torch {
         &["--exclude", "vpr-train", "--all-features"]
@@ -26,6 +27,11 @@ fn steps(skip_torch: bool) -> Vec<(&'static str, Vec<&'static str>)> {
         &["--all-features"]
     };
     let with = |head: &[&'static str], tail: &[&'static str]| [head, features, tail].concat();
+    let tested: &[&str] = if skip_torch {
+        &["--exclude", "vpr-tests"]
+    } else {
+        &[]
+    };
     vec![
         ("fmt", vec!["fmt", "--all", "--", "--check"]),
         (
@@ -35,7 +41,7 @@ fn steps(skip_torch: bool) -> Vec<(&'static str, Vec<&'static str>)> {
                 &["--", "-D", "warnings"],
             ),
         ),
-        ("test", with(&["test", "--workspace"], &[])),
+        ("test", with(&["test", "--workspace"], tested)),
         // Run again under `VPR_SIMD=scalar` (see `run`): the kernels' plain paths.
         (
             SCALAR_STEP,
@@ -82,6 +88,11 @@ fn lacking(cpuinfo: &str) -> Vec<&'static str> {
 pub fn run(root: &std::path::Path, args: &TestArgs) -> Result<()> {
     println!("xtask test: step setup");
     let env = setup::run(&args.setup).context("step setup failed")?;
+    if args.setup.skip_torch {
+        println!(
+            "xtask test: --skip-torch: vpr-train, the end-to-end tests of vpr-tests (they run `vpr train`) and the upstream check are not run"
+        );
+    }
     for (name, cargo_args) in steps(args.setup.skip_torch) {
         println!("xtask test: step {name}: cargo {}", cargo_args.join(" "));
         let mut env = env.clone();
@@ -120,6 +131,28 @@ pub fn run(root: &std::path::Path, args: &TestArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn skip_torch_leaves_out_what_needs_libtorch_and_nothing_else() {
+        let args = |name: &str, skip: bool| {
+            steps(skip)
+                .into_iter()
+                .find(|(n, _)| *n == name)
+                .map(|(_, a)| a)
+                .unwrap()
+        };
+        assert!(!args("test", false).contains(&"--exclude"));
+        let test = args("test", true);
+        for excluded in ["vpr-train", "vpr-tests"] {
+            assert!(
+                test.windows(2).any(|w| w == ["--exclude", excluded]),
+                "{test:?}"
+            );
+        }
+        let clippy = args("clippy", true);
+        assert!(clippy.windows(2).any(|w| w == ["--exclude", "vpr-train"]));
+        assert!(!clippy.contains(&"vpr-tests"), "{clippy:?}");
+    }
 
     #[test]
     fn lacking_lists_the_kernel_features_absent_from_the_flags() {
