@@ -90,7 +90,8 @@ pub fn check_library(path: &Path) -> Result<()> {
     }
 }
 
-/// The process's ONNX Runtime environment, loading the library on first use.
+/// The process's ONNX Runtime environment, loading the library on first use; an error (saying
+/// what a user of the program can do) when the program named none with [`use_library`].
 pub fn environment() -> Result<&'static Environment> {
     if let Some(env) = ENV.get() {
         return Ok(env);
@@ -101,7 +102,7 @@ pub fn environment() -> Result<&'static Environment> {
     }
     let path = library().ok_or_else(|| DescriptorError::OnnxRuntime {
         reason: format!(
-            "no library was named (the program calls `onnx::runtime::use_library`); {}",
+            "no onnx runtime library was found for this program; {}",
             how_to_fix()
         ),
     })?;
