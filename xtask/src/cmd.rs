@@ -22,6 +22,19 @@ where
     command
 }
 
+/// The `LIBTORCH` that `.cargo/unset.toml` gives every process cargo runs before setup (`cargo
+/// xtask` itself included): a placeholder, not a user's choice.
+pub const LIBTORCH_PLACEHOLDER: &str = "libtorch-not-found--run-cargo-xtask-setup";
+
+/// Whether this process's environment sets `name` to a value of the user's: cargo's placeholder
+/// `LIBTORCH` does not count, so that setup's path replaces it in the children.
+fn set_by_user(name: &str) -> bool {
+    match std::env::var_os(name) {
+        None => false,
+        Some(value) => !(name == "LIBTORCH" && value == LIBTORCH_PLACEHOLDER),
+    }
+}
+
 /// Environment variables to give a child process unless the caller's environment sets them.
 #[derive(Debug, Clone, Default)]
 pub struct Env {
@@ -57,7 +70,7 @@ impl Env {
         for (name, value) in &self.vars {
             let overridden =
                 self.forced.iter().any(|(n, _)| n == name) || self.removed.contains(name);
-            if std::env::var_os(name).is_none() && !overridden {
+            if !set_by_user(name) && !overridden {
                 command.env(name, value);
             }
         }
@@ -110,6 +123,15 @@ pub fn output(command: &mut Command) -> Result<Output> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_placeholder_is_the_one_cargo_gives_before_setup() {
+        let unset = include_str!("../../.cargo/unset.toml");
+        assert!(
+            unset.contains(&format!("LIBTORCH = \"{LIBTORCH_PLACEHOLDER}\"")),
+            "{unset}"
+        );
+    }
 
     #[test]
     fn env_first_value_wins_and_process_env_is_kept() {

@@ -27,7 +27,7 @@ use serde_json::{Value, json};
 
 use crate::dsift::{self, GreyImage, PhowOptions};
 use crate::kmeans::KMeansOptions;
-use crate::learn::{self, Learned, Training, stack_whitening, unstack_whitening};
+use crate::learn::{self, Learned, Training, unstack_whitening};
 use crate::technique::{MAX_SIDE, MAX_TRAINING_ROWS, Technique};
 use crate::vlad::{self, HardVlad, PcaWhitening, Vocabulary};
 use crate::{DescriptorError, Result};
@@ -328,13 +328,7 @@ impl DenseVladSpec {
             let stacked = training.learned(Learned::Whitening, identity, &mut || {
                 let rows = self.training_vlads(training, &vocabulary)?;
                 training.say(&format!("learning the pca-whitening of {n} vlad vectors"));
-                let p = self
-                    .train_pca(rows.view())?
-                    .ok_or(DescriptorError::Training {
-                        what: "pca-whitening",
-                        reason: "no whitening was fitted".into(),
-                    })?;
-                Ok(stack_whitening(&p))
+                Ok(learn::fitted_whitening(self.train_pca(rows.view())?)?)
             })?;
             Some(unstack_whitening(&stacked)?)
         } else {

@@ -91,6 +91,16 @@ pub fn stack_whitening(p: &PcaWhitening) -> Array2<f32> {
     out
 }
 
+/// A fit's whitening, stacked to be kept: `None` (a fit asked for one but gave none) is an
+/// error.
+pub(crate) fn fitted_whitening(fitted: Option<PcaWhitening>) -> crate::Result<Array2<f32>> {
+    let p = fitted.ok_or(DescriptorError::Training {
+        what: "pca-whitening",
+        reason: "no whitening was fitted".into(),
+    })?;
+    Ok(stack_whitening(&p))
+}
+
 /// The whitening [`stack_whitening`] stacked.
 pub fn unstack_whitening(stacked: &Array2<f32>) -> crate::Result<PcaWhitening> {
     if stacked.nrows() < 2 {

@@ -51,7 +51,7 @@ use serde_json::{Value, json};
 use sha2::{Digest, Sha256};
 
 use crate::kmeans::KMeansOptions;
-use crate::learn::{self, Learned, Training, stack_whitening, unstack_whitening};
+use crate::learn::{self, Learned, Training, unstack_whitening};
 use crate::technique::{MAX_SIDE, MAX_TRAINING_ROWS, Technique};
 use crate::vlad::{Assignment, PcaWhitening, Vocabulary};
 use crate::{DescriptorError, Result};
@@ -1284,11 +1284,7 @@ impl LazyOnnx {
                 let rows = t.describe_pooled_all(n, |i| training.load(i), &|| bar.inc())?;
                 bar.finish();
                 training.say(&format!("learning the pca-whitening of {n} training rows"));
-                let p = t.fit_pca(rows.view())?.ok_or(DescriptorError::Training {
-                    what: "pca-whitening",
-                    reason: "no whitening was fitted".into(),
-                })?;
-                Ok(stack_whitening(&p))
+                Ok(learn::fitted_whitening(t.fit_pca(rows.view())?)?)
             })?;
             let pca = Arc::new(unstack_whitening(&stacked)?);
             if let Some(t) = self.loaded.get_mut() {

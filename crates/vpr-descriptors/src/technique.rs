@@ -58,7 +58,8 @@ pub trait Technique: Send + Sync {
     /// The length of a first-stage row, for a technique whose last step is better run over
     /// many images at once (a projection: one matrix product instead of a matrix–vector
     /// product per image, which reads the whole matrix each time); `None` (the default) for
-    /// one stage. [`describe_all`] and [`describe_blocks`] then describe
+    /// one stage. The default [`describe_rows`](Self::describe_rows), which [`describe_all`] and
+    /// [`describe_blocks`] use, then describes
     /// [`describe_stage_into`](Self::describe_stage_into) per image and
     /// [`finish_rows`](Self::finish_rows) per block; the rows equal
     /// [`describe_into`](Self::describe_into)'s up to rounding.

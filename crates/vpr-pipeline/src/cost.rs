@@ -98,7 +98,7 @@ impl Pipeline {
             .iter()
             .map(|&q| Ok((q, vpr_data::dataset::load_image(&sd.ds.queries()[q])?)))
             .collect::<Result<std::collections::BTreeMap<_, _>>>()?;
-        // A network's one image is a batch of one.
+        // One query at a time, as the online path describes it (a network's batch of one).
         let describe_ms = median_ms(&queries, |q| {
             drop(technique.describe(&images[&q])?);
             Ok(())

@@ -98,12 +98,6 @@ pub enum PipelineError {
         "this technique learns from training images: use it in an experiment, or with `vpr similarity --dataset DIR` (which learns from DIR's references)"
     )]
     NoTraining,
-    /// A whitening's fit gave none although the technique asks for one.
-    #[error("technique `{technique}`: the whitening's fit returned nothing")]
-    NoWhitening {
-        /// The technique.
-        technique: String,
-    },
     /// An experiment has no combined dataset, so nothing to learn or fit on.
     #[error("experiment `{experiment}` has no combined dataset to learn from")]
     NoCombinedDataset {

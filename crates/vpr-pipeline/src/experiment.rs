@@ -78,7 +78,8 @@ pub struct ExperimentRun<'p> {
 }
 
 impl<'p> ExperimentRun<'p> {
-    /// Opens the experiment's datasets and builds its techniques (learned ones learn from the training split, or load what the store holds).
+    /// Opens the experiment's datasets and builds its techniques (learned ones learn from the
+    /// training split, or load what the store holds).
     pub fn open(pipeline: &'p Pipeline, experiment: Experiment) -> Result<Self> {
         let datasets = OpenDataset::open_all(pipeline, &experiment.datasets)?;
         let training = Training::experiment(&experiment, &datasets);

@@ -148,12 +148,18 @@ impl vpr_descriptors::learn::Training for Learning<'_> {
     fn learned(
         &self,
         part: Learned,
-        mut identity: Value,
+        identity: Value,
         learn: &mut dyn FnMut() -> Result<Array2<f32>>,
     ) -> Result<Array2<f32>> {
-        if let Some(fields) = identity.as_object_mut() {
-            fields.insert("images".into(), self.images.identity.clone());
-        }
+        // The training images always enter the key: beside the technique's fields, or around
+        // an identity that is not an object.
+        let identity = match identity {
+            Value::Object(mut fields) => {
+                fields.insert("images".into(), self.images.identity.clone());
+                Value::Object(fields)
+            }
+            other => json!({ "identity": other, "images": self.images.identity }),
+        };
         let key = ArtifactKey::new("_", self.technique, part.key(), &identity);
         self.pipeline
             .store()

@@ -5,8 +5,8 @@ use std::path::Path;
 
 use ndarray::Array2;
 use serde_json::json;
-use vpr_data::{DataError, Dataset, content_checksum, read_precomputed};
-use vpr_descriptors::{DescriptorError, describe_all};
+use vpr_data::{Dataset, content_checksum, read_precomputed};
+use vpr_descriptors::describe_all;
 use vpr_project::{ArtifactKey, DatasetEntry};
 
 use crate::technique::Built;
@@ -73,9 +73,8 @@ impl Pipeline {
                 let bar = self
                     .observer()
                     .start(paths.len() as u64, &format!("{name} {what}"));
-                let load = |i: usize| -> std::result::Result<_, StageError> {
-                    Ok(vpr_data::dataset::load_image(&paths[i])?)
-                };
+                let load =
+                    |i: usize| -> Result<_> { Ok(vpr_data::dataset::load_image(&paths[i])?) };
                 let tick = || bar.inc();
                 let out = describe_all(built.technique(name)?, paths.len(), load, &tick)?;
                 bar.finish();
@@ -114,25 +113,5 @@ impl Pipeline {
         let m = built.technique(name)?.similarity(q.view(), r.view())?;
         self.store().save_array(&key, &m)?;
         Ok(m)
-    }
-}
-
-/// An error of either the data or the descriptor layer, for [`describe_all`].
-#[derive(Debug, thiserror::Error)]
-pub(crate) enum StageError {
-    /// Reading an image failed.
-    #[error(transparent)]
-    Data(#[from] DataError),
-    /// Describing it failed.
-    #[error(transparent)]
-    Descriptor(#[from] DescriptorError),
-}
-
-impl From<StageError> for PipelineError {
-    fn from(e: StageError) -> Self {
-        match e {
-            StageError::Data(e) => e.into(),
-            StageError::Descriptor(e) => e.into(),
-        }
     }
 }

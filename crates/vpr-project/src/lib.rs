@@ -3,7 +3,8 @@
 //! mirror, a public archive and the recipe that derives the dataset from it, a download) and
 //! the artifact store that keeps what was computed, keyed by what determines it.
 //!
-//! It stands on `vpr-data` and holds everything of the toolkit that reaches the network or
+//! It stands on `vpr-data` (and on `vpr-classifier`, whose `ClassifierParams` an experiment's
+//! `[classifier]` table is) and holds everything of the toolkit that reaches the network or
 //! unpacks archives, so that crates which only read datasets (`vpr-labels`, `vpr-localize`) do
 //! not pull in an HTTP client.
 //!
