@@ -88,6 +88,19 @@ impl Splits {
         }
     }
 
+    /// The counts of the paper's Table I: train `⌊0.6 n⌋`, validation `⌊0.2 n⌋ − 1`, test the
+    /// rest, which reproduces all four of its rows (its validation split is one query short of
+    /// [`geographic`](Self::geographic)'s). Fewer than 10 queries leave validation empty.
+    pub fn table_one(n_queries: usize) -> Self {
+        let train = n_queries * 3 / 5;
+        let val = (n_queries / 5).saturating_sub(1);
+        Splits {
+            train: 0..train,
+            val: train..train + val,
+            test: train + val..n_queries,
+        }
+    }
+
     /// A test-only dataset: every query is a test query.
     pub fn test_only(n_queries: usize) -> Self {
         Splits {
@@ -128,6 +141,27 @@ mod tests {
         );
         assert_eq!(s.test, 0..210);
         assert!(s.train.is_empty() && s.val.is_empty());
+    }
+
+    #[test]
+    fn table_one_gives_the_papers_counts() {
+        // Gardens Point, Nordland, Pittsburgh and SFU Mountain as Table I lists them.
+        for (n, want) in [
+            (200, (120, 39, 41)),
+            (2760, (1656, 551, 553)),
+            (1000, (600, 199, 201)),
+            (238, (142, 46, 50)),
+        ] {
+            let s = Splits::table_one(n);
+            assert_eq!((s.train.len(), s.val.len(), s.test.len()), want, "{n}");
+            assert_eq!(
+                (s.train.start, s.val.start, s.test.end),
+                (0, s.train.end, n)
+            );
+            assert_eq!(s.val.end, s.test.start);
+        }
+        assert_eq!(Splits::table_one(9).val.len(), 0);
+        assert_eq!(Splits::table_one(0).test, 0..0);
     }
 
     #[test]

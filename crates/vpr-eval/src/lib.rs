@@ -28,6 +28,7 @@ pub mod cost;
 pub mod figures;
 pub mod pr;
 pub mod report;
+pub mod stats;
 pub mod strategies;
 
 #[cfg(feature = "figures")]
@@ -126,6 +127,12 @@ pub enum EvalError {
     NoCorrectRetrieval {
         /// The number of queries.
         queries: usize,
+    },
+    /// Bootstrap settings out of range.
+    #[error("invalid bootstrap setting: {reason}")]
+    Bootstrap {
+        /// What is wrong.
+        reason: String,
     },
     /// A figure cannot be drawn or written.
     #[error("cannot draw figure {path}: {reason}")]

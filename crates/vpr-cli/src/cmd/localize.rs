@@ -97,6 +97,12 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
         techniques.insert(name, b.technique(name)?);
     }
     let localizer = Localizer::new(&db, |name| techniques.get(name).copied())?;
+    let static_pair = db
+        .index
+        .candidates
+        .iter()
+        .position(|c| *c == db.index.static_pair)
+        .context("the database's static pair is not one of its candidates")?;
     let (paths, ground_truth) = queries(&pipeline, ctx, &args, &db)?;
     let mut printer = Printer {
         out: std::io::stdout().lock(),
@@ -107,12 +113,6 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
     };
     let k = args.top.get();
     if args.compare {
-        let static_pair = db
-            .index
-            .candidates
-            .iter()
-            .position(|c| *c == db.index.static_pair)
-            .context("the database's static pair is not one of its candidates")?;
         compare(&localizer, static_pair, k, paths, &mut printer)?;
     } else {
         for (i, path) in paths.enumerate() {

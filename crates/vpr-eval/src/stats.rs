@@ -1,0 +1,322 @@
+//! The uncertainty of a Recall@1 over test queries: a percentile-bootstrap interval of one
+//! strategy's hit rate, a paired-bootstrap interval of the difference of two strategies' hit
+//! rates on the same queries, and McNemar's exact test of that difference.
+//!
+//! Each query's outcome is a hit or a miss. A bootstrap resample draws the queries' indices with
+//! replacement; the paired bootstrap draws one set of indices for both strategies, so that what
+//! the strategies share (the query's difficulty) cancels. The interval is the
+//! `(1 − level) / 2` and `(1 + level) / 2` percentiles of the resampled statistic, interpolated
+//! linearly between order statistics (numpy's default `percentile` method).
+//!
+//! The resampling stream is SplitMix64 (Steele, Lea & Flood, OOPSLA 2014) seeded by the spec,
+//! an index drawn as `(x · n) >> 64` (Lemire's multiply-shift). Both are written out here rather
+//! than taken from `rand` so that the stream is a fixed contract an independent script can
+//! reproduce exactly (`tests/fixtures/stats/generate.py` does, with numpy and scipy): `rand`
+//! documents its range sampling as free to change between versions.
+
+use crate::EvalError;
+
+/// Unchecked bootstrap settings, as an experiment gives them.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BootstrapParams {
+    /// Resamples drawn.
+    pub resamples: usize,
+    /// The interval's coverage, in (0, 1).
+    pub level: f64,
+    /// Seed of the resampling stream.
+    pub seed: u64,
+}
+
+impl Default for BootstrapParams {
+    /// 10,000 resamples, 95 %, seed 0.
+    fn default() -> Self {
+        BootstrapParams {
+            resamples: 10_000,
+            level: 0.95,
+            seed: 0,
+        }
+    }
+}
+
+/// The most resamples a bootstrap may draw.
+pub const MAX_RESAMPLES: usize = 1_000_000;
+
+/// Checked bootstrap settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BootstrapSpec {
+    resamples: usize,
+    level: f64,
+    seed: u64,
+}
+
+impl BootstrapParams {
+    /// Checks that there are 1..=[`MAX_RESAMPLES`] resamples and the level lies in (0, 1).
+    pub fn validate(self) -> Result<BootstrapSpec, EvalError> {
+        if !(1..=MAX_RESAMPLES).contains(&self.resamples) {
+            return Err(EvalError::Bootstrap {
+                reason: format!("{} resamples, outside [1, {MAX_RESAMPLES}]", self.resamples),
+            });
+        }
+        if !(self.level > 0.0 && self.level < 1.0) {
+            return Err(EvalError::Bootstrap {
+                reason: format!("level {} outside (0, 1)", self.level),
+            });
+        }
+        Ok(BootstrapSpec {
+            resamples: self.resamples,
+            level: self.level,
+            seed: self.seed,
+        })
+    }
+}
+
+/// A two-sided interval of a statistic.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Interval {
+    /// Its lower end.
+    pub low: f64,
+    /// Its upper end.
+    pub high: f64,
+}
+
+impl Interval {
+    /// Whether `x` lies in the interval, ends included.
+    pub fn contains(&self, x: f64) -> bool {
+        self.low <= x && x <= self.high
+    }
+}
+
+/// SplitMix64: the resampling stream (see the module docs for why it is written out).
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    /// An index in `0..n` by multiply-shift.
+    fn index(&mut self, n: usize) -> usize {
+        ((u128::from(self.next()) * n as u128) >> 64) as usize
+    }
+}
+
+/// The fraction of hits.
+fn hit_rate(hits: &[bool]) -> f64 {
+    hits.iter().filter(|&&h| h).count() as f64 / hits.len() as f64
+}
+
+/// The `q`-quantile (0 ≤ q ≤ 1) of sorted values, linear between order statistics.
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let at = q * (sorted.len() - 1) as f64;
+    let below = at.floor() as usize;
+    let above = (below + 1).min(sorted.len() - 1);
+    sorted[below] + (at - below as f64) * (sorted[above] - sorted[below])
+}
+
+/// The interval of the resampled `statistic` of the per-query `values` (one per query; the
+/// statistic is the mean of the chosen queries' values).
+fn bootstrap(values: &[f64], spec: BootstrapSpec) -> Interval {
+    let n = values.len();
+    let mut stream = SplitMix64(spec.seed);
+    let mut means: Vec<f64> = (0..spec.resamples)
+        .map(|_| (0..n).map(|_| values[stream.index(n)]).sum::<f64>() / n as f64)
+        .collect();
+    means.sort_by(f64::total_cmp);
+    let tail = (1.0 - spec.level) / 2.0;
+    Interval {
+        low: quantile(&means, tail),
+        high: quantile(&means, 1.0 - tail),
+    }
+}
+
+/// The percentile-bootstrap interval of the hit rate of `hits` (one outcome per query).
+pub fn hit_rate_interval(hits: &[bool], spec: BootstrapSpec) -> Result<Interval, EvalError> {
+    if hits.is_empty() {
+        return Err(EvalError::NoQueries);
+    }
+    let values: Vec<f64> = hits.iter().map(|&h| f64::from(u8::from(h))).collect();
+    Ok(bootstrap(&values, spec))
+}
+
+/// Checks that two strategies' outcomes are of the same, non-empty set of queries.
+fn paired(a: &[bool], b: &[bool]) -> Result<(), EvalError> {
+    if a.len() != b.len() {
+        return Err(EvalError::LengthMismatch {
+            what: "the second strategy's outcomes",
+            len: b.len(),
+            expected: a.len(),
+        });
+    }
+    if a.is_empty() {
+        return Err(EvalError::NoQueries);
+    }
+    Ok(())
+}
+
+/// The paired-bootstrap interval of `hit_rate(a) − hit_rate(b)`, `a` and `b` the outcomes of
+/// two strategies on the same queries, in the same order.
+pub fn difference_interval(
+    a: &[bool],
+    b: &[bool],
+    spec: BootstrapSpec,
+) -> Result<Interval, EvalError> {
+    paired(a, b)?;
+    let values: Vec<f64> = a
+        .iter()
+        .zip(b)
+        .map(|(&x, &y)| f64::from(u8::from(x)) - f64::from(u8::from(y)))
+        .collect();
+    Ok(bootstrap(&values, spec))
+}
+
+/// The difference of two strategies' hit rates on the same queries, with its interval and
+/// McNemar's p-value.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PairedDifference {
+    /// `hit_rate(a) − hit_rate(b)`.
+    pub difference: f64,
+    /// Its paired-bootstrap interval.
+    pub interval: Interval,
+    /// Queries only `a` localises.
+    pub only_a: usize,
+    /// Queries only `b` localises.
+    pub only_b: usize,
+    /// McNemar's exact two-sided p-value.
+    pub p_value: f64,
+}
+
+/// [`difference_interval`] and [`mcnemar_exact`] of two strategies' outcomes.
+pub fn paired_difference(
+    a: &[bool],
+    b: &[bool],
+    spec: BootstrapSpec,
+) -> Result<PairedDifference, EvalError> {
+    let interval = difference_interval(a, b, spec)?;
+    let (only_a, only_b) = discordant(a, b);
+    Ok(PairedDifference {
+        difference: hit_rate(a) - hit_rate(b),
+        interval,
+        only_a,
+        only_b,
+        p_value: mcnemar_exact(a, b)?,
+    })
+}
+
+/// The discordant queries: those only `a` localises, and those only `b` does.
+fn discordant(a: &[bool], b: &[bool]) -> (usize, usize) {
+    let only_a = a.iter().zip(b).filter(|&(&x, &y)| x && !y).count();
+    let only_b = a.iter().zip(b).filter(|&(&x, &y)| !x && y).count();
+    (only_a, only_b)
+}
+
+/// McNemar's exact test of two strategies on the same queries: the two-sided binomial test
+/// (p = ½) of the discordant queries, `min(1, 2 · P(X ≤ min(only_a, only_b)))` with
+/// `X ~ Binomial(only_a + only_b, ½)`; 1 when no query is discordant. Summed in log space, so
+/// thousands of discordant queries do not underflow.
+pub fn mcnemar_exact(a: &[bool], b: &[bool]) -> Result<f64, EvalError> {
+    paired(a, b)?;
+    let (only_a, only_b) = discordant(a, b);
+    let n = only_a + only_b;
+    if n == 0 {
+        return Ok(1.0);
+    }
+    let k = only_a.min(only_b);
+    // log P(X = i), from log P(X = 0) = −n ln 2 by the ratio (n − i + 1) / i.
+    let mut log_pmf = Vec::with_capacity(k + 1);
+    let mut at = -(n as f64) * std::f64::consts::LN_2;
+    log_pmf.push(at);
+    for i in 1..=k {
+        at += ((n - i + 1) as f64).ln() - (i as f64).ln();
+        log_pmf.push(at);
+    }
+    let top = log_pmf.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let tail = top.exp() * log_pmf.iter().map(|l| (l - top).exp()).sum::<f64>();
+    Ok((2.0 * tail).min(1.0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(resamples: usize, seed: u64) -> BootstrapSpec {
+        BootstrapParams {
+            resamples,
+            level: 0.95,
+            seed,
+        }
+        .validate()
+        .unwrap()
+    }
+
+    #[test]
+    fn splitmix64_is_the_published_stream() {
+        // The first outputs for seed 0 in the reference implementation (Vigna's splitmix64.c).
+        let mut s = SplitMix64(0);
+        assert_eq!(s.next(), 0xe220_a839_7b1d_cdaf);
+        assert_eq!(s.next(), 0x6e78_9e6a_a1b9_65f4);
+        assert_eq!(s.next(), 0x06c4_5d18_8009_454f);
+    }
+
+    #[test]
+    fn the_interval_holds_the_hit_rate_and_narrows_with_more_queries() {
+        let few: Vec<bool> = (0..40).map(|i| i % 3 != 0).collect();
+        let many: Vec<bool> = (0..4000).map(|i| i % 3 != 0).collect();
+        let a = hit_rate_interval(&few, spec(2000, 1)).unwrap();
+        let b = hit_rate_interval(&many, spec(2000, 1)).unwrap();
+        assert!(a.contains(hit_rate(&few)) && b.contains(hit_rate(&many)));
+        assert!(b.high - b.low < (a.high - a.low) / 5.0);
+        // Deterministic for a seed.
+        assert_eq!(a, hit_rate_interval(&few, spec(2000, 1)).unwrap());
+    }
+
+    #[test]
+    fn identical_strategies_differ_by_nothing() {
+        let hits: Vec<bool> = (0..50).map(|i| i % 4 == 0).collect();
+        let d = paired_difference(&hits, &hits, spec(500, 3)).unwrap();
+        assert_eq!(d.difference, 0.0);
+        assert_eq!((d.interval.low, d.interval.high), (0.0, 0.0));
+        assert_eq!((d.only_a, d.only_b, d.p_value), (0, 0, 1.0));
+    }
+
+    #[test]
+    fn mcnemar_matches_the_binomial_by_hand() {
+        // 1 query only a localises, 6 only b: 2 · (1 + 7) / 2^7 = 0.125.
+        let a = [true, false, false, false, false, false, false, true];
+        let b = [false, true, true, true, true, true, true, true];
+        let close = |p: f64| (p - 0.125).abs() < 1e-12;
+        assert!(close(mcnemar_exact(&a, &b).unwrap()));
+        assert!(close(mcnemar_exact(&b, &a).unwrap()));
+        // Many discordant queries, evenly split: p = 1 (capped), and no underflow far apart.
+        let n = 5000;
+        let even: Vec<bool> = (0..n).map(|i| i % 2 == 0).collect();
+        let odd: Vec<bool> = (0..n).map(|i| i % 2 == 1).collect();
+        assert_eq!(mcnemar_exact(&even, &odd).unwrap(), 1.0);
+        let lopsided: Vec<bool> = (0..n).map(|i| i % 10 != 0).collect();
+        let p = mcnemar_exact(&lopsided, &vec![false; n]).unwrap();
+        assert!(p == 0.0 || (p > 0.0 && p < 1e-300), "{p}");
+    }
+
+    #[test]
+    fn bad_settings_and_unpaired_outcomes_are_refused() {
+        for (resamples, level) in [
+            (0, 0.95),
+            (MAX_RESAMPLES + 1, 0.95),
+            (10, 1.0),
+            (10, f64::NAN),
+        ] {
+            let p = BootstrapParams {
+                resamples,
+                level,
+                seed: 0,
+            };
+            assert!(p.validate().is_err(), "{p:?}");
+        }
+        assert!(mcnemar_exact(&[true], &[true, false]).is_err());
+        assert!(hit_rate_interval(&[], spec(10, 0)).is_err());
+    }
+}
