@@ -342,14 +342,7 @@ fn pca_whitening_is_learned_from_the_pooled_rows_and_applied_after_them() {
     };
     let mut t = p.validate().unwrap();
     assert_eq!(t.pooled_dim(), 12);
-    let images: Vec<DynamicImage> = (0..6u8)
-        .map(|k| {
-            DynamicImage::ImageRgb8(RgbImage::from_fn(3, 2, |x, y| {
-                let v = ((x * 37 + y * 91 + u32::from(k) * 53) % 251) as u8;
-                Rgb([v, v.wrapping_mul(3), 255 - v])
-            }))
-        })
-        .collect();
+    let images = six_images();
     let load = |i: usize| Ok::<_, DescriptorError>(images[i].clone());
     let err = t.describe_all(6, load, &|| {}).unwrap_err().to_string();
     assert!(err.contains("pca-whitening is not learned yet"), "{err}");
@@ -377,8 +370,20 @@ fn pca_whitening_is_learned_from_the_pooled_rows_and_applied_after_them() {
     );
 }
 
+/// Six small distinct images, the training set of the learning tests.
+fn six_images() -> Vec<DynamicImage> {
+    (0..6u8)
+        .map(|k| {
+            DynamicImage::ImageRgb8(RgbImage::from_fn(3, 2, |x, y| {
+                let v = ((x * 37 + y * 91 + u32::from(k) * 53) % 251) as u8;
+                Rgb([v, v.wrapping_mul(3), 255 - v])
+            }))
+        })
+        .collect()
+}
+
 /// `LazyOnnx::fit` learns the vocabulary, then the whitening, exactly as the steps composed by
-/// hand, and loads the network only when it learns something.
+/// hand.
 #[test]
 fn a_lazy_technique_fits_as_its_steps_compose() {
     if !runtime_present() {
@@ -392,14 +397,7 @@ fn a_lazy_technique_fits_as_its_steps_compose() {
         pca_whiten: Some(3),
         ..conv()
     };
-    let images: Vec<DynamicImage> = (0..6u8)
-        .map(|k| {
-            DynamicImage::ImageRgb8(RgbImage::from_fn(3, 2, |x, y| {
-                let v = ((x * 37 + y * 91 + u32::from(k) * 53) % 251) as u8;
-                Rgb([v, v.wrapping_mul(3), 255 - v])
-            }))
-        })
-        .collect();
+    let images = six_images();
     let load = |i: usize| Ok::<_, DescriptorError>(images[i].clone());
     let mut by_hand = p.clone().validate().unwrap();
     let features = by_hand
