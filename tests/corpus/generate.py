@@ -325,6 +325,7 @@ manifests("hidden-deep", experiment=EXPERIMENT + "[classifier]\nhidden = [8, 8, 
 manifests("batch-zero", experiment=EXPERIMENT + "[classifier]\nbatch_size = 0\n")
 manifests("epochs-huge", experiment=EXPERIMENT + "[classifier]\nmax_epochs = 1000000000\n")
 manifests("pca-zero", experiment=EXPERIMENT + "[classifier]\npca_dims = 0\n")
+manifests("paper-with-split", experiment='protocol = "paper"\n' + EXPERIMENT + "[split]\ntrain = 0.7\nval = 0.1\n")
 manifests("sad-huge", techniques=TECHNIQUES.replace('kind = "sad"', 'kind = "sad"\nparams = { width = 100000, height = 100000 }'))
 manifests("hog-huge", techniques=TECHNIQUES.replace('kind = "hog"', 'kind = "hog"\nparams = { size = 1048576 }'))
 manifests("unknown-kind", techniques=TECHNIQUES.replace('kind = "hog"', 'kind = "sift"'))

@@ -36,11 +36,24 @@ impl Default for SplitParams {
     }
 }
 
-/// Validated split fractions.
+/// A validated split: fractions, or the counts of the paper's Table I.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SplitSpec {
     train: f64,
     val: f64,
+    table_one: bool,
+}
+
+impl SplitSpec {
+    /// The paper's Table I counts ([`Splits::table_one`]) in place of the fractions.
+    pub fn table_one() -> Self {
+        let p = SplitParams::default();
+        SplitSpec {
+            train: p.train,
+            val: p.val,
+            table_one: true,
+        }
+    }
 }
 
 impl SplitParams {
@@ -58,6 +71,7 @@ impl SplitParams {
         Ok(SplitSpec {
             train: self.train,
             val: self.val,
+            table_one: false,
         })
     }
 }
@@ -75,8 +89,12 @@ pub struct Splits {
 
 impl Splits {
     /// Splits `n_queries` by order: the first `train` share, the next `val` share, the rest.
-    /// Boundaries are `floor(n · fraction)`, as the paper's `int()` slicing gives.
+    /// Boundaries are `floor(n · fraction)`, as the paper's `int()` slicing gives; a
+    /// [`SplitSpec::table_one`] spec gives [`Splits::table_one`]'s counts instead.
     pub fn geographic(n_queries: usize, spec: SplitSpec) -> Self {
+        if spec.table_one {
+            return Self::table_one(n_queries);
+        }
         // The small epsilon keeps 0.7 + 0.1 of 10 queries at 8, not 7.99… → 7.
         let cut = |f: f64| ((n_queries as f64 * f + 1e-9).floor() as usize).min(n_queries);
         let a = cut(spec.train);
@@ -161,6 +179,8 @@ mod tests {
             assert_eq!(s.val.end, s.test.start);
         }
         assert_eq!(Splits::table_one(9).val.len(), 0);
+        let by_spec = Splits::for_role(DatasetRole::Combined, 238, SplitSpec::table_one());
+        assert_eq!(by_spec, Splits::table_one(238));
         assert_eq!(Splits::table_one(0).test, 0..0);
     }
 

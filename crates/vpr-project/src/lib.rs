@@ -42,7 +42,7 @@ pub use derive::{Recipe, SourcePath};
 pub use error::{ProjectError, Result};
 pub use manifest::{
     DatasetEntry, DatasetSource, Experiment, ExperimentParams, Manifests, Missing, NeededFile,
-    TechniqueEntry, TechniqueKind,
+    Protocol, TechniqueEntry, TechniqueKind,
 };
 pub use store::{ArtifactKey, ArtifactRecord, ArtifactStore};
 pub use upstream::{SourceEntry, Upstream};

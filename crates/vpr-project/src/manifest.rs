@@ -229,6 +229,24 @@ pub struct ExperimentDataset {
     pub role: DatasetRole,
 }
 
+/// Whose protocol an experiment follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Protocol {
+    /// The toolkit's: splits by the experiment's fractions.
+    #[default]
+    Toolkit,
+    /// The paper's exactly: Table I's split counts (`vpr_data::Splits::table_one`).
+    Paper,
+}
+
+impl Protocol {
+    /// Whether this is the toolkit's protocol (the default, left out when written).
+    pub fn is_toolkit(&self) -> bool {
+        *self == Protocol::Toolkit
+    }
+}
+
 /// An experiment as written in `experiments/NAME.toml`, not yet checked.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -248,7 +266,11 @@ pub struct ExperimentParams {
     /// precomputed files hold scores, not descriptors, so an experiment on them names a proxy.)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub features: Option<String>,
-    /// Split fractions of combined datasets.
+    /// Whose protocol the experiment follows: the toolkit's, or the paper's exactly.
+    #[serde(default, skip_serializing_if = "Protocol::is_toolkit")]
+    pub protocol: Protocol,
+    /// Split fractions of combined datasets (the toolkit's protocol only: the paper's uses
+    /// Table I's counts).
     #[serde(default)]
     pub split: SplitParams,
     /// Classifier settings.
@@ -691,10 +713,19 @@ impl Manifests {
             .classifier
             .validate()
             .map_err(|e| invalid(e.to_string()))?;
-        let split = params
-            .split
-            .validate()
-            .map_err(|e| invalid(e.to_string()))?;
+        let split = match params.protocol {
+            Protocol::Toolkit => params
+                .split
+                .validate()
+                .map_err(|e| invalid(e.to_string()))?,
+            Protocol::Paper if params.split != SplitParams::default() => {
+                return Err(invalid(
+                    "protocol `paper` splits by Table I's counts: remove the experiment's `split`"
+                        .into(),
+                ));
+            }
+            Protocol::Paper => SplitSpec::table_one(),
+        };
         Ok(Experiment {
             path,
             params,
@@ -920,6 +951,15 @@ paths = ["a/**"]
     fn paper_experiment_resolves_to_its_techniques() {
         let m = repo();
         let e = m.experiment("paper").unwrap();
+        assert_eq!(e.params.protocol, Protocol::Paper);
+        assert_eq!(e.split, SplitSpec::table_one());
+        assert!(
+            m.experiment("default")
+                .unwrap()
+                .params
+                .protocol
+                .is_toolkit()
+        );
         let names: Vec<&str> = e.techniques().iter().map(|t| t.name.as_str()).collect();
         assert_eq!(
             names,
