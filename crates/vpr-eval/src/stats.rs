@@ -29,13 +29,9 @@ pub struct BootstrapParams {
 }
 
 impl Default for BootstrapParams {
-    /// 10,000 resamples, 95 %, seed 0.
+    /// 10,000 resamples, 95 %, seed 0 ([`BootstrapSpec::default`]).
     fn default() -> Self {
-        BootstrapParams {
-            resamples: 10_000,
-            level: 0.95,
-            seed: 0,
-        }
+        BootstrapSpec::default().params()
     }
 }
 
@@ -71,8 +67,30 @@ impl BootstrapParams {
     }
 }
 
+impl BootstrapSpec {
+    /// The settings it was checked from (what a report records).
+    pub fn params(&self) -> BootstrapParams {
+        BootstrapParams {
+            resamples: self.resamples,
+            level: self.level,
+            seed: self.seed,
+        }
+    }
+}
+
+impl Default for BootstrapSpec {
+    /// 10,000 resamples, 95 %, seed 0.
+    fn default() -> Self {
+        BootstrapSpec {
+            resamples: 10_000,
+            level: 0.95,
+            seed: 0,
+        }
+    }
+}
+
 /// A two-sided interval of a statistic.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Interval {
     /// Its lower end.
     pub low: f64,
@@ -118,13 +136,26 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[below] + (at - below as f64) * (sorted[above] - sorted[below])
 }
 
-/// The interval of the resampled `statistic` of the per-query `values` (one per query; the
-/// statistic is the mean of the chosen queries' values).
-fn bootstrap(values: &[f64], spec: BootstrapSpec) -> Interval {
-    let n = values.len();
+/// The interval of the resampled mean of per-query `values` (one per query), or, with several
+/// strata, of the mean over strata of each stratum's resampled mean.
+///
+/// Each stratum is resampled within itself (a stratified bootstrap: a dataset keeps its own
+/// number of queries in every resample), all from one stream: per resample, stratum by stratum,
+/// each stratum's indices in turn. With one stratum this is the plain bootstrap.
+fn bootstrap(strata: &[Vec<f64>], spec: BootstrapSpec) -> Interval {
     let mut stream = SplitMix64(spec.seed);
+    let k = strata.len() as f64;
     let mut means: Vec<f64> = (0..spec.resamples)
-        .map(|_| (0..n).map(|_| values[stream.index(n)]).sum::<f64>() / n as f64)
+        .map(|_| {
+            strata
+                .iter()
+                .map(|values| {
+                    let n = values.len();
+                    (0..n).map(|_| values[stream.index(n)]).sum::<f64>() / n as f64
+                })
+                .sum::<f64>()
+                / k
+        })
         .collect();
     means.sort_by(f64::total_cmp);
     let tail = (1.0 - spec.level) / 2.0;
@@ -134,12 +165,26 @@ fn bootstrap(values: &[f64], spec: BootstrapSpec) -> Interval {
     }
 }
 
+/// 1 for a hit, 0 for a miss.
+fn indicator(hits: &[bool]) -> Vec<f64> {
+    hits.iter().map(|&h| f64::from(u8::from(h))).collect()
+}
+
 /// The percentile-bootstrap interval of the hit rate of `hits` (one outcome per query).
 pub fn hit_rate_interval(hits: &[bool], spec: BootstrapSpec) -> Result<Interval, EvalError> {
-    if hits.is_empty() {
+    mean_hit_rate_interval(&[hits], spec)
+}
+
+/// The stratified-bootstrap interval of the mean over strata (datasets) of each stratum's hit
+/// rate: the uncertainty of a mean row, each dataset resampled within itself.
+pub fn mean_hit_rate_interval(
+    strata: &[&[bool]],
+    spec: BootstrapSpec,
+) -> Result<Interval, EvalError> {
+    if strata.is_empty() || strata.iter().any(|s| s.is_empty()) {
         return Err(EvalError::NoQueries);
     }
-    let values: Vec<f64> = hits.iter().map(|&h| f64::from(u8::from(h))).collect();
+    let values: Vec<Vec<f64>> = strata.iter().map(|s| indicator(s)).collect();
     Ok(bootstrap(&values, spec))
 }
 
@@ -165,20 +210,14 @@ pub fn difference_interval(
     b: &[bool],
     spec: BootstrapSpec,
 ) -> Result<Interval, EvalError> {
-    paired(a, b)?;
-    let values: Vec<f64> = a
-        .iter()
-        .zip(b)
-        .map(|(&x, &y)| f64::from(u8::from(x)) - f64::from(u8::from(y)))
-        .collect();
-    Ok(bootstrap(&values, spec))
+    Ok(mean_paired_difference(&[(a, b)], spec)?.interval)
 }
 
 /// The difference of two strategies' hit rates on the same queries, with its interval and
 /// McNemar's p-value.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PairedDifference {
-    /// `hit_rate(a) − hit_rate(b)`.
+    /// `hit_rate(a) − hit_rate(b)` (over strata, the mean of each stratum's difference).
     pub difference: f64,
     /// Its paired-bootstrap interval.
     pub interval: Interval,
@@ -196,14 +235,47 @@ pub fn paired_difference(
     b: &[bool],
     spec: BootstrapSpec,
 ) -> Result<PairedDifference, EvalError> {
-    let interval = difference_interval(a, b, spec)?;
-    let (only_a, only_b) = discordant(a, b);
+    mean_paired_difference(&[(a, b)], spec)
+}
+
+/// The paired difference of two strategies over several strata (datasets), each a pair of the
+/// two strategies' outcomes on that dataset's queries: the mean over strata of each stratum's
+/// difference of hit rates, its stratified paired-bootstrap interval, and McNemar's exact test
+/// on the discordant queries of every stratum together.
+pub fn mean_paired_difference(
+    strata: &[(&[bool], &[bool])],
+    spec: BootstrapSpec,
+) -> Result<PairedDifference, EvalError> {
+    if strata.is_empty() {
+        return Err(EvalError::NoQueries);
+    }
+    for (a, b) in strata {
+        paired(a, b)?;
+    }
+    let values: Vec<Vec<f64>> = strata
+        .iter()
+        .map(|(a, b)| {
+            a.iter()
+                .zip(b.iter())
+                .map(|(&x, &y)| f64::from(u8::from(x)) - f64::from(u8::from(y)))
+                .collect()
+        })
+        .collect();
+    let difference = strata
+        .iter()
+        .map(|(a, b)| hit_rate(a) - hit_rate(b))
+        .sum::<f64>()
+        / strata.len() as f64;
+    let (only_a, only_b) = strata
+        .iter()
+        .map(|(a, b)| discordant(a, b))
+        .fold((0, 0), |(x, y), (a, b)| (x + a, y + b));
     Ok(PairedDifference {
-        difference: hit_rate(a) - hit_rate(b),
-        interval,
+        difference,
+        interval: bootstrap(&values, spec),
         only_a,
         only_b,
-        p_value: mcnemar_exact(a, b)?,
+        p_value: mcnemar_counts(only_a, only_b),
     })
 }
 
@@ -221,9 +293,14 @@ fn discordant(a: &[bool], b: &[bool]) -> (usize, usize) {
 pub fn mcnemar_exact(a: &[bool], b: &[bool]) -> Result<f64, EvalError> {
     paired(a, b)?;
     let (only_a, only_b) = discordant(a, b);
+    Ok(mcnemar_counts(only_a, only_b))
+}
+
+/// [`mcnemar_exact`] from the counts of discordant queries.
+fn mcnemar_counts(only_a: usize, only_b: usize) -> f64 {
     let n = only_a + only_b;
     if n == 0 {
-        return Ok(1.0);
+        return 1.0;
     }
     let k = only_a.min(only_b);
     // log P(X = i), from log P(X = 0) = −n ln 2 by the ratio (n − i + 1) / i.
@@ -236,7 +313,7 @@ pub fn mcnemar_exact(a: &[bool], b: &[bool]) -> Result<f64, EvalError> {
     }
     let top = log_pmf.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let tail = top.exp() * log_pmf.iter().map(|l| (l - top).exp()).sum::<f64>();
-    Ok((2.0 * tail).min(1.0))
+    (2.0 * tail).min(1.0)
 }
 
 #[cfg(test)]

@@ -4,12 +4,55 @@
 use std::path::PathBuf;
 
 use serde::Deserialize;
-use vpr_eval::stats::{BootstrapParams, Interval, hit_rate_interval, paired_difference};
+use vpr_eval::stats::{
+    BootstrapParams, BootstrapSpec, Interval, hit_rate_interval, mean_hit_rate_interval,
+    mean_paired_difference, paired_difference,
+};
 
 /// The generator's output, `tests/fixtures/stats/cases.json`.
 #[derive(Deserialize)]
 struct Fixture {
     cases: Vec<Case>,
+    stratified: Vec<Stratified>,
+}
+
+/// A mean row: several datasets' outcomes of two strategies, resampled within each dataset.
+#[derive(Deserialize)]
+struct Stratified {
+    a: Vec<Vec<u8>>,
+    b: Vec<Vec<u8>>,
+    resamples: usize,
+    level: f64,
+    seed: u64,
+    mean_hit_rate: f64,
+    mean_difference: f64,
+    hit_rate_interval: [f64; 2],
+    difference_interval: [f64; 2],
+    only_a: usize,
+    only_b: usize,
+    p_value: f64,
+}
+
+fn spec(resamples: usize, level: f64, seed: u64) -> BootstrapSpec {
+    BootstrapParams {
+        resamples,
+        level,
+        seed,
+    }
+    .validate()
+    .unwrap()
+}
+
+fn hits(outcomes: &[u8]) -> Vec<bool> {
+    outcomes.iter().map(|&h| h == 1).collect()
+}
+
+/// Equal up to the rounding of scipy's binomial test.
+fn assert_p(got: f64, want: f64, what: &str) {
+    assert!(
+        (got - want).abs() <= 1e-12 * want.max(1e-300),
+        "{what}: p {got} vs scipy's {want}"
+    );
 }
 
 /// One case: two strategies' outcomes and what numpy and scipy make of them.
@@ -48,15 +91,8 @@ fn intervals_and_p_values_equal_numpy_and_scipy() {
     let cases = fixture().cases;
     assert_eq!(cases.len(), 3);
     for c in cases {
-        let spec = BootstrapParams {
-            resamples: c.resamples,
-            level: c.level,
-            seed: c.seed,
-        }
-        .validate()
-        .unwrap();
-        let a: Vec<bool> = c.a.iter().map(|&h| h == 1).collect();
-        let b: Vec<bool> = c.b.iter().map(|&h| h == 1).collect();
+        let spec = spec(c.resamples, c.level, c.seed);
+        let (a, b) = (hits(&c.a), hits(&c.b));
         let what = format!("{} queries, seed {}", a.len(), c.seed);
         assert_interval(
             hit_rate_interval(&a, spec).unwrap(),
@@ -66,12 +102,33 @@ fn intervals_and_p_values_equal_numpy_and_scipy() {
         let d = paired_difference(&a, &b, spec).unwrap();
         assert_interval(d.interval, c.difference_interval, &what);
         assert_eq!((d.only_a, d.only_b), (c.only_a, c.only_b), "{what}");
-        assert!(
-            (d.p_value - c.p_value).abs() <= 1e-12 * c.p_value.max(1e-300),
-            "{what}: p {} vs scipy's {}",
-            d.p_value,
-            c.p_value
-        );
+        assert_p(d.p_value, c.p_value, &what);
         assert!(d.interval.contains(d.difference), "{what}");
+    }
+}
+
+#[test]
+fn stratified_intervals_of_a_mean_row_equal_numpy() {
+    let cases = fixture().stratified;
+    assert_eq!(cases.len(), 1);
+    for c in cases {
+        let spec = spec(c.resamples, c.level, c.seed);
+        let a: Vec<Vec<bool>> = c.a.iter().map(|s| hits(s)).collect();
+        let b: Vec<Vec<bool>> = c.b.iter().map(|s| hits(s)).collect();
+        let what = format!("{} strata, seed {}", a.len(), c.seed);
+        let strata: Vec<&[bool]> = a.iter().map(Vec::as_slice).collect();
+        let interval = mean_hit_rate_interval(&strata, spec).unwrap();
+        assert_interval(interval, c.hit_rate_interval, &what);
+        assert!(interval.contains(c.mean_hit_rate), "{what}");
+        let pairs: Vec<(&[bool], &[bool])> = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x.as_slice(), y.as_slice()))
+            .collect();
+        let d = mean_paired_difference(&pairs, spec).unwrap();
+        assert!((d.difference - c.mean_difference).abs() < 1e-12, "{what}");
+        assert_interval(d.interval, c.difference_interval, &what);
+        assert_eq!((d.only_a, d.only_b), (c.only_a, c.only_b), "{what}");
+        assert_p(d.p_value, c.p_value, &what);
     }
 }
