@@ -129,21 +129,45 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
         "essex is test only"
     );
 
-    let out = String::from_utf8(run(&["train"])).unwrap();
+    // Two seeds: the deployed model (the experiment's seed, 7) and one more for ours' spread.
+    let out = String::from_utf8(run(&["train", "--seeds", "2"])).unwrap();
     assert!(
         out.starts_with(&format!("trained on {curated_train} queries")),
         "{out}"
     );
-    let model = artifact(
-        &tmp.path().join("artifacts/_/small"),
-        "model",
-        "safetensors",
+    assert!(
+        out.contains("\nseed 7: stopped after ") && out.contains("\nseed 8: stopped after "),
+        "{out}"
     );
+    let model = tmp.path().join(
+        out.lines()
+            .next()
+            .and_then(|l| l.split_once("; model "))
+            .map(|(_, path)| path)
+            .unwrap_or_else(|| panic!("no model path in {out}")),
+    );
+    let models = fs::read_dir(tmp.path().join("artifacts/_/small"))
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .ends_with(".safetensors")
+        })
+        .count();
+    assert_eq!(models, 2, "one model per seed");
     let first = fs::read(&model).unwrap();
     // With unchanged inputs training is skipped; forced, the same seed writes the same bytes.
-    let again = String::from_utf8(run(&["train"])).unwrap();
+    let again = String::from_utf8(run(&["train", "--seeds", "2"])).unwrap();
     assert!(again.starts_with("model up to date: "), "{again}");
-    run(&["train", "--force"]);
+    // A third seed is trained alone, the stored two kept.
+    let third = String::from_utf8(run(&["train", "--seeds", "3"])).unwrap();
+    assert!(
+        third.contains("seed 7: up to date") && third.contains("seed 9: stopped"),
+        "{third}"
+    );
+    run(&["train", "--force", "--seeds", "2"]);
     assert!(
         fs::read(&model).unwrap() == first,
         "retraining changed the model"
@@ -194,10 +218,66 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
     }
 
     // evaluate → report.json and costs.json; report renders them.
-    run(&["evaluate", "--out", "results"]);
+    // Evaluating more seeds than were trained names the missing model and how to train it.
+    let args = with(&["evaluate", "--out", "results", "--seeds", "4"]);
+    let out = std::process::Command::new(vpr_tests::vpr_bin())
+        .args(&args)
+        .current_dir(tmp.path())
+        .env(
+            "VPR_MANIFESTS",
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../data-manifests"),
+        )
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("with seed 10") && stderr.contains("vpr train --experiment"),
+        "{stderr}"
+    );
+    run(&["evaluate", "--out", "results", "--seeds", "3"]);
     let report_bytes = fs::read(tmp.path().join("results/report.json")).unwrap();
     let report: serde_json::Value = serde_json::from_slice(&report_bytes).unwrap();
-    let rows = report["table_two"]["rows"].as_array().unwrap();
+    let tables = report["table_two"]["tables"].as_array().unwrap();
+    assert_eq!(
+        (&tables[0]["queries"], &tables[1]["queries"]),
+        (&"all".into(), &"curated".into())
+    );
+    // Every Recall@1 and every difference lies in its interval; ours has its three seeds; the
+    // curated rows count no more queries, and the oracle localises every curated one.
+    for (t, table) in tables.iter().enumerate() {
+        for row in table["rows"].as_array().unwrap() {
+            for cell in row["cells"].as_array().unwrap() {
+                let r1 = cell["recall"][0].as_f64().unwrap();
+                let i = &cell["recall_at_1_interval"];
+                assert!(
+                    i["low"].as_f64().unwrap() <= r1 && r1 <= i["high"].as_f64().unwrap(),
+                    "{row}"
+                );
+                if t == 1 && cell["strategy"] == "oracle" {
+                    assert_eq!(r1, 1.0, "{row}");
+                }
+            }
+            let comparisons = row["comparisons"].as_array().unwrap();
+            assert_eq!(comparisons.len(), 4, "{row}");
+            for c in comparisons {
+                let d = c["difference"].as_f64().unwrap();
+                let i = &c["interval"];
+                assert!(
+                    i["low"].as_f64().unwrap() <= d && d <= i["high"].as_f64().unwrap(),
+                    "{c}"
+                );
+            }
+            assert_eq!(
+                row["ours_seeds"]["recall_at_1"].as_array().unwrap().len(),
+                3,
+                "{row}"
+            );
+            assert!(row["abstention"].as_f64().is_some(), "{row}");
+        }
+    }
+    assert!(report["table_two"]["gate"]["threshold"].as_f64().is_some());
+    let rows = tables[0]["rows"].as_array().unwrap();
     let names: Vec<&str> = rows.iter().map(|r| r["name"].as_str().unwrap()).collect();
     assert_eq!(
         names,
@@ -214,6 +294,7 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
         "best-average-pair",
         "best-dataset-pair",
         "ours",
+        "ours-gated",
         "oracle",
         "all-fused",
     ];
@@ -276,20 +357,24 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
             .iter()
             .map(|s| s["ms"].as_f64().unwrap())
             .collect();
-        assert_eq!(ms.len(), 6);
-        // Fusing everything runs every technique, so it costs more than the base alone.
-        assert!(ms[0] > 0.0 && ms[5] > ms[0], "{d}");
+        assert_eq!(ms.len(), 7);
+        // Fusing everything runs every technique, so it costs more than the base alone; the
+        // gated selector runs the base and the classifier at least.
+        assert!(ms[0] > 0.0 && ms[6] > ms[0] && ms[4] > ms[0], "{d}");
     }
 
     run_vpr(&["--quiet", "report", "--results", "results"], tmp.path());
     let md = fs::read_to_string(tmp.path().join("results/report.md")).unwrap();
     assert!(
-        md.contains("## Table II: Recall@1 on the test splits"),
+        md.contains("## Table II: Recall@1 on the test splits, all test queries")
+            && md.contains("## Table II again: Recall@1 on the test splits, curated test queries")
+            && md.contains("At the 0.05 level, ours' mean Recall@1"),
         "{md}"
     );
     assert!(md.contains("| essex3in1-thumbs (own pair:"), "{md}");
     for file in [
         "table1.csv",
+        "comparisons.csv",
         "table2.csv",
         "selection.csv",
         "fig2-success.png",
@@ -306,10 +391,11 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
         "{md}"
     );
     let table2 = fs::read_to_string(tmp.path().join("results/table2.csv")).unwrap();
-    assert_eq!(table2.lines().count(), 1 + 5 * 6 * 4);
+    // Two tables (all, curated) of five rows, seven strategies and four N each.
+    assert_eq!(table2.lines().count(), 1 + 2 * 5 * 7 * 4);
 
     // Made again, on one thread, from the same artifacts: the same bytes.
-    let args = with(&["evaluate", "--out", "again"]);
+    let args = with(&["evaluate", "--out", "again", "--seeds", "3"]);
     let out = std::process::Command::new(vpr_tests::vpr_bin())
         .args(&args)
         .current_dir(tmp.path())

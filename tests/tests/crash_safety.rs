@@ -38,13 +38,14 @@ description = "HOG at a working resolution of 64x64"
 params = { size = 64 }
 "#;
 
-/// The stages in order, each a `vpr` command on the experiment.
+/// The stages in order, each a `vpr` command on the experiment (two seeds, to keep the rounds
+/// short while a kill can still fall between two seeds' models).
 const STAGES: [&[&str]; 6] = [
     &["experiment", "similarity"],
     &["labels"],
-    &["train"],
+    &["train", "--seeds", "2"],
     &["predict"],
-    &["evaluate", "--out", "{results}"],
+    &["evaluate", "--out", "{results}", "--seeds", "2"],
     &["report", "--results", "{results}"],
 ];
 

@@ -4,6 +4,7 @@
 //! `cargo xtask reproduce`. It links no heavy crates, so it builds in seconds on a fresh clone.
 
 mod cmd;
+mod report_check;
 mod reproduce;
 mod setup;
 mod stages;

@@ -106,6 +106,8 @@ pub fn run(root: &Path, shared: &Path) -> Result<()> {
         );
     }
     println!("upstream-check: report.json is byte-identical from the mirror and from upstream");
+    let checked = crate::report_check::check(&mirror.results)?;
+    println!("upstream-check: default's report: {checked} intervals, each holding its estimate");
 
     let spedtest = from_upstream("vpr-bench-spedtest");
     stages::run_all(&spedtest, &stages::experiment("vpr-bench-spedtest")?)?;
@@ -116,6 +118,10 @@ pub fn run(root: &Path, shared: &Path) -> Result<()> {
         );
     }
     println!("upstream-check: vpr-bench-spedtest ran from the VPR-Bench files in the cache");
+    let checked = crate::report_check::check(&spedtest.results)?;
+    println!(
+        "upstream-check: vpr-bench-spedtest's report: {checked} intervals, each holding its estimate"
+    );
     Ok(())
 }
 

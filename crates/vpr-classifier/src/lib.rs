@@ -35,5 +35,5 @@ pub mod pca;
 
 pub use error::{ClassifierError, Result};
 pub use model::{Classifier, Difference, Layer, ModelConfig};
-pub use params::ClassifierParams;
+pub use params::{ClassifierParams, TrainReference};
 pub use pca::Pca;

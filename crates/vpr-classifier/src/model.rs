@@ -152,6 +152,14 @@ impl Classifier {
         vpr_fusion::argmax(logits.slice(ndarray::s![..n])).unwrap_or(0)
     }
 
+    /// [`Classifier::choose`] and the probability the network gives its choice (the sigmoid of
+    /// its output): how sure the classifier is that fusing that candidate localises the query.
+    pub fn choose_with_confidence(&self, logits: ArrayView1<'_, f32>) -> (usize, f32) {
+        let c = self.choose(logits);
+        let logit = logits.get(c).copied().unwrap_or(f32::NEG_INFINITY);
+        (c, 1.0 / (1.0 + (-logit).exp()))
+    }
+
     /// The chosen candidate for a query and its top-1 reference.
     pub fn predict(
         &self,

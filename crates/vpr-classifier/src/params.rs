@@ -50,6 +50,36 @@ pub struct ClassifierParams {
     pub none_class: bool,
     /// The difference vector's sign.
     pub difference: Difference,
+    /// Which correct reference a training query's features are taken against.
+    pub train_reference: TrainReference,
+}
+
+/// Which of a training query's correct references its difference features are taken against.
+/// The paper builds them from "the ground truth reference"; with a tolerance window (±2 frames)
+/// a query has several, and which one moves the features.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TrainReference {
+    /// The correct reference the base technique scores highest: the one it would retrieve if it
+    /// retrieved a correct one, as at test time the features use the base's top-1.
+    #[default]
+    BestCorrect,
+    /// The middle one of the listed correct references (the centre of the window).
+    Centre,
+    /// The first listed correct reference.
+    First,
+}
+
+impl TrainReference {
+    /// The reference to use among `correct` (in the ground truth's order), given the one the
+    /// base scores highest; `None` when the query has no correct reference.
+    pub fn pick(self, correct: &[usize], best_correct: Option<usize>) -> Option<usize> {
+        match self {
+            TrainReference::BestCorrect => best_correct,
+            TrainReference::Centre => correct.get(correct.len() / 2).copied(),
+            TrainReference::First => correct.first().copied(),
+        }
+    }
 }
 
 impl Default for ClassifierParams {
@@ -65,6 +95,7 @@ impl Default for ClassifierParams {
             seed: 0,
             none_class: false,
             difference: Difference::QueryMinusRef,
+            train_reference: TrainReference::BestCorrect,
         }
     }
 }
@@ -221,5 +252,24 @@ mod tests {
         for (params, expected) in cases {
             assert_eq!(reason(params), expected);
         }
+    }
+
+    #[test]
+    fn each_training_reference_picks_its_correct_one() {
+        let correct = [10, 11, 12, 13, 14];
+        assert_eq!(TrainReference::First.pick(&correct, Some(13)), Some(10));
+        assert_eq!(TrainReference::Centre.pick(&correct, Some(13)), Some(12));
+        assert_eq!(
+            TrainReference::BestCorrect.pick(&correct, Some(13)),
+            Some(13)
+        );
+        assert_eq!(TrainReference::Centre.pick(&[], None), None);
+        // Written in manifests in kebab case; the default is the base's best correct one.
+        let p: ClassifierParams = serde_json::from_str(r#"{"train_reference": "centre"}"#).unwrap();
+        assert_eq!(p.train_reference, TrainReference::Centre);
+        assert_eq!(
+            ClassifierParams::default().train_reference,
+            TrainReference::BestCorrect
+        );
     }
 }

@@ -20,6 +20,16 @@ pub struct ExperimentArgs {
     pub vpr_bench: Option<PathBuf>,
 }
 
+/// How many classifiers `vpr train` trains and `vpr evaluate` reports, as both take it.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct SeedsArgs {
+    /// Classifiers trained with this many consecutive seeds from the experiment's own: the
+    /// first is the deployed model (`ours`), all of them give ours' mean ± sd. `vpr train` and
+    /// `vpr evaluate` must be given the same number.
+    #[arg(long, value_name = "K", default_value_t = 5, value_parser = clap::value_parser!(u16).range(1..=100))]
+    pub seeds: u16,
+}
+
 impl ExperimentArgs {
     /// The folder of VPR-Bench's files.
     pub fn vpr_bench_dir(&self, ctx: &Context) -> PathBuf {

@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::gate::Fallback;
 use crate::strategies::Strategy;
 
 /// What one technique costs per query on one dataset.
@@ -34,31 +35,54 @@ pub struct StrategyCost {
     pub ms: f64,
 }
 
-/// The per-query cost of every strategy of [`Strategy::ALL`] on one dataset.
+/// How ours ran on one dataset, for its cost.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OursRun<'a> {
+    /// Milliseconds of the classifier's features and forward pass for one query.
+    pub classifier_ms: f64,
+    /// How often ours chose each candidate.
+    pub chosen_share: &'a [f64],
+    /// The gated selector's fallback and the share of queries it fell back on, when gated.
+    pub gated: Option<(Fallback, f64)>,
+}
+
+/// The per-query cost of each of `strategies` on one dataset.
 ///
 /// `candidates` are in candidate order; `average` and `specific` are the candidates of the best
-/// average and dataset-specific pairs; `chosen_share` is how often ours chose each candidate.
-/// Ours runs the base, the classifier and its chosen candidate; the oracle needs every pair's
-/// result, so it costs as much as fusing everything; fusion itself is not counted (it is a pass
-/// over one row per technique, microseconds next to describing).
+/// average and dataset-specific pairs. Ours runs the base, the classifier and its chosen
+/// candidate; the gated selector runs ours' chosen candidate where it does not abstain and its
+/// fallback's where it does (the chosen shares taken over every query); the oracle needs every
+/// pair's result, so it costs as much as fusing everything; fusion itself is not counted (it is
+/// a pass over one row per technique, microseconds next to describing).
 pub fn strategy_costs(
+    strategies: &[Strategy],
     base: &TechniqueCost,
     candidates: &[TechniqueCost],
-    classifier_ms: f64,
     average: usize,
     specific: usize,
-    chosen_share: &[f64],
+    ours_run: OursRun<'_>,
 ) -> Vec<StrategyCost> {
     let pair = |c: usize| base.total_ms() + candidates.get(c).map_or(0.0, TechniqueCost::total_ms);
     let all = base.total_ms() + candidates.iter().map(TechniqueCost::total_ms).sum::<f64>();
-    let ours = base.total_ms()
-        + classifier_ms
-        + candidates
-            .iter()
-            .zip(chosen_share)
-            .map(|(c, share)| c.total_ms() * share)
-            .sum::<f64>();
-    Strategy::ALL
+    let chosen = candidates
+        .iter()
+        .zip(ours_run.chosen_share)
+        .map(|(c, share)| c.total_ms() * share)
+        .sum::<f64>();
+    let ours = base.total_ms() + ours_run.classifier_ms + chosen;
+    let gated = ours_run.gated.map_or(ours, |(fallback, abstained)| {
+        let fallback_ms = match fallback {
+            Fallback::Base => 0.0,
+            Fallback::BestAveragePair => {
+                candidates.get(average).map_or(0.0, TechniqueCost::total_ms)
+            }
+        };
+        base.total_ms()
+            + ours_run.classifier_ms
+            + (1.0 - abstained) * chosen
+            + abstained * fallback_ms
+    });
+    strategies
         .iter()
         .map(|&strategy| StrategyCost {
             strategy,
@@ -67,6 +91,7 @@ pub fn strategy_costs(
                 Strategy::BestAveragePair => pair(average),
                 Strategy::BestDatasetPair => pair(specific),
                 Strategy::Ours => ours,
+                Strategy::OursGated => gated,
                 Strategy::Oracle | Strategy::AllFused => all,
             },
         })
@@ -90,10 +115,19 @@ mod tests {
     fn strategies_cost_what_they_run() {
         let base = cost("b", 10.0, 1.0);
         let candidates = [cost("x", 2.0, 0.0), cost("y", 30.0, 2.0)];
-        let costs = strategy_costs(&base, &candidates, 0.5, 1, 0, &[0.75, 0.25]);
+        let run = OursRun {
+            classifier_ms: 0.5,
+            chosen_share: &[0.75, 0.25],
+            // Falls back to the best average pair (y, 32 ms) on half the queries.
+            gated: Some((Fallback::BestAveragePair, 0.5)),
+        };
+        let costs = strategy_costs(&Strategy::ALL, &base, &candidates, 1, 0, run);
         let ms: Vec<f64> = costs.iter().map(|c| c.ms).collect();
-        // Ours: 11 + 0.5 + 0.75 · 2 + 0.25 · 32 = 21.
-        assert_eq!(ms, vec![11.0, 43.0, 13.0, 21.0, 45.0, 45.0]);
+        // Ours: 11 + 0.5 + 0.75 · 2 + 0.25 · 32 = 21; gated: 11.5 + 0.5 · 9.5 + 0.5 · 32 = 32.25.
+        assert_eq!(ms, vec![11.0, 43.0, 13.0, 21.0, 32.25, 45.0, 45.0]);
         assert_eq!(costs[3].strategy, Strategy::Ours);
+        let paper = strategy_costs(&Strategy::PAPER, &base, &candidates, 1, 0, run);
+        assert_eq!(paper.len(), 6);
+        assert_eq!(paper[4].strategy, Strategy::Oracle);
     }
 }

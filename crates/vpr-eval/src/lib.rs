@@ -26,6 +26,7 @@
 pub mod cost;
 #[cfg(feature = "figures")]
 pub mod figures;
+pub mod gate;
 pub mod pr;
 pub mod report;
 pub mod stats;
@@ -77,6 +78,16 @@ pub enum EvalError {
         chosen: usize,
         /// Candidates there are.
         n_candidates: usize,
+    },
+    /// Datasets give choices of different numbers of seeds.
+    #[error("dataset {dataset}: choices of {seeds} other seeds, the first dataset has {expected}")]
+    SeedCount {
+        /// The dataset.
+        dataset: String,
+        /// Other seeds' choices it gives.
+        seeds: usize,
+        /// What the first dataset gives.
+        expected: usize,
     },
     /// Candidate matrices and names disagree.
     #[error("dataset {dataset}: {matrices} candidate matrices for {names} candidate names")]

@@ -9,7 +9,9 @@ use vpr_data::DatasetRole;
 use vpr_labels::TableOne;
 
 use crate::cost::{StrategyCost, TechniqueCost};
-use crate::strategies::{RowKind, Strategy, TableTwo};
+use crate::gate::Fallback;
+use crate::stats::PairedDifference;
+use crate::strategies::{COMPARED, Comparison, Row, RowKind, Strategy, TableTwo};
 
 /// One dataset of the experiment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -133,31 +135,64 @@ fn role_name(kind: RowKind) -> &'static str {
     }
 }
 
-/// Table II (Recall@N for the `n_index`-th N) as a Markdown table.
-fn recall_table(out: &mut String, t: &TableTwo, n_index: usize) {
-    let headings: Vec<String> = Strategy::ALL
+/// Table II (Recall@N for the `n_index`-th N) over `rows` as a Markdown table; Recall@1 cells
+/// carry their interval, and the Recall@1 table adds ours over every seed and the gated
+/// selector's abstention where the report has them.
+fn recall_table(out: &mut String, t: &TableTwo, rows: &[Row], n_index: usize) {
+    let mut headings: Vec<String> = t
+        .strategies
         .iter()
         .map(|s| match s {
             Strategy::BestAveragePair => format!("{} ({})", s.heading(), t.best_average_pair),
             _ => s.heading().to_owned(),
         })
         .collect();
+    let seeds = rows
+        .iter()
+        .find_map(|r| r.ours_seeds.as_ref())
+        .map(|s| s.recall_at_1.len())
+        .filter(|_| n_index == 0);
+    if let Some(k) = seeds {
+        headings.push(format!("ours, {k} seeds (mean ± sd)"));
+    }
+    let abstains = n_index == 0 && rows.iter().any(|r| r.abstention.is_some());
+    if abstains {
+        headings.push("gated: abstained".into());
+    }
     let _ = writeln!(
         out,
         "| dataset | role | test queries | {} |",
         headings.join(" | ")
     );
     let _ = writeln!(out, "|---|---|---:|{}", "---:|".repeat(headings.len()));
-    for row in &t.rows {
+    for row in rows {
         let name = match &row.dataset_pair {
             Some(pair) if !row.cells.is_empty() => format!("{} (own pair: {pair})", row.name),
             _ => row.name.clone(),
         };
-        let cells: Vec<String> = row
+        let mut cells: Vec<String> = row
             .cells
             .iter()
-            .map(|c| format!("{:.4}", c.recall[n_index]))
+            .map(|c| match c.recall_at_1_interval {
+                Some(i) if n_index == 0 => {
+                    format!("{:.4} [{:.3}, {:.3}]", c.recall[0], i.low, i.high)
+                }
+                _ => format!("{:.4}", c.recall[n_index]),
+            })
             .collect();
+        if seeds.is_some() {
+            cells.push(
+                row.ours_seeds
+                    .as_ref()
+                    .map_or_else(|| "–".into(), |s| format!("{:.4} ± {:.4}", s.mean, s.sd)),
+            );
+        }
+        if abstains {
+            cells.push(
+                row.abstention
+                    .map_or_else(|| "–".into(), |a| format!("{a:.3}")),
+            );
+        }
         let _ = writeln!(
             out,
             "| {name} | {} | {} | {} |",
@@ -168,12 +203,172 @@ fn recall_table(out: &mut String, t: &TableTwo, n_index: usize) {
     }
 }
 
-/// The precision–recall summaries of every row and strategy as a Markdown table.
-fn pr_table(out: &mut String, t: &TableTwo) {
-    let headings: Vec<&str> = Strategy::ALL.iter().map(|s| s.heading()).collect();
+/// A signed difference with its interval, as the comparison tables print it.
+fn signed(d: &PairedDifference) -> String {
+    format!(
+        "{:+.4} [{:+.3}, {:+.3}]",
+        d.difference, d.interval.low, d.interval.high
+    )
+}
+
+/// Ours against each compared strategy in every row: the difference of Recall@1, its
+/// paired-bootstrap interval and McNemar's p (pooled over the datasets' queries for the mean
+/// row, whose significance its interval decides).
+fn comparison_table(out: &mut String, rows: &[Row]) {
+    let headings: Vec<String> = COMPARED
+        .iter()
+        .map(|s| format!("ours − {}", s.heading()))
+        .collect();
     let _ = writeln!(out, "| dataset | {} |", headings.join(" | "));
     let _ = writeln!(out, "|---|{}", "---:|".repeat(headings.len()));
-    for row in &t.rows {
+    for row in rows {
+        let cells: Vec<String> = row
+            .comparisons
+            .iter()
+            .map(|c| {
+                let d = &c.difference;
+                format!(
+                    "{} p = {:.3} ({}:{})",
+                    signed(d),
+                    d.p_value,
+                    d.only_a,
+                    d.only_b
+                )
+            })
+            .collect();
+        if !cells.is_empty() {
+            let _ = writeln!(out, "| {} | {} |", row.name, cells.join(" | "));
+        }
+    }
+}
+
+/// The plain sentence under Table II: which of ours' differences are significant at
+/// `alpha` (the bootstrap's `1 − level`), on the mean row and on each dataset.
+pub fn significance_sentence(rows: &[Row], alpha: f64) -> String {
+    let mut out = String::new();
+    if let Some(mean) = rows.iter().find(|r| r.kind == RowKind::Mean)
+        && !mean.comparisons.is_empty()
+    {
+        let (yes, no): (Vec<&Comparison>, Vec<&Comparison>) = mean
+            .comparisons
+            .iter()
+            .partition(|c| c.significant(RowKind::Mean, alpha));
+        let list = |cs: &[&Comparison]| -> String {
+            let parts: Vec<String> = cs
+                .iter()
+                .map(|c| format!("{} ({})", c.against.heading(), signed(&c.difference)))
+                .collect();
+            join_and(&parts)
+        };
+        let _ = write!(out, "At the {alpha:.2} level, ours' mean Recall@1 ");
+        match (yes.is_empty(), no.is_empty()) {
+            (false, false) => {
+                let _ = write!(
+                    out,
+                    "differs significantly from {} and not from {}. ",
+                    list(&yes),
+                    list(&no)
+                );
+            }
+            (false, true) => {
+                let _ = write!(out, "differs significantly from {}. ", list(&yes));
+            }
+            _ => {
+                let _ = write!(
+                    out,
+                    "does not differ significantly from {}: every interval holds 0. ",
+                    list(&no)
+                );
+            }
+        }
+    }
+    let per_dataset: Vec<String> = rows
+        .iter()
+        .filter(|r| matches!(r.kind, RowKind::Dataset(_)))
+        .flat_map(|r| {
+            r.comparisons
+                .iter()
+                .filter(|c| c.significant(r.kind, alpha))
+                .map(|c| {
+                    format!(
+                        "ours {} {} on {} (p = {:.3})",
+                        if c.difference.difference > 0.0 {
+                            "beats"
+                        } else {
+                            "trails"
+                        },
+                        c.against.heading(),
+                        r.name,
+                        c.difference.p_value
+                    )
+                })
+        })
+        .collect();
+    if per_dataset.is_empty() {
+        let _ = write!(
+            out,
+            "On no single dataset is a difference significant (McNemar's exact test)."
+        );
+    } else {
+        let _ = write!(
+            out,
+            "Significant on single datasets (McNemar's exact test): {}; every other dataset difference is not.",
+            per_dataset.join("; ")
+        );
+    }
+    out
+}
+
+/// What the seeds, the gate and the paper's §V-B count add under the first Table II.
+fn selector_notes(out: &mut String, t: &TableTwo) {
+    if let Some(s) = t.all_rows().iter().find_map(|r| r.ours_seeds.as_ref()) {
+        let _ = writeln!(
+            out,
+            "\n`ours` is the deployed model (the experiment's seed); `ours, {} seeds` is the mean ± sample sd of ours' Recall@1 over classifiers trained with {} consecutive seeds, the deployed one among them.",
+            s.recall_at_1.len(),
+            s.recall_at_1.len()
+        );
+    }
+    if let Some(g) = &t.gate {
+        let fallback = match g.fallback {
+            Fallback::Base => "the base alone".to_owned(),
+            Fallback::BestAveragePair => format!("the best average pair ({})", t.best_average_pair),
+        };
+        let _ = writeln!(
+            out,
+            "\n`ours (gated)` runs ours' pair when the classifier's highest probability is at least {:.4} and {fallback} otherwise: the threshold and fallback that localise the most of the combined datasets' {} validation queries ({:.4} there, ungated ours {:.4}).",
+            g.threshold, g.validation_queries, g.validation_recall, g.validation_recall_ungated
+        );
+    }
+    let o = &t.outside_top_three;
+    let _ = writeln!(
+        out,
+        "\nAs in the paper's §V-B: of the {} curated training queries, {} can be localised only by pairs outside the three candidates ours chooses most ({}).",
+        o.of,
+        o.train_queries,
+        o.most_chosen
+            .iter()
+            .map(|c| format!("`{c}`"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+}
+
+/// `a`, `a and b`, `a, b and c`.
+fn join_and(parts: &[String]) -> String {
+    match parts {
+        [] => String::new(),
+        [one] => one.clone(),
+        [init @ .., last] => format!("{} and {last}", init.join(", ")),
+    }
+}
+
+/// The precision–recall summaries of every row and strategy as a Markdown table.
+fn pr_table(out: &mut String, t: &TableTwo, rows: &[Row]) {
+    let headings: Vec<&str> = t.strategies.iter().map(|s| s.heading()).collect();
+    let _ = writeln!(out, "| dataset | {} |", headings.join(" | "));
+    let _ = writeln!(out, "|---|{}", "---:|".repeat(headings.len()));
+    for row in rows {
         let cells: Vec<String> = row
             .cells
             .iter()
@@ -267,7 +462,7 @@ pub fn markdown(
     let _ = writeln!(out, "## Table I: queries per split\n");
     let _ = writeln!(
         out,
-        "Training and validation keep only queries some pair localises (curated); the test split keeps every query.\n"
+        "Curated: the queries some pair localises. Training and validation use only those; Table II follows over all test queries and over the curated ones.\n"
     );
     let _ = writeln!(
         out,
@@ -278,28 +473,47 @@ pub fn markdown(
         let _ = writeln!(out, "| {} |", table_one_cells(d).join(" | "));
     }
 
-    for (i, n) in t.recall_at.iter().enumerate() {
-        let title = if i == 0 {
-            "## Table II: Recall@1 on the test splits".to_owned()
-        } else {
-            format!("### Recall@{n}")
-        };
-        let _ = writeln!(out, "\n{title}\n");
-        if i == 0 {
+    let level = t.bootstrap.level;
+    for (k, table) in t.tables.iter().enumerate() {
+        let _ = writeln!(
+            out,
+            "\n## Table II{}: Recall@1 on the test splits, {}\n",
+            if k == 0 { "" } else { " again" },
+            table.queries.title()
+        );
+        if k == 0 {
             let _ = writeln!(
                 out,
-                "`pooled` is every combined dataset's test split together; `mean` is the mean of the dataset rows (pooled excluded), as in the paper. The oracle takes, per query, the pair that ranks a correct reference best (it needs the ground truth).\n"
+                "`pooled` is every combined dataset's test split together; `mean` is the mean of the dataset rows (pooled excluded), as in the paper. The oracle takes, per query, the pair that ranks a correct reference best (it needs the ground truth). Brackets: {:.0} % percentile-bootstrap intervals ({} resamples of each row's test queries, seed {}; the mean row resamples each dataset within itself).\n",
+                100.0 * level,
+                t.bootstrap.resamples,
+                t.bootstrap.seed
             );
         }
-        recall_table(&mut out, t, i);
+        recall_table(&mut out, t, &table.rows, 0);
+        let _ = writeln!(
+            out,
+            "\n### Ours against the others ({})\n\nDifference of Recall@1 with its {:.0} % paired-bootstrap interval, McNemar's exact p and the discordant queries (only ours : only the other). The mean row's difference is the mean of the dataset rows' and its p pools their queries; its interval decides its significance.\n",
+            table.queries.title(),
+            100.0 * level
+        );
+        comparison_table(&mut out, &table.rows);
+        let _ = writeln!(out, "\n{}", significance_sentence(&table.rows, 1.0 - level));
+        if k == 0 {
+            selector_notes(&mut out, t);
+        }
+        for (i, n) in t.recall_at.iter().enumerate().skip(1) {
+            let _ = writeln!(out, "\n### Recall@{n} ({})\n", table.queries.title());
+            recall_table(&mut out, t, &table.rows, i);
+        }
     }
 
     let _ = writeln!(out, "\n## Precision–recall of the top-1 retrievals\n");
     let _ = writeln!(
         out,
-        "As VPR-Bench reports them: AUC of the precision–recall curve / recall at 100 % precision, thresholding each query's top-1 score (the fused score for fusions). `–` where no top-1 is correct.\n"
+        "As VPR-Bench reports them, over all test queries: AUC of the precision–recall curve / recall at 100 % precision, thresholding each query's top-1 score (the fused score for fusions). `–` where no top-1 is correct.\n"
     );
-    pr_table(&mut out, t);
+    pr_table(&mut out, t, t.all_rows());
 
     if let Some(costs) = costs {
         let _ = writeln!(out, "\n## Compute per query (ms, measured)\n");
@@ -307,7 +521,7 @@ pub fn markdown(
             out,
             "Describing one query and matching it against every reference, for each technique a strategy runs; ours adds the classifier.\n"
         );
-        let headings: Vec<&str> = Strategy::ALL.iter().map(|s| s.heading()).collect();
+        let headings: Vec<&str> = t.strategies.iter().map(|s| s.heading()).collect();
         let _ = writeln!(out, "| dataset | {} |", headings.join(" | "));
         let _ = writeln!(out, "|---|{}", "---:|".repeat(headings.len()));
         for d in &costs.datasets {
@@ -372,26 +586,67 @@ pub fn markdown(
     out
 }
 
-/// Table II as CSV: a line per row, strategy and N.
+/// The name of a serialised enum value (`all`, `best-average-pair`).
+fn kebab(value: impl Serialize) -> String {
+    serde_json::to_value(value)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_owned))
+        .unwrap_or_default()
+}
+
+/// Table II as CSV: a line per table, row, strategy and N; the interval on Recall@1's lines.
 pub fn table_two_csv(t: &TableTwo) -> String {
+    let mut out = String::from(
+        "queries,row,kind,test_queries,strategy,n,recall,recall_low,recall_high,pr_auc,recall_at_full_precision\n",
+    );
+    for table in &t.tables {
+        for row in &table.rows {
+            for cell in &row.cells {
+                for (n, r) in t.recall_at.iter().zip(&cell.recall) {
+                    let (low, high) = match cell.recall_at_1_interval {
+                        Some(i) if *n == 1 => (i.low.to_string(), i.high.to_string()),
+                        _ => (String::new(), String::new()),
+                    };
+                    let (auc, full) = cell.pr.map_or((String::new(), String::new()), |p| {
+                        (p.auc.to_string(), p.recall_at_full_precision.to_string())
+                    });
+                    let _ = writeln!(
+                        out,
+                        "{},{},{},{},{},{n},{r},{low},{high},{auc},{full}",
+                        kebab(table.queries),
+                        row.name,
+                        role_name(row.kind),
+                        row.test_queries,
+                        kebab(cell.strategy),
+                    );
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Ours' paired comparisons as CSV: a line per table, row and compared strategy.
+pub fn comparisons_csv(t: &TableTwo) -> String {
     let mut out =
-        String::from("row,kind,test_queries,strategy,n,recall,pr_auc,recall_at_full_precision\n");
-    for row in &t.rows {
-        for cell in &row.cells {
-            for (n, r) in t.recall_at.iter().zip(&cell.recall) {
-                let strategy = serde_json::to_value(cell.strategy)
-                    .ok()
-                    .and_then(|v| v.as_str().map(str::to_owned))
-                    .unwrap_or_default();
-                let (auc, full) = cell.pr.map_or((String::new(), String::new()), |p| {
-                    (p.auc.to_string(), p.recall_at_full_precision.to_string())
-                });
+        String::from("queries,row,kind,against,difference,low,high,only_ours,only_other,p_value\n");
+    for table in &t.tables {
+        for row in &table.rows {
+            for c in &row.comparisons {
+                let d = &c.difference;
                 let _ = writeln!(
                     out,
-                    "{},{},{},{strategy},{n},{r},{auc},{full}",
+                    "{},{},{},{},{},{},{},{},{},{}",
+                    kebab(table.queries),
                     row.name,
                     role_name(row.kind),
-                    row.test_queries
+                    kebab(c.against),
+                    d.difference,
+                    d.interval.low,
+                    d.interval.high,
+                    d.only_a,
+                    d.only_b,
+                    d.p_value
                 );
             }
         }
@@ -441,9 +696,30 @@ pub fn selection_csv(report: &Report) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::gate::Gate;
     use crate::pr::PrSummary;
-    use crate::strategies::{Cell, QueryTrace, Row};
+    use crate::stats::{BootstrapParams, Interval};
+    use crate::strategies::{
+        Cell, OutsideTopThree, QueryTrace, RecallTable, Row, SeedSpread, TestQueries,
+    };
     use vpr_labels::SplitCounts;
+
+    /// Ours against every compared strategy: `difference` with `p`, the same for each.
+    fn comparisons(difference: f64, low: f64, high: f64, p_value: f64) -> Vec<Comparison> {
+        COMPARED
+            .iter()
+            .map(|&against| Comparison {
+                against,
+                difference: PairedDifference {
+                    difference,
+                    interval: Interval { low, high },
+                    only_a: 3,
+                    only_b: 1,
+                    p_value,
+                },
+            })
+            .collect()
+    }
 
     fn report() -> Report {
         let cells = |r: f64| -> Vec<Cell> {
@@ -452,6 +728,10 @@ mod tests {
                 .map(|&strategy| Cell {
                     strategy,
                     recall: vec![r, 1.0, 1.0, 1.0],
+                    recall_at_1_interval: Some(Interval {
+                        low: 0.25,
+                        high: 0.75,
+                    }),
                     pr: Some(PrSummary {
                         auc: 0.75,
                         recall_at_full_precision: 0.25,
@@ -487,22 +767,49 @@ mod tests {
                 recall_at: vec![1, 5, 10, 20],
                 candidates: vec!["c0".into(), "c1".into()],
                 best_average_pair: "c1".into(),
-                rows: vec![
-                    Row {
-                        name: "d".into(),
-                        kind: RowKind::Dataset(DatasetRole::Combined),
-                        test_queries: 2,
-                        dataset_pair: Some("c0".into()),
-                        cells: cells(0.5),
-                    },
-                    Row {
-                        name: "mean".into(),
-                        kind: RowKind::Mean,
-                        test_queries: 2,
-                        dataset_pair: None,
-                        cells: cells(0.5),
-                    },
-                ],
+                strategies: Strategy::ALL.to_vec(),
+                bootstrap: BootstrapParams::default(),
+                gate: Some(Gate {
+                    threshold: 0.5,
+                    fallback: Fallback::BestAveragePair,
+                    validation_queries: 4,
+                    validation_recall: 0.75,
+                    validation_recall_ungated: 0.5,
+                }),
+                outside_top_three: OutsideTopThree {
+                    most_chosen: vec!["c0".into(), "c1".into()],
+                    train_queries: 0,
+                    of: 5,
+                },
+                tables: vec![RecallTable {
+                    queries: TestQueries::All,
+                    rows: vec![
+                        Row {
+                            name: "d".into(),
+                            kind: RowKind::Dataset(DatasetRole::Combined),
+                            test_queries: 2,
+                            dataset_pair: Some("c0".into()),
+                            cells: cells(0.5),
+                            comparisons: comparisons(0.25, 0.05, 0.45, 0.01),
+                            ours_seeds: Some(SeedSpread {
+                                recall_at_1: vec![0.5, 0.4, 0.6],
+                                mean: 0.5,
+                                sd: 0.1,
+                            }),
+                            abstention: Some(0.5),
+                        },
+                        Row {
+                            name: "mean".into(),
+                            kind: RowKind::Mean,
+                            test_queries: 2,
+                            dataset_pair: None,
+                            cells: cells(0.5),
+                            comparisons: comparisons(0.25, -0.05, 0.45, 0.01),
+                            ours_seeds: None,
+                            abstention: Some(0.25),
+                        },
+                    ],
+                }],
                 traces: vec![QueryTrace {
                     dataset: "d".into(),
                     queries: vec![8, 9],
@@ -560,7 +867,37 @@ mod tests {
             }],
         );
         assert!(
-            md.contains("| d (own pair: c0) | combined | 2 | 0.5000 | 0.5000 |"),
+            md.contains(
+                "| d (own pair: c0) | combined | 2 | 0.5000 [0.250, 0.750] | 0.5000 [0.250, 0.750] |"
+            ),
+            "{md}"
+        );
+        // Seven strategies, then ours over three seeds and the abstention.
+        assert!(
+            md.contains("| 0.5000 [0.250, 0.750] | 0.5000 ± 0.1000 | 0.500 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| mean | mean | 2 |") && md.contains("| – | 0.250 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("at least 0.5000 and the best average pair (c1) otherwise"),
+            "{md}"
+        );
+        assert!(md.contains("of the 5 curated training queries, 0 can be localised only"));
+        assert!(
+            md.contains("| d | +0.2500 [+0.050, +0.450] p = 0.010 (3:1) |"),
+            "{md}"
+        );
+        // The mean row's interval holds 0, so it is not significant whatever its pooled p;
+        // the dataset row's p decides it.
+        assert!(
+            md.contains("At the 0.05 level, ours' mean Recall@1 does not differ significantly from base (+0.2500 [-0.050, +0.450]), "),
+            "{md}"
+        );
+        assert!(
+            md.contains("Significant on single datasets (McNemar's exact test): ours beats base on d (p = 0.010); ours beats best average pair on d"),
             "{md}"
         );
         assert!(md.contains("best average pair (c1)"));
@@ -577,9 +914,16 @@ mod tests {
         assert!(md.contains("| labels | 2.2 |") || md.contains("| labels | 2.3 |"));
         let csv = table_two_csv(&r.table_two);
         assert!(
-            csv.starts_with("row,kind,test_queries,strategy,n,recall,pr_auc,recall_at_full_precision\nd,combined,2,base,1,0.5,0.75,0.25\n")
+            csv.starts_with("queries,row,kind,test_queries,strategy,n,recall,recall_low,recall_high,pr_auc,recall_at_full_precision\nall,d,combined,2,base,1,0.5,0.25,0.75,0.75,0.25\nall,d,combined,2,base,5,1,,,0.75,0.25\n"),
+            "{csv}"
         );
-        assert_eq!(csv.lines().count(), 1 + 2 * 6 * 4);
+        let comparisons = comparisons_csv(&r.table_two);
+        assert_eq!(comparisons.lines().count(), 1 + 2 * COMPARED.len());
+        assert_eq!(
+            comparisons.lines().nth(1),
+            Some("all,d,combined,base,0.25,0.05,0.45,3,1,0.01")
+        );
+        assert_eq!(csv.lines().count(), 1 + 2 * 7 * 4);
         assert_eq!(
             selection_csv(&r),
             "dataset,candidate,share\nd,c0,0.5\nd,c1,0.5\n"

@@ -10,11 +10,17 @@
 //! reference best, which needs the ground truth); and brute-force fusion of every technique.
 
 use ndarray::{Array2, ArrayView2};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use vpr_data::{DatasetRole, GroundTruth, Splits};
 use vpr_fusion::{argmax, fuse};
 
+use crate::gate::{Fallback, Gate, GateQuery, calibrate};
 use crate::pr::{PrSummary, pr_summary};
+use crate::stats::{
+    BootstrapParams, BootstrapSpec, Interval, PairedDifference, mean_hit_rate_interval,
+    mean_paired_difference,
+};
 use crate::{EvalError, rank_of_first_correct};
 
 /// The recall cut-offs of the report, as VPR-Bench and the paper give them.
@@ -32,6 +38,9 @@ pub enum Strategy {
     BestDatasetPair,
     /// The pair the classifier predicts for each query.
     Ours,
+    /// Ours where the classifier is confident enough, a fallback elsewhere
+    /// ([`crate::gate`]).
+    OursGated,
     /// The pair that ranks a correct reference best for each query (ground truth needed).
     Oracle,
     /// Multi-process fusion of the base and every candidate.
@@ -40,7 +49,18 @@ pub enum Strategy {
 
 impl Strategy {
     /// Every strategy, in the report's column order.
-    pub const ALL: [Strategy; 6] = [
+    pub const ALL: [Strategy; 7] = [
+        Strategy::Base,
+        Strategy::BestAveragePair,
+        Strategy::BestDatasetPair,
+        Strategy::Ours,
+        Strategy::OursGated,
+        Strategy::Oracle,
+        Strategy::AllFused,
+    ];
+
+    /// The paper's strategies: every one but the gated selector.
+    pub const PAPER: [Strategy; 6] = [
         Strategy::Base,
         Strategy::BestAveragePair,
         Strategy::BestDatasetPair,
@@ -56,6 +76,7 @@ impl Strategy {
             Strategy::BestAveragePair => "best average pair",
             Strategy::BestDatasetPair => "best dataset pair",
             Strategy::Ours => "ours",
+            Strategy::OursGated => "ours (gated)",
             Strategy::Oracle => "oracle",
             Strategy::AllFused => "MPF of all",
         }
@@ -96,6 +117,11 @@ pub struct DatasetInput<'a> {
     pub splits: Splits,
     /// The candidate (index) the classifier chose for each query.
     pub chosen: Vec<usize>,
+    /// The classifier's highest output probability for each query (what the gate thresholds).
+    pub confidence: Vec<f32>,
+    /// The choices of the models trained with the other seeds, one list per seed, each with a
+    /// choice per query (empty with one seed).
+    pub seed_choices: Vec<Vec<usize>>,
 }
 
 /// The outcomes of every query of one dataset under the base, each pair and all fused.
@@ -142,7 +168,25 @@ impl DatasetOutcomes {
                 n_queries: rows,
             });
         }
-        if let Some(&c) = input.chosen.iter().find(|&&c| c >= input.candidates.len()) {
+        if input.confidence.len() != rows {
+            return Err(EvalError::ChoiceCount {
+                dataset: input.name.clone(),
+                chosen: input.confidence.len(),
+                n_queries: rows,
+            });
+        }
+        if let Some(seed) = input.seed_choices.iter().find(|c| c.len() != rows) {
+            return Err(EvalError::ChoiceCount {
+                dataset: input.name.clone(),
+                chosen: seed.len(),
+                n_queries: rows,
+            });
+        }
+        let mut every_choice = input
+            .chosen
+            .iter()
+            .chain(input.seed_choices.iter().flatten());
+        if let Some(&c) = every_choice.find(|&&c| c >= input.candidates.len()) {
             return Err(EvalError::ChoiceOutOfRange {
                 dataset: input.name.clone(),
                 chosen: c,
@@ -197,9 +241,43 @@ pub struct Cell {
     pub strategy: Strategy,
     /// Recall@N for each N of [`RECALL_AT`].
     pub recall: Vec<f64>,
+    /// The bootstrap interval of Recall@1 (for the mean row, each dataset resampled within
+    /// itself); `None` when a dataset of the row has no test query.
+    pub recall_at_1_interval: Option<Interval>,
     /// VPR-Bench's AUC of the precision–recall curve and recall at 100 % precision of the
     /// top-1 retrievals; `None` when no query's top-1 is correct (the curve is undefined).
     pub pr: Option<PrSummary>,
+}
+
+/// The strategies ours is compared with, query by query, in every row.
+pub const COMPARED: [Strategy; 4] = [
+    Strategy::Base,
+    Strategy::BestAveragePair,
+    Strategy::BestDatasetPair,
+    Strategy::AllFused,
+];
+
+/// Ours against another strategy on the same test queries.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Comparison {
+    /// The other strategy.
+    pub against: Strategy,
+    /// Ours' Recall@1 minus the other's, its paired-bootstrap interval and McNemar's test (for
+    /// the mean row: the mean of the datasets' differences, resampled within each dataset, and
+    /// McNemar's test on every dataset's discordant queries together).
+    #[serde(flatten)]
+    pub difference: PairedDifference,
+}
+
+impl Comparison {
+    /// Whether the difference is significant at `alpha`: McNemar's p below it for one set of
+    /// queries; for a mean over datasets, its interval (at the bootstrap's level) excluding 0.
+    pub fn significant(&self, kind: RowKind, alpha: f64) -> bool {
+        match kind {
+            RowKind::Mean => !self.difference.interval.contains(0.0),
+            _ => self.difference.p_value < alpha,
+        }
+    }
 }
 
 /// What a row of Table II covers.
@@ -227,6 +305,88 @@ pub struct Row {
     pub dataset_pair: Option<String>,
     /// One cell per strategy, in [`Strategy::ALL`] order.
     pub cells: Vec<Cell>,
+    /// Ours against each strategy of [`COMPARED`], in that order; empty when a dataset of the
+    /// row has no test query.
+    pub comparisons: Vec<Comparison>,
+    /// Ours' Recall@1 with each seed's model; `None` with one seed.
+    pub ours_seeds: Option<SeedSpread>,
+    /// The share of the row's test queries on which the gated selector fell back (for the mean
+    /// row, the mean of the datasets'); `None` without the gate.
+    pub abstention: Option<f64>,
+}
+
+/// Ours' Recall@1 over the classifiers trained with several seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SeedSpread {
+    /// Recall@1 with each seed's model, the deployed one (ours' column) first.
+    pub recall_at_1: Vec<f64>,
+    /// Their mean.
+    pub mean: f64,
+    /// Their sample standard deviation.
+    pub sd: f64,
+}
+
+impl SeedSpread {
+    /// The spread of `values` (at least two).
+    fn of(values: Vec<f64>) -> Option<SeedSpread> {
+        let k = values.len();
+        if k < 2 {
+            return None;
+        }
+        let mean = values.iter().sum::<f64>() / k as f64;
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (k - 1) as f64;
+        Some(SeedSpread {
+            mean,
+            sd: var.sqrt(),
+            recall_at_1: values,
+        })
+    }
+}
+
+/// The paper's §V-B count: training queries that only candidates outside the three ours
+/// chooses most can localise.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OutsideTopThree {
+    /// The (at most) three candidates ours chose most often over every test query, most chosen
+    /// first, ties to the lower index.
+    pub most_chosen: Vec<String>,
+    /// Curated training queries of the combined datasets whose only localising pairs use other
+    /// candidates.
+    pub train_queries: usize,
+    /// Curated training queries of the combined datasets.
+    pub of: usize,
+}
+
+/// Which test queries a table counts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TestQueries {
+    /// Every test query; one no pair localises counts as a failure of every strategy (the
+    /// toolkit's protocol reports this table first).
+    #[default]
+    All,
+    /// The paper's curated test queries: those some pair localises (its Table II's
+    /// denominators).
+    Curated,
+}
+
+impl TestQueries {
+    /// What a table of these queries is titled after.
+    pub fn title(self) -> &'static str {
+        match self {
+            TestQueries::All => "all test queries",
+            TestQueries::Curated => "curated test queries (some pair localises them)",
+        }
+    }
+}
+
+/// Table II over one choice of test queries.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecallTable {
+    /// Which test queries it counts.
+    pub queries: TestQueries,
+    /// Per dataset, then the combined row, then the mean row.
+    pub rows: Vec<Row>,
 }
 
 /// Which candidate each strategy ran on each test query of one dataset: what the figures draw.
@@ -255,16 +415,160 @@ pub struct TableTwo {
     pub candidates: Vec<String>,
     /// The candidate of the best average pair.
     pub best_average_pair: String,
-    /// Per dataset, then the combined row, then the mean row.
-    pub rows: Vec<Row>,
-    /// Per dataset, what ours chose and how it fared.
+    /// The strategies of every row's cells, in order.
+    pub strategies: Vec<Strategy>,
+    /// The settings of every interval.
+    pub bootstrap: BootstrapParams,
+    /// The gated selector's calibration; `None` when it is off.
+    pub gate: Option<Gate>,
+    /// The paper's §V-B count.
+    pub outside_top_three: OutsideTopThree,
+    /// The tables over all and over the curated test queries, the one the protocol reports
+    /// first first.
+    pub tables: Vec<RecallTable>,
+    /// Per dataset, what ours chose and how it fared on every test query.
     pub traces: Vec<QueryTrace>,
+}
+
+impl TableTwo {
+    /// The table over `queries`.
+    pub fn table(&self, queries: TestQueries) -> Option<&RecallTable> {
+        self.tables.iter().find(|t| t.queries == queries)
+    }
+
+    /// The rows over every test query (each dataset's, then combined and mean).
+    pub fn all_rows(&self) -> &[Row] {
+        self.table(TestQueries::All).map_or(&[], |t| &t.rows)
+    }
+}
+
+/// How Table II is evaluated.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TableOptions {
+    /// The bootstrap of every interval.
+    pub bootstrap: BootstrapSpec,
+    /// The test queries of the table reported first (the other follows).
+    pub first: TestQueries,
+    /// Whether to calibrate the gated selector and report its column.
+    pub gate: bool,
+}
+
+/// One dataset's outcomes on one set of test queries: `strategies[s][i]` is the `s`-th
+/// reported strategy's outcome on the `i`-th query, `seeds[k][i]` ours' with the `k`-th other
+/// seed's model.
+#[derive(Default)]
+struct Columns {
+    strategies: Vec<Vec<Outcome>>,
+    seeds: Vec<Vec<Outcome>>,
+    abstained: Vec<bool>,
+}
+
+/// Pools the columns of several datasets into one set of queries.
+fn pool<'c>(
+    parts: impl Iterator<Item = &'c Columns> + Clone,
+    n_strategies: usize,
+    n_seeds: usize,
+) -> Columns {
+    let gather = |pick: &dyn Fn(&Columns) -> &[Outcome]| -> Vec<Outcome> {
+        parts
+            .clone()
+            .flat_map(|c| pick(c).iter().copied())
+            .collect()
+    };
+    Columns {
+        strategies: (0..n_strategies)
+            .map(|s| gather(&|c| &c.strategies[s]))
+            .collect(),
+        seeds: (0..n_seeds).map(|k| gather(&|c| &c.seeds[k])).collect(),
+        abstained: parts.flat_map(|c| c.abstained.iter().copied()).collect(),
+    }
+}
+
+/// What the evaluation knows of one dataset once its pairs are chosen.
+struct Evaluated<'i, 'm> {
+    input: &'i DatasetInput<'m>,
+    outcomes: DatasetOutcomes,
+    /// The candidate of the best dataset-specific pair.
+    specific: usize,
+}
+
+impl Evaluated<'_, '_> {
+    /// The outcome of `strategy` on query `q`; the gate decides ours (gated).
+    fn outcome(
+        &self,
+        strategy: Strategy,
+        q: usize,
+        average: usize,
+        gate: Option<&Gate>,
+    ) -> Outcome {
+        let o = &self.outcomes;
+        match strategy {
+            Strategy::Base => o.base[q],
+            Strategy::BestAveragePair => o.pairs[average][q],
+            Strategy::BestDatasetPair => o.pairs[self.specific][q],
+            Strategy::Ours => o.pairs[self.input.chosen[q]][q],
+            Strategy::OursGated => match gate {
+                Some(g) if g.abstains(self.input.confidence[q]) => match g.fallback {
+                    Fallback::Base => o.base[q],
+                    Fallback::BestAveragePair => o.pairs[average][q],
+                },
+                _ => o.pairs[self.input.chosen[q]][q],
+            },
+            Strategy::Oracle => o.pairs[o.oracle_choice(q)][q],
+            Strategy::AllFused => o.all_fused[q],
+        }
+    }
+
+    /// The columns of `strategies` (and of every other seed's ours) on `queries`.
+    fn columns(
+        &self,
+        strategies: &[Strategy],
+        queries: &[usize],
+        average: usize,
+        gate: Option<&Gate>,
+    ) -> Columns {
+        Columns {
+            strategies: strategies
+                .iter()
+                .map(|&s| {
+                    queries
+                        .iter()
+                        .map(|&q| self.outcome(s, q, average, gate))
+                        .collect()
+                })
+                .collect(),
+            seeds: self
+                .input
+                .seed_choices
+                .iter()
+                .map(|chosen| {
+                    queries
+                        .iter()
+                        .map(|&q| self.outcomes.pairs[chosen[q]][q])
+                        .collect()
+                })
+                .collect(),
+            abstained: queries
+                .iter()
+                .map(|&q| gate.is_some_and(|g| g.abstains(self.input.confidence[q])))
+                .collect(),
+        }
+    }
+
+    /// The test queries some pair localises.
+    fn curated(&self, test: &[usize]) -> Vec<usize> {
+        test.iter()
+            .copied()
+            .filter(|&q| self.outcomes.pairs.iter().any(|pair| pair[q].hit(1)))
+            .collect()
+    }
 }
 
 /// Evaluates every strategy on every dataset's test split.
 pub fn table_two(
     inputs: &[DatasetInput<'_>],
     candidates: &[String],
+    options: &TableOptions,
 ) -> Result<TableTwo, EvalError> {
     let outcomes = inputs
         .iter()
@@ -279,93 +583,209 @@ pub fn table_two(
             DatasetOutcomes::compute(input)
         })
         .collect::<Result<Vec<_>, _>>()?;
+    let n_seeds = inputs.first().map_or(0, |i| i.seed_choices.len());
+    if let Some(input) = inputs.iter().find(|i| i.seed_choices.len() != n_seeds) {
+        return Err(EvalError::SeedCount {
+            dataset: input.name.clone(),
+            seeds: input.seed_choices.len(),
+            expected: n_seeds,
+        });
+    }
     let n = candidates.len();
+    let combined = |input: &DatasetInput<'_>| input.role == DatasetRole::Combined;
     let train = |input: &DatasetInput<'_>| -> Vec<usize> { input.splits.train.clone().collect() };
     let average = best_pair(n, |c| {
         inputs
             .iter()
             .zip(&outcomes)
-            .filter(|(input, _)| input.role == DatasetRole::Combined)
+            .filter(|(input, _)| combined(input))
             .map(|(input, o)| o.pair_hits(c, &train(input)))
             .sum()
     })
     .ok_or(EvalError::NoCandidates)?;
-
-    // Per dataset and strategy, the outcome of each test query.
-    let mut per_dataset: Vec<Vec<Vec<Outcome>>> = Vec::new();
-    let mut rows = Vec::new();
-    let mut traces = Vec::new();
-    for (input, o) in inputs.iter().zip(&outcomes) {
-        let own = train(input);
-        let specific = if own.is_empty() {
-            average
-        } else {
-            best_pair(n, |c| o.pair_hits(c, &own)).unwrap_or(average)
-        };
-        let test: Vec<usize> = input.splits.test.clone().collect();
-        let columns: Vec<Vec<Outcome>> = Strategy::ALL
-            .iter()
-            .map(|strategy| {
-                test.iter()
-                    .map(|&q| match strategy {
-                        Strategy::Base => o.base[q],
-                        Strategy::BestAveragePair => o.pairs[average][q],
-                        Strategy::BestDatasetPair => o.pairs[specific][q],
-                        Strategy::Ours => o.pairs[input.chosen[q]][q],
-                        Strategy::Oracle => o.pairs[o.oracle_choice(q)][q],
-                        Strategy::AllFused => o.all_fused[q],
-                    })
-                    .collect()
-            })
-            .collect();
-        rows.push(Row {
-            name: input.name.clone(),
-            kind: RowKind::Dataset(input.role),
-            test_queries: test.len(),
-            dataset_pair: Some(candidates[specific].clone()),
-            cells: cells(&columns),
-        });
-        let chosen: Vec<usize> = test.iter().map(|&q| input.chosen[q]).collect();
-        traces.push(QueryTrace {
-            dataset: input.name.clone(),
-            chosen_share: (0..n)
-                .map(|c| share(chosen.iter().filter(|&&x| x == c).count(), chosen.len()))
-                .collect(),
-            chosen,
-            ours: columns[3].iter().map(|o| o.hit(1)).collect(),
-            best_average_pair: columns[1].iter().map(|o| o.hit(1)).collect(),
-            queries: test,
-        });
-        per_dataset.push(columns);
-    }
-
-    let pooled: Vec<Vec<Outcome>> = (0..Strategy::ALL.len())
-        .map(|s| {
-            inputs
-                .iter()
-                .zip(&per_dataset)
-                .filter(|(input, _)| input.role == DatasetRole::Combined)
-                .flat_map(|(_, columns)| columns[s].iter().copied())
-                .collect()
+    let datasets: Vec<Evaluated<'_, '_>> = inputs
+        .iter()
+        .zip(outcomes)
+        .map(|(input, outcomes)| {
+            let own = train(input);
+            let specific = if own.is_empty() {
+                average
+            } else {
+                best_pair(n, |c| outcomes.pair_hits(c, &own)).unwrap_or(average)
+            };
+            Evaluated {
+                input,
+                outcomes,
+                specific,
+            }
         })
         .collect();
-    let combined = Row {
-        name: "combined".into(),
-        kind: RowKind::Combined,
-        test_queries: pooled[0].len(),
-        dataset_pair: None,
-        cells: cells(&pooled),
+
+    let gate = options.gate.then(|| {
+        let validation: Vec<GateQuery> = datasets
+            .iter()
+            .filter(|d| combined(d.input))
+            .flat_map(|d| {
+                d.input.splits.val.clone().map(move |q| GateQuery {
+                    confidence: d.input.confidence[q],
+                    ours: d.outcome(Strategy::Ours, q, average, None).hit(1),
+                    base: d.outcomes.base[q].hit(1),
+                    best_average_pair: d.outcomes.pairs[average][q].hit(1),
+                })
+            })
+            .collect();
+        calibrate(&validation)
+    });
+    let strategies: Vec<Strategy> = if options.gate {
+        Strategy::ALL.to_vec()
+    } else {
+        Strategy::PAPER.to_vec()
     };
-    let mean = mean_row(&rows);
-    rows.push(combined);
-    rows.push(mean);
+
+    let tests: Vec<Vec<usize>> = datasets
+        .iter()
+        .map(|d| d.input.splits.test.clone().collect())
+        .collect();
+    let traces = datasets
+        .iter()
+        .zip(&tests)
+        .map(|(d, test)| trace(d, test, n, average))
+        .collect::<Vec<_>>();
+    let order = match options.first {
+        TestQueries::All => [TestQueries::All, TestQueries::Curated],
+        TestQueries::Curated => [TestQueries::Curated, TestQueries::All],
+    };
+    let tables = order
+        .into_iter()
+        .map(|queries| {
+            let columns: Vec<Columns> = datasets
+                .iter()
+                .zip(&tests)
+                .map(|(d, test)| {
+                    let chosen = match queries {
+                        TestQueries::All => test.clone(),
+                        TestQueries::Curated => d.curated(test),
+                    };
+                    d.columns(&strategies, &chosen, average, gate.as_ref())
+                })
+                .collect();
+            let mut rows: Vec<Row> = datasets
+                .iter()
+                .zip(&columns)
+                .map(|(d, c)| {
+                    let pair = Some(candidates[d.specific].clone());
+                    row(
+                        d.input.name.clone(),
+                        RowKind::Dataset(d.input.role),
+                        pair,
+                        &strategies,
+                        &[c],
+                        gate.is_some(),
+                        options.bootstrap,
+                    )
+                })
+                .collect();
+            let combined_columns = columns
+                .iter()
+                .zip(&datasets)
+                .filter(|(_, d)| combined(d.input))
+                .map(|(c, _)| c);
+            let pooled = pool(combined_columns, strategies.len(), n_seeds);
+            let all: Vec<&Columns> = columns.iter().collect();
+            rows.push(row(
+                "combined".into(),
+                RowKind::Combined,
+                None,
+                &strategies,
+                &[&pooled],
+                gate.is_some(),
+                options.bootstrap,
+            ));
+            rows.push(row(
+                "mean".into(),
+                RowKind::Mean,
+                None,
+                &strategies,
+                &all,
+                gate.is_some(),
+                options.bootstrap,
+            ));
+            RecallTable { queries, rows }
+        })
+        .collect();
+    let outside_top_three = outside_top_three(&datasets, &traces, candidates);
     Ok(TableTwo {
         recall_at: RECALL_AT.to_vec(),
         candidates: candidates.to_vec(),
         best_average_pair: candidates[average].clone(),
-        rows,
+        strategies,
+        bootstrap: options.bootstrap.params(),
+        gate,
+        outside_top_three,
+        tables,
         traces,
     })
+}
+
+/// What ours chose on each test query of one dataset and whether it and the best average pair
+/// localised it.
+fn trace(d: &Evaluated<'_, '_>, test: &[usize], n_candidates: usize, average: usize) -> QueryTrace {
+    let chosen: Vec<usize> = test.iter().map(|&q| d.input.chosen[q]).collect();
+    let hit = |s: Strategy| -> Vec<bool> {
+        test.iter()
+            .map(|&q| d.outcome(s, q, average, None).hit(1))
+            .collect()
+    };
+    QueryTrace {
+        dataset: d.input.name.clone(),
+        chosen_share: (0..n_candidates)
+            .map(|c| share(chosen.iter().filter(|&&x| x == c).count(), chosen.len()))
+            .collect(),
+        chosen,
+        ours: hit(Strategy::Ours),
+        best_average_pair: hit(Strategy::BestAveragePair),
+        queries: test.to_vec(),
+    }
+}
+
+/// The paper's §V-B count over the combined datasets' curated training queries.
+fn outside_top_three(
+    datasets: &[Evaluated<'_, '_>],
+    traces: &[QueryTrace],
+    candidates: &[String],
+) -> OutsideTopThree {
+    let mut counts = vec![0usize; candidates.len()];
+    for c in traces.iter().flat_map(|t| &t.chosen) {
+        counts[*c] += 1;
+    }
+    let mut order: Vec<usize> = (0..candidates.len()).collect();
+    order.sort_by_key(|&c| (std::cmp::Reverse(counts[c]), c));
+    order.truncate(3);
+    let (mut only_outside, mut of) = (0, 0);
+    for d in datasets
+        .iter()
+        .filter(|d| d.input.role == DatasetRole::Combined)
+    {
+        for q in d.input.splits.train.clone() {
+            let localising = |c: usize| d.outcomes.pairs[c][q].hit(1);
+            if (0..candidates.len()).any(localising) {
+                of += 1;
+                if !order.iter().any(|&c| localising(c)) {
+                    only_outside += 1;
+                }
+            }
+        }
+    }
+    OutsideTopThree {
+        most_chosen: order.iter().map(|&c| candidates[c].clone()).collect(),
+        train_queries: only_outside,
+        of,
+    }
+}
+
+/// Whether each outcome is a Recall@1 hit.
+fn hits(outcomes: &[Outcome]) -> Vec<bool> {
+    outcomes.iter().map(|o| o.hit(1)).collect()
 }
 
 /// `count / total`, or 0 for an empty total.
@@ -377,20 +797,87 @@ fn share(count: usize, total: usize) -> f64 {
     }
 }
 
-/// One cell per strategy from each strategy's outcomes over the same queries.
-fn cells(columns: &[Vec<Outcome>]) -> Vec<Cell> {
-    Strategy::ALL
+/// A row over one or more strata (datasets): every figure is the mean over strata of the
+/// stratum's figure (a dataset row and the pooled row are one stratum), as the paper's mean row
+/// is the mean of the dataset rows. Precision–recall summaries are averaged over the strata
+/// where they are defined.
+fn row(
+    name: String,
+    kind: RowKind,
+    dataset_pair: Option<String>,
+    strategies: &[Strategy],
+    strata: &[&Columns],
+    gated: bool,
+    bootstrap: BootstrapSpec,
+) -> Row {
+    let k = strata.len().max(1) as f64;
+    let mean = |f: &dyn Fn(&Columns) -> f64| strata.iter().map(|c| f(c)).sum::<f64>() / k;
+    let recall = |outcomes: &[Outcome], n: usize| {
+        share(outcomes.iter().filter(|o| o.hit(n)).count(), outcomes.len())
+    };
+    let hit_columns: Vec<Vec<Vec<bool>>> = strata
         .iter()
-        .zip(columns)
-        .map(|(&strategy, outcomes)| Cell {
+        .map(|c| c.strategies.iter().map(|o| hits(o)).collect())
+        .collect();
+    let hits_of =
+        |s: usize| -> Vec<&[bool]> { hit_columns.iter().map(|c| c[s].as_slice()).collect() };
+    let cells = strategies
+        .par_iter()
+        .enumerate()
+        .map(|(s, &strategy)| Cell {
             strategy,
             recall: RECALL_AT
                 .iter()
-                .map(|&n| share(outcomes.iter().filter(|o| o.hit(n)).count(), outcomes.len()))
+                .map(|&n| mean(&|c| recall(&c.strategies[s], n)))
                 .collect(),
-            pr: pr_of(outcomes),
+            recall_at_1_interval: mean_hit_rate_interval(&hits_of(s), bootstrap).ok(),
+            pr: mean_pr(strata.iter().map(|c| pr_of(&c.strategies[s]))),
         })
-        .collect()
+        .collect();
+    let position = |s: Strategy| strategies.iter().position(|&x| x == s);
+    let comparisons = match position(Strategy::Ours) {
+        Some(ours) => COMPARED
+            .par_iter()
+            .filter_map(|&against| position(against).map(|other| (against, other)))
+            .map(|(against, other)| {
+                let pairs: Vec<(&[bool], &[bool])> =
+                    hits_of(ours).into_iter().zip(hits_of(other)).collect();
+                Ok(Comparison {
+                    against,
+                    difference: mean_paired_difference(&pairs, bootstrap)?,
+                })
+            })
+            .collect::<Result<Vec<_>, EvalError>>()
+            .unwrap_or_default(),
+        None => Vec::new(),
+    };
+    let n_seeds = strata.first().map_or(0, |c| c.seeds.len());
+    let ours_seeds = position(Strategy::Ours).and_then(|ours| {
+        let deployed = mean(&|c| recall(&c.strategies[ours], 1));
+        let others = (0..n_seeds).map(|j| mean(&|c| recall(&c.seeds[j], 1)));
+        SeedSpread::of(std::iter::once(deployed).chain(others).collect())
+    });
+    let abstention = gated.then(|| {
+        mean(&|c| {
+            share(
+                c.abstained.iter().filter(|&&a| a).count(),
+                c.abstained.len(),
+            )
+        })
+    });
+    Row {
+        name,
+        kind,
+        test_queries: strata
+            .iter()
+            .map(|c| c.strategies.first().map_or(0, Vec::len))
+            .sum(),
+        dataset_pair,
+        cells,
+        comparisons,
+        ours_seeds,
+        abstention,
+    }
 }
 
 /// The precision–recall summary of top-1 outcomes, `None` when it is undefined.
@@ -401,29 +888,7 @@ fn pr_of(outcomes: &[Outcome]) -> Option<PrSummary> {
     pr_summary(&scores, &correct, &has_match).ok()
 }
 
-/// The mean of the dataset rows, cell by cell.
-fn mean_row(rows: &[Row]) -> Row {
-    let k = rows.len().max(1) as f64;
-    Row {
-        name: "mean".into(),
-        kind: RowKind::Mean,
-        test_queries: rows.iter().map(|r| r.test_queries).sum(),
-        dataset_pair: None,
-        cells: Strategy::ALL
-            .iter()
-            .enumerate()
-            .map(|(s, &strategy)| Cell {
-                strategy,
-                recall: (0..RECALL_AT.len())
-                    .map(|i| rows.iter().map(|r| r.cells[s].recall[i]).sum::<f64>() / k)
-                    .collect(),
-                pr: mean_pr(rows.iter().map(|r| r.cells[s].pr)),
-            })
-            .collect(),
-    }
-}
-
-/// The mean of the rows' summaries, over the rows where it is defined.
+/// The mean of the summaries, over those that are defined.
 fn mean_pr(summaries: impl Iterator<Item = Option<PrSummary>>) -> Option<PrSummary> {
     let defined: Vec<PrSummary> = summaries.flatten().collect();
     let k = defined.len() as f64;
@@ -484,23 +949,157 @@ mod tests {
             splits: splits(2, 0, 4),
             // Ours picks the bad candidate for query 2 (still right) and the good one for 3.
             chosen: vec![0, 0, 1, 0],
+            confidence: vec![0.9; 4],
+            seed_choices: Vec::new(),
         };
         let names = vec!["good".to_string(), "bad".to_string()];
-        let table = table_two(&[input], &names).unwrap();
+        let table = table_two(&[input], &names, &TableOptions::default()).unwrap();
         assert_eq!(table.best_average_pair, "good");
-        let row = &table.rows[0];
+        let rows = table.all_rows();
+        let row = &rows[0];
         assert_eq!(row.dataset_pair.as_deref(), Some("good"));
         assert_eq!(row.test_queries, 2);
         // Query 3 has no true match, so every strategy is at most 1/2.
         for cell in &row.cells {
             assert_eq!(cell.recall[0], 0.5, "{:?}", cell.strategy);
         }
-        assert_eq!(table.rows[1].kind, RowKind::Combined);
-        assert_eq!(table.rows[1].cells, row.cells);
-        assert_eq!(table.rows[2].kind, RowKind::Mean);
+        assert_eq!(rows[1].kind, RowKind::Combined);
+        assert_eq!(rows[1].cells, row.cells);
+        assert_eq!(rows[2].kind, RowKind::Mean);
+        // Query 3 has no true match: the curated table keeps query 2 alone, which all localise.
+        let curated = &table.table(TestQueries::Curated).unwrap().rows;
+        assert_eq!(curated[0].test_queries, 1);
+        for cell in &curated[0].cells {
+            assert_eq!(cell.recall[0], 1.0);
+            assert_eq!(
+                cell.recall_at_1_interval,
+                Some(Interval {
+                    low: 1.0,
+                    high: 1.0
+                })
+            );
+        }
+        // Ours and every other strategy hit and miss the same queries.
+        assert_eq!(row.comparisons.len(), COMPARED.len());
+        for c in &row.comparisons {
+            assert_eq!(c.difference.difference, 0.0);
+            assert_eq!((c.difference.only_a, c.difference.only_b), (0, 0));
+            assert_eq!(c.difference.p_value, 1.0);
+        }
         assert_eq!(table.traces[0].chosen, vec![1, 0]);
         assert_eq!(table.traces[0].chosen_share, vec![0.5, 0.5]);
         assert_eq!(table.traces[0].ours, vec![true, false]);
+    }
+
+    /// A dataset of `n` queries and references whose matrices are seeded noise around a
+    /// diagonal, the first half of the queries training ones.
+    fn noisy(seed: u64, n: usize, n_candidates: usize) -> (Array2<f32>, Vec<Array2<f32>>) {
+        let mut state = seed;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let mut matrix = |signal: f32| {
+            Array2::from_shape_fn((n, n), |(q, r)| next() + if q == r { signal } else { 0.0 })
+        };
+        let base = matrix(0.3);
+        let candidates = (0..n_candidates).map(|c| matrix(0.2 * c as f32)).collect();
+        (base, candidates)
+    }
+
+    #[test]
+    fn intervals_hold_their_estimates_and_the_mean_row_averages_the_datasets() {
+        let sizes = [30, 45, 60];
+        let data: Vec<_> = sizes
+            .iter()
+            .enumerate()
+            .map(|(i, &n)| {
+                let gt = GroundTruth::from_rows("gt", (0..n).map(|q| vec![q]).collect());
+                (noisy(i as u64 + 1, n, 3), gt)
+            })
+            .collect();
+        let inputs: Vec<DatasetInput<'_>> = data
+            .iter()
+            .enumerate()
+            .map(|(i, ((base, candidates), gt))| {
+                let n = gt.n_queries();
+                DatasetInput {
+                    name: format!("d{i}"),
+                    role: if i < 2 {
+                        DatasetRole::Combined
+                    } else {
+                        DatasetRole::Unseen
+                    },
+                    base: base.view(),
+                    candidates: candidates.iter().map(|c| c.view()).collect(),
+                    ground_truth: gt,
+                    splits: if i < 2 {
+                        splits(n / 2, 0, n)
+                    } else {
+                        Splits::test_only(n)
+                    },
+                    chosen: (0..n).map(|q| q % 3).collect(),
+                    confidence: (0..n).map(|q| (q % 7) as f32 / 7.0).collect(),
+                    seed_choices: vec![(0..n).map(|q| (q + 1) % 3).collect()],
+                }
+            })
+            .collect();
+        let names: Vec<String> = (0..3).map(|c| format!("c{c}")).collect();
+        let options = TableOptions {
+            first: TestQueries::Curated,
+            gate: true,
+            ..TableOptions::default()
+        };
+        let table = table_two(&inputs, &names, &options).unwrap();
+        assert_eq!(table.tables[0].queries, TestQueries::Curated);
+        for t in &table.tables {
+            let (datasets, rest) = t.rows.split_at(3);
+            let mean = &rest[1];
+            for row in &t.rows {
+                for cell in &row.cells {
+                    let i = cell.recall_at_1_interval.unwrap();
+                    assert!(
+                        i.contains(cell.recall[0]),
+                        "{} {:?}",
+                        row.name,
+                        cell.strategy
+                    );
+                }
+                for c in &row.comparisons {
+                    assert!(c.difference.interval.contains(c.difference.difference));
+                }
+            }
+            for (k, against) in COMPARED.iter().enumerate() {
+                assert_eq!(mean.comparisons[k].against, *against);
+                let mean_of_rows = datasets
+                    .iter()
+                    .map(|r| r.comparisons[k].difference.difference)
+                    .sum::<f64>()
+                    / 3.0;
+                assert!((mean.comparisons[k].difference.difference - mean_of_rows).abs() < 1e-12);
+                let pooled: usize = datasets
+                    .iter()
+                    .map(|r| r.comparisons[k].difference.only_a)
+                    .sum();
+                assert_eq!(mean.comparisons[k].difference.only_a, pooled);
+            }
+        }
+        // The oracle localises every curated query, and the curated rows are a subset.
+        let curated = &table.tables[0].rows;
+        let all = table.all_rows();
+        for (c, a) in curated.iter().zip(all) {
+            let oracle = table.strategies.iter().position(|&s| s == Strategy::Oracle);
+            assert_eq!(c.cells[oracle.unwrap()].recall[0], 1.0);
+            assert!(c.test_queries <= a.test_queries);
+        }
+        // Same inputs, same bytes.
+        let again = table_two(&inputs, &names, &options).unwrap();
+        assert_eq!(
+            serde_json::to_string(&again).unwrap(),
+            serde_json::to_string(&table).unwrap()
+        );
     }
 
     #[test]
@@ -519,6 +1118,8 @@ mod tests {
             ground_truth: &gt,
             splits: Splits::test_only(1),
             chosen: vec![0],
+            confidence: vec![0.9],
+            seed_choices: Vec::new(),
         };
         let o = DatasetOutcomes::compute(&input).unwrap();
         assert_eq!(o.pairs[0][0].rank, Some(1));
@@ -539,20 +1140,38 @@ mod tests {
             ground_truth: &gt,
             splits: Splits::test_only(2),
             chosen: vec![0],
+            confidence: vec![0.9],
+            seed_choices: Vec::new(),
         };
         let names = vec!["c".to_string()];
         assert_eq!(
-            table_two(&[input.clone()], &names).unwrap_err().to_string(),
+            table_two(&[input.clone()], &names, &TableOptions::default())
+                .unwrap_err()
+                .to_string(),
             "dataset d: 1 choices for 2 queries"
         );
         input.chosen = vec![0, 3];
+        input.confidence = vec![0.9, 0.9];
         assert_eq!(
-            table_two(&[input.clone()], &names).unwrap_err().to_string(),
+            table_two(&[input.clone()], &names, &TableOptions::default())
+                .unwrap_err()
+                .to_string(),
             "dataset d: choice 3 but only 1 candidates"
         );
         input.chosen = vec![0, 0];
+        // Another seed's model chose a candidate that does not exist.
+        input.seed_choices = vec![vec![0, 1]];
         assert_eq!(
-            table_two(&[input], &[]).unwrap_err().to_string(),
+            table_two(&[input.clone()], &names, &TableOptions::default())
+                .unwrap_err()
+                .to_string(),
+            "dataset d: choice 1 but only 1 candidates"
+        );
+        input.seed_choices = Vec::new();
+        assert_eq!(
+            table_two(&[input], &[], &TableOptions::default())
+                .unwrap_err()
+                .to_string(),
             "dataset d: 1 candidate matrices for 0 candidate names"
         );
     }

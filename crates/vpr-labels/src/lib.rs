@@ -152,8 +152,8 @@ pub struct SplitCounts {
 pub struct TableOne {
     /// All queries per split.
     pub all: SplitCounts,
-    /// Queries kept per split: training and validation drop queries no pair localises, the
-    /// test split keeps them (they count as failures).
+    /// Queries some pair localises, per split: training and validation use only these; Table
+    /// II is given over all test queries and over these (the paper's percentages).
     pub curated: SplitCounts,
 }
 
@@ -163,19 +163,18 @@ impl Labels {
         self.pairs.map_axis(Axis(1), |r| r.iter().any(|&v| v == 1))
     }
 
-    /// The queries of `range` kept by the paper's curation (`keep_unsolvable` for the test
-    /// split).
-    pub fn curated(&self, range: Range<usize>, keep_unsolvable: bool) -> Vec<usize> {
+    /// The queries of `range` kept by the paper's curation: those some pair localises.
+    pub fn curated(&self, range: Range<usize>) -> Vec<usize> {
         let solvable = self.solvable();
-        range.filter(|&q| keep_unsolvable || solvable[q]).collect()
+        range.filter(|&q| solvable[q]).collect()
     }
 
     /// The curated query indices of each split.
     pub fn curate(&self, splits: &Splits) -> (Vec<usize>, Vec<usize>, Vec<usize>) {
         (
-            self.curated(splits.train.clone(), false),
-            self.curated(splits.val.clone(), false),
-            self.curated(splits.test.clone(), true),
+            self.curated(splits.train.clone()),
+            self.curated(splits.val.clone()),
+            self.curated(splits.test.clone()),
         )
     }
 
@@ -297,7 +296,7 @@ mod tests {
     }
 
     #[test]
-    fn curation_drops_unsolvable_training_queries_only() {
+    fn curation_keeps_the_queries_some_pair_localises() {
         let gt = GroundTruth::from_rows("gt", vec![vec![0], vec![], vec![1], vec![]]);
         let m = array![[1.0f32, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 1.0]];
         let l = label(("b", m.view()), &[("c", m.view())], &gt).unwrap();
@@ -320,7 +319,7 @@ mod tests {
             SplitCounts {
                 train: 1,
                 val: 1,
-                test: 1
+                test: 0
             }
         );
     }

@@ -60,6 +60,8 @@ fn netvlad_pairs_on_spedtest_match_the_known_recalls() {
     let splits = Splits::geographic(607, SplitParams::default().validate().unwrap());
     let t = labels.table_one(&splits);
     assert_eq!((t.all.train, t.all.val, t.all.test), (364, 121, 122));
-    assert_eq!(t.curated.test, 122, "test keeps unsolvable queries");
     assert_eq!((t.curated.train, t.curated.val), (323, 115));
+    // Curation keeps the queries some pair localises: the oracle's 545 of 607, less the
+    // curated training and validation queries.
+    assert_eq!(t.curated.test, 545 - 323 - 115);
 }

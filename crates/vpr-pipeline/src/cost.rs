@@ -8,7 +8,7 @@ use ndarray::s;
 use serde_json::json;
 use vpr_classifier::Classifier;
 use vpr_data::read_precomputed;
-use vpr_eval::cost::{TechniqueCost, strategy_costs};
+use vpr_eval::cost::{OursRun, TechniqueCost, strategy_costs};
 use vpr_eval::report::{Costs, DatasetCosts};
 use vpr_eval::strategies::TableTwo;
 use vpr_project::ArtifactKey;
@@ -146,7 +146,7 @@ impl ExperimentRun<'_> {
         let average = position(&table.best_average_pair);
         let datasets = data
             .iter()
-            .zip(&table.rows)
+            .zip(table.all_rows())
             .zip(&table.traces)
             .map(|((d, row), trace)| {
                 let measured = techniques
@@ -158,12 +158,18 @@ impl ExperimentRun<'_> {
                 Ok(DatasetCosts {
                     dataset: d.name.clone(),
                     strategies: strategy_costs(
+                        &table.strategies,
                         &measured[0],
                         &measured[1..],
-                        classifier_ms,
                         average,
                         specific,
-                        &trace.chosen_share,
+                        OursRun {
+                            classifier_ms,
+                            chosen_share: &trace.chosen_share,
+                            gated: table
+                                .gate
+                                .map(|g| (g.fallback, row.abstention.unwrap_or(0.0))),
+                        },
                     ),
                     techniques: measured,
                     classifier_ms,

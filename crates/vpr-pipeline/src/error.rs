@@ -126,12 +126,14 @@ pub enum PipelineError {
     },
     /// No model of the experiment is stored.
     #[error(
-        "no trained model of experiment `{experiment}` for these datasets at {} (run `vpr train --experiment {given}`)",
+        "no trained model of experiment `{experiment}` with seed {seed} for these datasets at {} (run `vpr train --experiment {given}`, with `--seeds` as given here)",
         .path.display()
     )]
     NoModel {
         /// The experiment.
         experiment: String,
+        /// The seed the model would be trained with.
+        seed: u64,
         /// Where the model would be.
         path: PathBuf,
         /// The experiment as the user named it.

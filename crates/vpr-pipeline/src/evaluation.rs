@@ -8,8 +8,11 @@ use vpr_classifier::Classifier;
 use vpr_classifier::features::difference_features;
 use vpr_data::DatasetRole;
 use vpr_eval::report::{DatasetInfo, Report};
-use vpr_eval::strategies::{DatasetInput, TableTwo, best_pair, table_two};
-use vpr_project::ArtifactKey;
+use vpr_eval::stats::BootstrapSpec;
+use vpr_eval::strategies::{
+    DatasetInput, TableOptions, TableTwo, TestQueries, best_pair, table_two,
+};
+use vpr_project::{ArtifactKey, Protocol};
 
 use crate::experiment::{DatasetData, ExperimentRun};
 use crate::{PipelineError, Result};
@@ -26,8 +29,18 @@ pub struct Model {
     pub bytes: Vec<u8>,
 }
 
-/// The candidate the classifier chooses for every query of `d`, given the base's top-1.
-pub fn choose(model: &Classifier, d: &DatasetData<'_>) -> Result<Vec<usize>> {
+/// What a classifier chose for every query of one dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Choices {
+    /// The chosen candidate of each query.
+    pub chosen: Vec<usize>,
+    /// The probability the classifier gave each choice.
+    pub confidence: Vec<f32>,
+}
+
+/// The candidate the classifier chooses for every query of `d`, given the base's top-1, and
+/// how confident it is.
+pub fn choose(model: &Classifier, d: &DatasetData<'_>) -> Result<Choices> {
     let pairs: Vec<(usize, usize)> = d.base_top1.iter().copied().enumerate().collect();
     let features = difference_features(
         &model.pca,
@@ -37,7 +50,11 @@ pub fn choose(model: &Classifier, d: &DatasetData<'_>) -> Result<Vec<usize>> {
         &pairs,
     )?;
     let logits = model.logits_batch(features.view());
-    Ok(logits.outer_iter().map(|l| model.choose(l)).collect())
+    let (chosen, confidence) = logits
+        .outer_iter()
+        .map(|l| model.choose_with_confidence(l))
+        .unzip();
+    Ok(Choices { chosen, confidence })
 }
 
 /// The candidate with the most Recall@1 over the combined datasets' training queries, ties to
@@ -63,13 +80,19 @@ impl ExperimentRun<'_> {
     /// the experiment's techniques; `given` is the experiment as the user named it (for the hint
     /// when there is none).
     pub fn model(&self, given: &str) -> Result<Model> {
+        self.seed_model(self.classifier().seed, given)
+    }
+
+    /// [`ExperimentRun::model`] trained with `seed` (one of [`ExperimentRun::seeds`]).
+    pub fn seed_model(&self, seed: u64, given: &str) -> Result<Model> {
         let exp = &self.experiment;
-        let key = self.model_key()?;
+        let key = self.seed_model_key(seed)?;
         let store = self.pipeline.store();
         let path = store.path(&key, "safetensors");
         let Some(bytes) = store.load_bytes(&key, "safetensors")? else {
             return Err(PipelineError::NoModel {
                 experiment: exp.params.name.clone(),
+                seed,
                 path,
                 given: given.to_owned(),
             });
@@ -84,28 +107,30 @@ impl ExperimentRun<'_> {
         })
     }
 
-    /// The artifact key of the predictions on dataset `d`.
-    fn predictions_key(&self, model: &Model, d: &DatasetData<'_>) -> ArtifactKey {
+    /// The artifact key of the predictions (`what`: `predictions` or `confidence`) on dataset
+    /// `d`.
+    fn predictions_key(&self, model: &Model, d: &DatasetData<'_>, what: &str) -> ArtifactKey {
         ArtifactKey::new(
             d.sd.ds.name(),
             &self.experiment.params.name,
-            "predictions",
+            what,
             &model.key.fingerprint,
         )
     }
 
-    /// Stores the predictions of every dataset.
+    /// Stores the predictions of every dataset: the choices and their confidence.
     pub fn save_predictions(
         &self,
         model: &Model,
         data: &[DatasetData<'_>],
-        chosen: &[Vec<usize>],
+        choices: &[Choices],
     ) -> Result<()> {
-        for (d, c) in data.iter().zip(chosen) {
-            let values = Array1::from_iter(c.iter().map(|&i| i as i64));
-            self.pipeline
-                .store()
-                .save_array(&self.predictions_key(model, d), &values)?;
+        let store = self.pipeline.store();
+        for (d, c) in data.iter().zip(choices) {
+            let chosen = Array1::from_iter(c.chosen.iter().map(|&i| i as i64));
+            let confidence = Array1::from(c.confidence.clone());
+            store.save_array(&self.predictions_key(model, d, "confidence"), &confidence)?;
+            store.save_array(&self.predictions_key(model, d, "predictions"), &chosen)?;
         }
         Ok(())
     }
@@ -116,20 +141,18 @@ impl ExperimentRun<'_> {
         model: &Model,
         data: &[DatasetData<'_>],
         given: &str,
-    ) -> Result<Vec<Vec<usize>>> {
+    ) -> Result<Vec<Choices>> {
         let store = self.pipeline.store();
+        let missing = |d: &DatasetData<'_>| PipelineError::NoPredictions {
+            experiment: self.experiment.params.name.clone(),
+            dataset: d.name.clone(),
+            given: given.to_owned(),
+        };
         data.iter()
             .map(|d| {
-                let key = self.predictions_key(model, d);
-                let values: Array1<i64> =
-                    store
-                        .load_array(&key)?
-                        .ok_or_else(|| PipelineError::NoPredictions {
-                            experiment: self.experiment.params.name.clone(),
-                            dataset: d.name.clone(),
-                            given: given.to_owned(),
-                        })?;
-                values
+                let key = self.predictions_key(model, d, "predictions");
+                let values: Array1<i64> = store.load_array(&key)?.ok_or_else(|| missing(d))?;
+                let chosen = values
                     .iter()
                     .map(|&v| {
                         usize::try_from(v).map_err(|_| PipelineError::Stored {
@@ -137,14 +160,53 @@ impl ExperimentRun<'_> {
                             reason: format!("a negative choice {v}"),
                         })
                     })
-                    .collect()
+                    .collect::<Result<Vec<_>>>()?;
+                let key = self.predictions_key(model, d, "confidence");
+                let confidence: Array1<f32> = store.load_array(&key)?.ok_or_else(|| missing(d))?;
+                if confidence.len() != chosen.len() {
+                    return Err(PipelineError::Stored {
+                        path: store.path(&key, "npy"),
+                        reason: format!(
+                            "{} confidences for {} choices",
+                            confidence.len(),
+                            chosen.len()
+                        ),
+                    });
+                }
+                Ok(Choices {
+                    chosen,
+                    confidence: confidence.to_vec(),
+                })
             })
             .collect()
     }
 
-    /// Table II of the experiment from every dataset's matrices and the choices of the
-    /// classifier.
-    pub fn table(&self, data: &[DatasetData<'_>], chosen: &[Vec<usize>]) -> Result<TableTwo> {
+    /// The choices of the models trained with every seed but the deployed one's, of `n_seeds`
+    /// (see [`ExperimentRun::seeds`]): per dataset, one list per seed.
+    pub fn seed_choices(
+        &self,
+        data: &[DatasetData<'_>],
+        n_seeds: usize,
+        given: &str,
+    ) -> Result<Vec<Vec<Vec<usize>>>> {
+        let mut per_dataset = vec![Vec::new(); data.len()];
+        for seed in self.seeds(n_seeds).into_iter().skip(1) {
+            let model = self.seed_model(seed, given)?;
+            for (d, choices) in data.iter().zip(&mut per_dataset) {
+                choices.push(choose(&model.classifier, d)?.chosen);
+            }
+        }
+        Ok(per_dataset)
+    }
+
+    /// Table II of the experiment from every dataset's matrices, the deployed classifier's
+    /// choices and those of the other seeds' models (per dataset, one list per seed).
+    pub fn table(
+        &self,
+        data: &[DatasetData<'_>],
+        choices: &[Choices],
+        seed_choices: &[Vec<Vec<usize>>],
+    ) -> Result<TableTwo> {
         let exp = &self.experiment;
         let matrices = data
             .iter()
@@ -161,18 +223,35 @@ impl ExperimentRun<'_> {
         let inputs: Vec<DatasetInput<'_>> = data
             .iter()
             .zip(&matrices)
-            .zip(chosen)
-            .map(|((d, (base, candidates)), chosen)| DatasetInput {
+            .zip(choices)
+            .enumerate()
+            .map(|(i, ((d, (base, candidates)), c))| DatasetInput {
                 name: d.name.clone(),
                 role: d.role,
                 base: base.view(),
                 candidates: candidates.iter().map(|m| m.view()).collect(),
                 ground_truth: d.sd.ds.ground_truth(),
                 splits: d.splits.clone(),
-                chosen: chosen.clone(),
+                chosen: c.chosen.clone(),
+                confidence: c.confidence.clone(),
+                seed_choices: seed_choices.get(i).cloned().unwrap_or_default(),
             })
             .collect();
-        Ok(table_two(&inputs, &self.candidate_names())?)
+        // The paper reports its curated test queries and knows no gate; the toolkit reports
+        // every test query first and adds the gated selector.
+        let options = match exp.params.protocol {
+            Protocol::Toolkit => TableOptions {
+                bootstrap: BootstrapSpec::default(),
+                first: TestQueries::All,
+                gate: true,
+            },
+            Protocol::Paper => TableOptions {
+                bootstrap: BootstrapSpec::default(),
+                first: TestQueries::Curated,
+                gate: false,
+            },
+        };
+        Ok(table_two(&inputs, &self.candidate_names(), &options)?)
     }
 
     /// What `report.json` holds: the experiment, its datasets' Table I and Table II.

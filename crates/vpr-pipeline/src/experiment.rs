@@ -4,10 +4,10 @@
 
 use std::path::PathBuf;
 
-use ndarray::{Array2, Axis, concatenate};
+use ndarray::{Array2, ArrayView2, Axis, concatenate};
 use serde_json::json;
 use vpr_classifier::ClassifierParams;
-use vpr_data::{DatasetRole, Splits};
+use vpr_data::{DatasetRole, GroundTruth, Splits};
 use vpr_labels::Labels;
 use vpr_project::{ArtifactKey, DatasetEntry, Experiment, TechniqueEntry};
 
@@ -17,7 +17,7 @@ use crate::technique::{Built, Techniques};
 use crate::{Pipeline, PipelineError, Result};
 
 /// Bumped whenever what determines a model changes.
-const MODEL_VERSION: u32 = 2;
+const MODEL_VERSION: u32 = 3;
 
 /// One dataset of an experiment, opened.
 pub struct OpenDataset {
@@ -66,6 +66,28 @@ pub struct DatasetData<'r> {
     pub refs: Array2<f32>,
     /// The base technique's top-1 reference of each query.
     pub base_top1: Vec<usize>,
+    /// The correct reference the base scores highest for each query (ties to the lower
+    /// index); `None` without a correct reference.
+    pub base_best_correct: Vec<Option<usize>>,
+}
+
+/// For each row of `similarity`, the correct reference (by `gt`) it scores highest, ties to the
+/// lower index; `None` when the query has none among the matrix's references.
+pub fn best_correct(similarity: ArrayView2<'_, f32>, gt: &GroundTruth) -> Vec<Option<usize>> {
+    similarity
+        .outer_iter()
+        .enumerate()
+        .map(|(q, row)| {
+            gt.correct(q)
+                .iter()
+                .copied()
+                .filter(|&r| r < row.len())
+                .fold(None, |best: Option<usize>, r| match best {
+                    Some(b) if row[b] > row[r] || (row[b] == row[r] && b < r) => Some(b),
+                    _ => Some(r),
+                })
+        })
+        .collect()
 }
 
 /// An experiment with its datasets opened and its techniques (base, features, candidates) built,
@@ -170,6 +192,7 @@ impl<'p> ExperimentRun<'p> {
                     queries,
                     refs,
                     base_top1: vpr_classifier::features::top1(base_sim.view()),
+                    base_best_correct: best_correct(base_sim.view(), d.sd.ds.ground_truth()),
                 })
             })
             .collect()
@@ -177,18 +200,37 @@ impl<'p> ExperimentRun<'p> {
 
     /// The stored model of exactly these inputs, if the store holds one.
     pub fn model_is_stored(&self) -> Result<Option<PathBuf>> {
-        let key = self.model_key()?;
+        self.seed_model_is_stored(self.classifier().seed)
+    }
+
+    /// The stored model of these inputs trained with `seed`, if the store holds one.
+    pub fn seed_model_is_stored(&self, seed: u64) -> Result<Option<PathBuf>> {
+        let key = self.seed_model_key(seed)?;
         let store = self.pipeline.store();
         Ok(store
             .load_bytes(&key, "safetensors")?
             .map(|_| store.path(&key, "safetensors")))
     }
 
+    /// The seeds of `n_seeds` models: the experiment's own (the deployed model's) and the ones
+    /// after it.
+    pub fn seeds(&self, n_seeds: usize) -> Vec<u64> {
+        let first = self.classifier().seed;
+        (0..n_seeds as u64).map(|i| first.wrapping_add(i)).collect()
+    }
+
     /// The artifact key of the experiment's model: it depends on the experiment's settings, on
     /// what every technique computes (which decides labels and features) and on every
     /// dataset's content.
     pub fn model_key(&self) -> Result<ArtifactKey> {
+        self.seed_model_key(self.classifier().seed)
+    }
+
+    /// The artifact key of the model trained as the experiment says but with `seed`.
+    pub fn seed_model_key(&self, seed: u64) -> Result<ArtifactKey> {
         let exp = &self.experiment;
+        let mut params = exp.params.clone();
+        params.classifier.seed = seed;
         let checksums: Vec<&str> = self
             .datasets
             .iter()
@@ -204,7 +246,7 @@ impl<'p> ExperimentRun<'p> {
             &exp.params.name,
             "model",
             &json!({
-                "experiment": exp.params,
+                "experiment": params,
                 "techniques": fingerprints,
                 "datasets": checksums,
                 "version": MODEL_VERSION,
@@ -232,4 +274,27 @@ pub fn pca_rows(data: &[DatasetData<'_>]) -> Result<Array2<f32>> {
         what: "training rows for PCA",
         reason: "none: the experiment has no combined dataset".into(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::array;
+
+    #[test]
+    fn the_best_correct_reference_is_the_one_the_base_scores_highest() {
+        // Query 0: correct 0..=2, the base prefers 2. Query 1: a tie between 1 and 2 goes to 1.
+        // Query 2: no correct reference; query 3: its only one lies outside the matrix.
+        let gt = GroundTruth::from_rows("gt", vec![vec![0, 1, 2], vec![2, 1], vec![], vec![7]]);
+        let s = array![
+            [0.1f32, 0.2, 0.9, 1.0],
+            [0.0, 0.5, 0.5, 0.9],
+            [1.0, 0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0, 0.0]
+        ];
+        assert_eq!(
+            best_correct(s.view(), &gt),
+            vec![Some(2), Some(1), None, None]
+        );
+    }
 }

@@ -77,8 +77,8 @@ use vpr_project::ArtifactStore;
 
 pub use cost::classifier_ms;
 pub use error::{PipelineError, Result};
-pub use evaluation::{Model, best_average_pair, choose};
-pub use experiment::{DatasetData, ExperimentRun, OpenDataset, pca_rows};
+pub use evaluation::{Choices, Model, best_average_pair, choose};
+pub use experiment::{DatasetData, ExperimentRun, OpenDataset, best_correct, pca_rows};
 pub use learned::Training;
 pub use observer::{Observer, Progress, Silent};
 pub use stage::{Side, StageDataset};

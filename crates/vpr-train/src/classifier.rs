@@ -82,6 +82,49 @@ fn check(
     Ok(())
 }
 
+/// A fully connected layer initialised as PyTorch's `nn.Linear` is: weights and biases uniform
+/// in ±1/√fan_in (`kaiming_uniform_(a=√5)` comes to that bound). tch's default draws the
+/// weights from a Kaiming uniform for ReLU, √6 times wider, which the paper's model never saw.
+fn linear(path: nn::Path<'_>, fan_in: i64, fan_out: i64) -> nn::Linear {
+    let bound = 1.0 / (fan_in as f64).sqrt();
+    let init = nn::Init::Uniform {
+        lo: -bound,
+        up: bound,
+    };
+    nn::linear(
+        path,
+        fan_in,
+        fan_out,
+        nn::LinearConfig {
+            ws_init: init,
+            bs_init: Some(init),
+            bias: true,
+        },
+    )
+}
+
+/// The mean over batches of `batch` rows, in order, of each batch's mean BCE-with-logits loss:
+/// the validation loss as the authors' training script computes it (a last, shorter batch
+/// weighs as much as a full one).
+fn batched_loss(forward: impl Fn(&Tensor) -> Tensor, x: &Tensor, y: &Tensor, batch: usize) -> f64 {
+    let n = x.size()[0];
+    let mut total = 0.0;
+    let mut batches = 0u32;
+    for start in (0..n).step_by(batch.max(1)) {
+        let len = (batch as i64).min(n - start);
+        total += forward(&x.narrow(0, start, len))
+            .binary_cross_entropy_with_logits::<Tensor>(
+                &y.narrow(0, start, len),
+                None,
+                None,
+                Reduction::Mean,
+            )
+            .double_value(&[]);
+        batches += 1;
+    }
+    total / f64::from(batches.max(1))
+}
+
 fn torch_err(e: tch::TchError) -> TrainError {
     TrainError::Torch {
         reason: e.to_string(),
@@ -147,12 +190,7 @@ pub fn train(
     let mut net = nn::seq_t();
     let mut width = train_x.ncols() as i64;
     for (i, &h) in params.hidden.iter().enumerate() {
-        net = net.add(nn::linear(
-            &root / format!("l{i}"),
-            width,
-            h as i64,
-            Default::default(),
-        ));
+        net = net.add(linear(&root / format!("l{i}"), width, h as i64));
         let p = params.dropout;
         net = net
             .add_fn(|x| x.relu())
@@ -160,12 +198,7 @@ pub fn train(
         width = h as i64;
     }
     let last = params.hidden.len();
-    net = net.add(nn::linear(
-        &root / format!("l{last}"),
-        width,
-        outputs as i64,
-        Default::default(),
-    ));
+    net = net.add(linear(&root / format!("l{last}"), width, outputs as i64));
     let mut opt = nn::Adam::default()
         .build(&vs, params.learning_rate)
         .map_err(torch_err)?;
@@ -204,11 +237,8 @@ pub fn train(
             batches += 1;
         }
         let total = total.double_value(&[]);
-        let val_loss = tch::no_grad(|| {
-            net.forward_t(&vx, false)
-                .binary_cross_entropy_with_logits::<Tensor>(&vy, None, None, Reduction::Mean)
-                .double_value(&[])
-        });
+        let val_loss =
+            tch::no_grad(|| batched_loss(|x| net.forward_t(x, false), &vx, &vy, params.batch_size));
         log.epochs.push(Epoch {
             epoch,
             train_loss: total / f64::from(batches),
@@ -293,6 +323,42 @@ pub fn bce_with_logits(logits: ArrayView2<'_, f32>, labels: ArrayView2<'_, f32>)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn layers_start_as_pytorch_initialises_them() {
+        let _guard = TRAINING
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        tch::manual_seed(3);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let layer = linear(vs.root() / "l", 100, 64);
+        let bound = 0.1f64;
+        for t in [&layer.ws, layer.bs.as_ref().unwrap()] {
+            let max = t.abs().max().double_value(&[]);
+            // Uniform over the whole of ±0.1: the largest of 6,400 draws is close to it.
+            assert!(max <= bound && max > 0.99 * bound, "{max}");
+        }
+        let mean = layer.ws.mean(Kind::Double).double_value(&[]);
+        assert!(mean.abs() < 0.005, "{mean}");
+    }
+
+    #[test]
+    fn validation_loss_is_the_mean_of_batch_means() {
+        // The network is the identity on logits: rows (0), (2), (-1) with targets 1, 0, 1.
+        let x = Tensor::from_slice(&[0.0f32, 2.0, -1.0]).reshape([3, 1]);
+        let y = Tensor::from_slice(&[1.0f32, 0.0, 1.0]).reshape([3, 1]);
+        let bce = |logit: f64, target: f64| {
+            logit.max(0.0) - logit * target + (1.0 + (-logit.abs()).exp()).ln()
+        };
+        let (l0, l1, l2) = (bce(0.0, 1.0), bce(2.0, 0.0), bce(-1.0, 1.0));
+        let by_two = batched_loss(|t| t.shallow_clone(), &x, &y, 2);
+        assert!(
+            (by_two - ((l0 + l1) / 2.0 + l2) / 2.0).abs() < 1e-6,
+            "{by_two}"
+        );
+        let whole = batched_loss(|t| t.shallow_clone(), &x, &y, 8);
+        assert!((whole - (l0 + l1 + l2) / 3.0).abs() < 1e-6, "{whole}");
+    }
 
     #[test]
     fn plateau_drops_after_two_bad_epochs() {

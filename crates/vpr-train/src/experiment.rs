@@ -6,20 +6,26 @@ use std::path::PathBuf;
 
 use ndarray::{Array2, Axis, concatenate};
 use vpr_classifier::features::difference_features;
-use vpr_classifier::{ModelConfig, Pca};
+use vpr_classifier::{ClassifierParams, ModelConfig, Pca};
 use vpr_pipeline::{DatasetData, ExperimentRun, PipelineError, pca_rows};
 
 use crate::Result;
 use crate::classifier::{TrainingLog, Trial, sweep, train};
 
+/// One seed's model.
+pub struct SeedModel {
+    /// The seed it was trained with.
+    pub seed: u64,
+    /// The model in the store.
+    pub path: PathBuf,
+    /// Its training log when trained now; `None` when the store held it.
+    pub log: Option<TrainingLog>,
+}
+
 /// What training produced.
 pub struct Trained {
-    /// The model in the store.
-    pub model: PathBuf,
-    /// Its training log in the store.
-    pub log_path: PathBuf,
-    /// The log.
-    pub log: TrainingLog,
+    /// Every seed's model, the deployed one (the experiment's seed) first.
+    pub models: Vec<SeedModel>,
     /// The sweep's trials, best first (empty without a sweep).
     pub trials: Vec<Trial>,
     /// Training rows.
@@ -41,7 +47,8 @@ fn stack(what: &'static str, m: &[Array2<f32>]) -> Result<Array2<f32>> {
 }
 
 /// Features and multi-hot targets of the curated queries of one split of every dataset; the
-/// reference of each query is its first correct one (what training may know).
+/// reference of each query is the correct one the experiment's `train_reference` names (what
+/// training may know).
 fn split_rows(
     run: &ExperimentRun<'_>,
     pca: &Pca,
@@ -51,10 +58,16 @@ fn split_rows(
     let none = run.experiment().params.classifier.none_class;
     let (mut xs, mut ys) = (Vec::new(), Vec::new());
     for d in data {
-        let queries: Vec<usize> = d.labels.curated(range(d), false);
+        let queries: Vec<usize> = d.labels.curated(range(d));
+        let choice = run.classifier().train_reference;
+        let gt = d.sd.ds.ground_truth();
         let pairs: Vec<(usize, usize)> = queries
             .iter()
-            .filter_map(|&q| d.sd.ds.ground_truth().correct(q).first().map(|&r| (q, r)))
+            .filter_map(|&q| {
+                choice
+                    .pick(gt.correct(q), d.base_best_correct[q])
+                    .map(|r| (q, r))
+            })
             .collect();
         xs.push(difference_features(
             pca,
@@ -83,12 +96,16 @@ fn split_rows(
 }
 
 /// Fits PCA and trains the classifier on the training split, validating on the validation
-/// split; with `sweep_trials`, a seeded random search of that many settings first, the best
-/// of which is trained. The model and its log go into the store.
+/// split, once per seed of `n_seeds` ([`ExperimentRun::seeds`]; the first is the deployed
+/// model); with `sweep_trials`, a seeded random search of that many settings first, the best
+/// of which every seed trains. A seed whose model the store holds is not trained again unless
+/// `force` (or a sweep) says so. Models and logs go into the store.
 pub fn train_experiment(
     run: &ExperimentRun<'_>,
     data: &[DatasetData<'_>],
     sweep_trials: Option<usize>,
+    n_seeds: usize,
+    force: bool,
 ) -> Result<Trained> {
     let exp = run.experiment();
     let c = &exp.params.classifier;
@@ -122,25 +139,48 @@ pub fn train_experiment(
     if let Some(best) = trials.first() {
         params = best.params.clone();
     }
-    let (model, log) = train(
-        config,
-        pca,
-        &params,
-        (train_x.view(), train_y.view()),
-        (val_x.view(), val_y.view()),
-    )?;
-    let key = run.model_key()?;
     let store = run.pipeline().store();
-    let model_path = store.save_bytes(&key, "safetensors", &model.to_bytes()?)?;
-    let log_bytes = serde_json::to_vec_pretty(&log).map_err(|e| PipelineError::Json {
-        what: "the training log",
-        reason: e.to_string(),
-    })?;
-    let log_path = store.save_bytes(&key, "log.json", &log_bytes)?;
+    let mut models = Vec::new();
+    for seed in run.seeds(n_seeds) {
+        if !force
+            && sweep_trials.is_none()
+            && let Some(path) = run.seed_model_is_stored(seed)?
+        {
+            models.push(SeedModel {
+                seed,
+                path,
+                log: None,
+            });
+            continue;
+        }
+        let seeded = ClassifierParams {
+            seed,
+            ..params.clone()
+        };
+        let (model, log) = train(
+            config.clone(),
+            pca.clone(),
+            &seeded,
+            (train_x.view(), train_y.view()),
+            (val_x.view(), val_y.view()),
+        )?;
+        let key = run.seed_model_key(seed)?;
+        let log_bytes = serde_json::to_vec_pretty(&log).map_err(|e| PipelineError::Json {
+            what: "the training log",
+            reason: e.to_string(),
+        })?;
+        // The log first: a stored model means its seed is done, so a run killed between the
+        // two writes trains that seed again and rewrites the log, never leaving it half there.
+        store.save_bytes(&key, "log.json", &log_bytes)?;
+        let path = store.save_bytes(&key, "safetensors", &model.to_bytes()?)?;
+        models.push(SeedModel {
+            seed,
+            path,
+            log: Some(log),
+        });
+    }
     Ok(Trained {
-        model: model_path,
-        log_path,
-        log,
+        models,
         trials,
         n_train: train_x.nrows(),
         n_val: val_x.nrows(),

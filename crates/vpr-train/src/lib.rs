@@ -46,4 +46,4 @@ mod error;
 mod experiment;
 
 pub use error::{Result, TrainError};
-pub use experiment::{Trained, train_experiment};
+pub use experiment::{SeedModel, Trained, train_experiment};

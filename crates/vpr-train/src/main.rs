@@ -7,7 +7,7 @@ use anyhow::Result;
 use clap::Parser;
 use vpr_cli::GlobalArgs;
 use vpr_cli::context::Context;
-use vpr_cli::experiment::ExperimentArgs;
+use vpr_cli::experiment::{ExperimentArgs, SeedsArgs};
 use vpr_pipeline::ExperimentRun;
 
 /// Train the complementarity classifier of an experiment.
@@ -28,6 +28,8 @@ struct TrainArgs {
     /// hidden width and depth, dropout) and train the one with the lowest validation loss.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=1000))]
     sweep: Option<u16>,
+    #[command(flatten)]
+    seeds: SeedsArgs,
     /// Train even when the store holds a model for these exact inputs.
     #[arg(long)]
     force: bool,
@@ -46,43 +48,69 @@ fn main() -> ExitCode {
     }
 }
 
-/// Trains, unless the store holds the model of these exact inputs.
+/// Trains every seed's model the store does not hold for these exact inputs.
 fn run(ctx: &Context, args: TrainArgs) -> Result<()> {
     let pipeline = args.exp.pipeline(ctx);
     let run = ExperimentRun::open(&pipeline, args.exp.read(ctx)?)?;
-    let data = run.load()?;
-    if !args.force
-        && args.sweep.is_none()
-        && let Some(path) = run.model_is_stored()?
-    {
-        println!(
-            "model up to date: {} (--force trains again)",
-            path.display()
-        );
-        return Ok(());
+    let n_seeds = usize::from(args.seeds.seeds);
+    if !args.force && args.sweep.is_none() {
+        let mut stored = Some(Vec::new());
+        for seed in run.seeds(n_seeds) {
+            let path = run.seed_model_is_stored(seed)?;
+            stored = stored.zip(path).map(|(mut paths, p)| {
+                paths.push(p);
+                paths
+            });
+        }
+        if let Some(paths) = stored {
+            println!(
+                "model up to date: {} and {} more seeds' (--force trains again)",
+                paths[0].display(),
+                paths.len() - 1
+            );
+            return Ok(());
+        }
     }
-    let trained = vpr_train::train_experiment(&run, &data, args.sweep.map(usize::from))?;
+    let data = run.load()?;
+    let trained = vpr_train::train_experiment(
+        &run,
+        &data,
+        args.sweep.map(usize::from),
+        n_seeds,
+        args.force,
+    )?;
     for t in &trained.trials {
         ctx.say(format!(
             "trial: hidden {:?}, dropout {:.3}, learning rate {:.2e}, batch {}: validation loss {:.5} after {} epochs",
             t.params.hidden, t.params.dropout, t.params.learning_rate, t.params.batch_size, t.val_loss, t.epochs
         ));
     }
-    for e in &trained.log.epochs {
-        ctx.say(format!(
-            "epoch {:>3}: train loss {:.5}, validation loss {:.5}",
-            e.epoch, e.train_loss, e.val_loss
-        ));
+    let deployed = &trained.models[0];
+    if let Some(log) = &deployed.log {
+        for e in &log.epochs {
+            ctx.say(format!(
+                "epoch {:>3}: train loss {:.5}, validation loss {:.5}",
+                e.epoch, e.train_loss, e.val_loss
+            ));
+        }
     }
     println!(
-        "trained on {} queries (validated on {}), {} PCA components, stopped after {} epochs by {}; model {}, log {}",
+        "trained on {} queries (validated on {}), {} PCA components; model {}",
         trained.n_train,
         trained.n_val,
         trained.pca_dims,
-        trained.log.epochs.len(),
-        trained.log.stopped_by,
-        trained.model.display(),
-        trained.log_path.display()
+        deployed.path.display(),
     );
+    for m in &trained.models {
+        match &m.log {
+            Some(log) => println!(
+                "seed {}: stopped after {} epochs by {}",
+                m.seed,
+                log.epochs.len(),
+                log.stopped_by
+            ),
+            None => println!("seed {}: up to date", m.seed),
+        }
+    }
     Ok(())
 }

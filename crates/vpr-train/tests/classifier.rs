@@ -71,8 +71,24 @@ fn converges_deterministically_and_matches_libtorch() {
         .map(|(a, b)| (a - b).abs())
         .fold(0.0f32, f32::max);
     assert!(diff <= 1e-5, "max |Δlogit| = {diff}");
-    // The reported validation loss is the exported model's loss (dropout off).
-    assert!((bce_with_logits(ours.view(), vy.view()) - last.val_loss).abs() < 1e-5);
+    // The reported validation loss is the exported model's (dropout off), as the authors'
+    // script computes it: the mean of the loss of each batch of 8, in order (300 rows: 37
+    // batches of 8 and one of 4, which weighs as much).
+    let batches: Vec<f64> = (0..300)
+        .step_by(params.batch_size)
+        .map(|start| {
+            let end = (start + params.batch_size).min(300);
+            let rows = ndarray::s![start..end, ..];
+            bce_with_logits(ours.slice(rows), vy.slice(rows))
+        })
+        .collect();
+    assert_eq!(batches.len(), 38);
+    let mean = batches.iter().sum::<f64>() / batches.len() as f64;
+    assert!(
+        (mean - last.val_loss).abs() < 1e-5,
+        "{mean} vs {}",
+        last.val_loss
+    );
     // Same seed, same model and log, bit for bit.
     let (again, log2) = run();
     assert!(

@@ -1,6 +1,6 @@
-//! `vpr evaluate --experiment --out DIR`: the experiment's report numbers, computed from the
-//! stored matrices, labels and predictions, into `DIR/report.json`; the measured compute cost
-//! of every strategy into `DIR/costs.json`.
+//! `vpr evaluate --experiment --out DIR [--seeds K]`: the experiment's report numbers, computed
+//! from the stored matrices, labels, predictions and the other seeds' models, into
+//! `DIR/report.json`; the measured compute cost of every strategy into `DIR/costs.json`.
 
 use std::path::PathBuf;
 
@@ -10,13 +10,15 @@ use vpr_pipeline::ExperimentRun;
 
 use crate::cmd::write_json;
 use crate::context::Context;
-use crate::experiment::ExperimentArgs;
+use crate::experiment::{ExperimentArgs, SeedsArgs};
 
 /// Arguments of `vpr evaluate`.
 #[derive(Debug, Args)]
 pub struct EvaluateArgs {
     #[command(flatten)]
     exp: ExperimentArgs,
+    #[command(flatten)]
+    seeds: SeedsArgs,
     /// The results folder (created if needed).
     #[arg(long)]
     out: PathBuf,
@@ -28,8 +30,9 @@ pub fn run(ctx: &Context, args: EvaluateArgs) -> Result<()> {
     let run = ExperimentRun::open(&pipeline, args.exp.read(ctx)?)?;
     let data = run.load()?;
     let model = run.model(&args.exp.experiment)?;
-    let chosen = run.load_predictions(&model, &data, &args.exp.experiment)?;
-    let table = run.table(&data, &chosen)?;
+    let choices = run.load_predictions(&model, &data, &args.exp.experiment)?;
+    let others = run.seed_choices(&data, usize::from(args.seeds.seeds), &args.exp.experiment)?;
+    let table = run.table(&data, &choices, &others)?;
     let costs = run.costs(&data, &table, &model)?;
     let report = run.report(&data, table);
     std::fs::create_dir_all(&args.out)

@@ -46,12 +46,12 @@ pub fn run(ctx: &Context, args: PredictArgs) -> Result<()> {
     let run = ExperimentRun::open(&pipeline, args.exp.read(ctx)?)?;
     let data = run.load()?;
     let model = run.model(&args.exp.experiment)?;
-    let chosen = data
+    let choices = data
         .iter()
         .map(|d| Ok(vpr_pipeline::choose(&model.classifier, d)?))
         .collect::<Result<Vec<_>>>()?;
-    run.save_predictions(&model, &data, &chosen)?;
-    let table = run.table(&data, &chosen)?;
+    run.save_predictions(&model, &data, &choices)?;
+    let table = run.table(&data, &choices, &[])?;
     let results = recall_at_1(&table);
     if args.json {
         println!("{}", serde_json::to_string_pretty(&results)?);
@@ -64,7 +64,7 @@ pub fn run(ctx: &Context, args: PredictArgs) -> Result<()> {
 /// The Recall@1 of each strategy on each dataset row of Table II.
 fn recall_at_1(table: &TableTwo) -> Vec<DatasetResult> {
     table
-        .rows
+        .all_rows()
         .iter()
         .zip(&table.traces)
         .filter_map(|(row, trace)| {

@@ -53,6 +53,10 @@ pub fn run(ctx: &Context, args: ReportArgs) -> Result<()> {
         ),
         ("table1.csv", report::table_one_csv(&report)),
         ("table2.csv", report::table_two_csv(&report.table_two)),
+        (
+            "comparisons.csv",
+            report::comparisons_csv(&report.table_two),
+        ),
         ("selection.csv", report::selection_csv(&report)),
     ];
     for (name, text) in files {
