@@ -972,7 +972,8 @@ paths = ["a/**"]
                 "amosnet-conv5",
                 "hybridnet-conv5",
                 "calc",
-                "ap-gem-r101"
+                "ap-gem-r101",
+                "densevlad"
             ]
         );
         assert_eq!(e.features.name, "netvlad");
