@@ -1,7 +1,8 @@
 //! The end-to-end check of a reproduced report's uncertainty: `report.json` holds Table II over
 //! all and over the curated test queries, every Recall@1 with an interval that contains it,
 //! ours compared with every other strategy (an interval containing the difference and a
-//! p-value in [0, 1]), and `report.md` says in a sentence what is significant.
+//! p-value in [0, 1]), ours over several seeds (a mean within their range), the gated
+//! selector's column and abstention, and `report.md` says in a sentence what is significant.
 //!
 //! Read as untyped JSON on purpose: the check is of the file a user gets, not of the types
 //! that wrote it.
@@ -76,6 +77,29 @@ fn check_row(table: &str, row: &Value) -> Result<()> {
             at()
         );
     }
+    let seeds: Vec<f64> = row["ours_seeds"]["recall_at_1"]
+        .as_array()
+        .with_context(|| format!("{}: no seeds of ours", at()))?
+        .iter()
+        .filter_map(Value::as_f64)
+        .collect();
+    let mean = row["ours_seeds"]["mean"].as_f64().unwrap_or(f64::NAN);
+    let (low, high) = seeds
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| {
+            (l.min(x), h.max(x))
+        });
+    ensure!(
+        seeds.len() >= 2 && low <= mean && mean <= high,
+        "{}: ours over seeds {seeds:?} with mean {mean}",
+        at()
+    );
+    let abstention = row["abstention"].as_f64().unwrap_or(f64::NAN);
+    ensure!(
+        (0.0..=1.0).contains(&abstention),
+        "{}: the gate's abstention {abstention} outside [0, 1]",
+        at()
+    );
     Ok(())
 }
 
@@ -101,6 +125,14 @@ pub fn check(results: &Path) -> Result<usize> {
             path.display()
         );
     }
+    ensure!(
+        report["table_two"]["strategies"]
+            .as_array()
+            .is_some_and(|s| s.iter().any(|s| s == "ours-gated"))
+            && report["table_two"]["gate"]["threshold"].is_number(),
+        "{}: no gated selector",
+        path.display()
+    );
     let mut checked = 0;
     for (table, kind) in tables.iter().zip(&kinds) {
         for row in table["rows"].as_array().into_iter().flatten() {
@@ -143,11 +175,17 @@ mod tests {
             "cells": [{"strategy": "ours", "recall": [0.5, 0.6],
                        "recall_at_1_interval": {"low": 0.4, "high": 0.6}}],
             "comparisons": comparisons,
+            "ours_seeds": {"recall_at_1": [0.5, 0.45, 0.55], "mean": 0.5, "sd": 0.05},
+            "abstention": 0.25,
         });
-        let report = serde_json::json!({"table_two": {"tables": [
-            {"queries": "curated", "rows": [row.clone()]},
-            {"queries": "all", "rows": [row]},
-        ]}});
+        let report = serde_json::json!({"table_two": {
+            "strategies": ["ours", "ours-gated"],
+            "gate": {"threshold": 0.5},
+            "tables": [
+                {"queries": "curated", "rows": [row.clone()]},
+                {"queries": "all", "rows": [row]},
+            ],
+        }});
         std::fs::write(dir.path().join("report.json"), report.to_string()).unwrap();
         std::fs::write(
             dir.path().join("report.md"),
