@@ -277,6 +277,15 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
         }
     }
     assert!(report["table_two"]["gate"]["threshold"].as_f64().is_some());
+    // Table I's curated test column (from the labels) counts the queries of the curated
+    // Table II's rows (from the fused matrices).
+    for (i, d) in report["datasets"].as_array().unwrap().iter().enumerate() {
+        assert_eq!(
+            d["table_one"]["curated"]["test"], tables[1]["rows"][i]["test_queries"],
+            "{}",
+            d["name"]
+        );
+    }
     let rows = tables[0]["rows"].as_array().unwrap();
     let names: Vec<&str> = rows.iter().map(|r| r["name"].as_str().unwrap()).collect();
     assert_eq!(

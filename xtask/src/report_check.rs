@@ -144,9 +144,13 @@ pub fn check(results: &Path) -> Result<usize> {
     let md_path = results.join("report.md");
     let md = std::fs::read_to_string(&md_path)
         .with_context(|| format!("cannot read {}", md_path.display()))?;
+    let level = report["table_two"]["bootstrap"]["level"]
+        .as_f64()
+        .with_context(|| format!("{}: no bootstrap level", path.display()))?;
+    let sentence = format!("At the {:.2} level, ours' mean Recall@1", 1.0 - level);
     ensure!(
-        md.contains("At the 0.05 level, ours' mean Recall@1"),
-        "{}: no sentence on significance under Table II",
+        md.contains(&sentence),
+        "{}: no sentence on significance under Table II (`{sentence}`)",
         md_path.display()
     );
     Ok(checked)
@@ -179,6 +183,7 @@ mod tests {
             "abstention": 0.25,
         });
         let report = serde_json::json!({"table_two": {
+            "bootstrap": {"level": 0.95},
             "strategies": ["ours", "ours-gated"],
             "gate": {"threshold": 0.5},
             "tables": [

@@ -1,7 +1,8 @@
 //! A selector that abstains: ours runs its chosen pair only when the classifier is confident
-//! enough, and otherwise falls back to a fixed strategy. The threshold on the classifier's
-//! highest output probability, and the fallback, are calibrated on validation queries, never on
-//! the test split.
+//! enough, and otherwise falls back to a fixed strategy. The threshold on the probability the
+//! classifier gives its choice, and the fallback, are calibrated on validation queries, never
+//! on the test split (the same validation queries that stopped the classifier's training, so
+//! the gate's validation Recall@1 is optimistic; the test split says what it is worth).
 
 use serde::{Deserialize, Serialize};
 
@@ -19,7 +20,8 @@ pub enum Fallback {
 /// confident the classifier was.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GateQuery {
-    /// The classifier's highest output probability.
+    /// The probability the classifier gave its choice (see
+    /// `vpr_classifier::Classifier::choose_with_confidence`).
     pub confidence: f32,
     /// Whether ours' chosen pair localises the query (Recall@1).
     pub ours: bool,
@@ -42,7 +44,7 @@ impl GateQuery {
 /// A calibrated gate.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Gate {
-    /// Ours runs its chosen pair when the highest probability is at least this; 0 never
+    /// Ours runs its chosen pair when the probability of its choice is at least this; 0 never
     /// abstains.
     pub threshold: f32,
     /// What runs otherwise.
@@ -62,15 +64,21 @@ impl Gate {
     }
 }
 
-/// The threshold and fallback with the most validation queries localised: every threshold at
-/// which the outcome can change (0 and each query's confidence) is tried with each fallback.
-/// Ties go to the lower threshold (abstaining less), then to the base (the cheaper fallback).
-/// With no validation query the gate never abstains.
+/// The threshold and fallback with the most validation queries localised, each fallback tried
+/// with one threshold per way of splitting the queries by confidence: 0 (never abstain), the
+/// midpoint between each two neighbouring confidences (a threshold between the points rather
+/// than on one, so a test query as confident as a validation one is treated alike), and just
+/// above the highest (always abstain). Ties go to the lower threshold (abstaining less), then
+/// to the base (the cheaper fallback). With no validation query the gate never abstains.
 pub fn calibrate(queries: &[GateQuery]) -> Gate {
-    let mut thresholds: Vec<f32> = queries.iter().map(|q| q.confidence).collect();
-    thresholds.push(0.0);
-    thresholds.sort_by(f32::total_cmp);
-    thresholds.dedup();
+    let mut confidences: Vec<f32> = queries.iter().map(|q| q.confidence).collect();
+    confidences.sort_by(f32::total_cmp);
+    confidences.dedup();
+    let mut thresholds = vec![0.0f32];
+    thresholds.extend(confidences.windows(2).map(|w| w[0] + (w[1] - w[0]) / 2.0));
+    if let Some(&top) = confidences.last() {
+        thresholds.push(top.next_up());
+    }
     let hits = |threshold: f32, fallback: Fallback| -> usize {
         queries
             .iter()
@@ -133,13 +141,22 @@ mod tests {
         ];
         let gate = calibrate(&queries);
         assert_eq!(gate.fallback, Fallback::BestAveragePair);
-        // Any threshold in (0.3, 0.8] localises all four; the lowest tried is 0.8.
-        assert_eq!(gate.threshold, 0.8);
+        // Any threshold in (0.3, 0.8] localises all four; the one tried is the midpoint.
+        assert!((gate.threshold - 0.55).abs() < 1e-6, "{}", gate.threshold);
         assert_eq!(
             (gate.validation_recall, gate.validation_recall_ungated),
             (1.0, 0.5)
         );
         assert!(gate.abstains(0.3) && !gate.abstains(0.8));
+    }
+
+    #[test]
+    fn a_fallback_better_everywhere_takes_every_query() {
+        let queries = [q(0.9, false, true, false), q(0.7, false, true, true)];
+        let gate = calibrate(&queries);
+        assert_eq!(gate.fallback, Fallback::Base);
+        assert!(gate.abstains(0.9) && gate.threshold > 0.9);
+        assert_eq!(gate.validation_recall, 1.0);
     }
 
     #[test]

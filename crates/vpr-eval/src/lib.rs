@@ -79,6 +79,16 @@ pub enum EvalError {
         /// Candidates there are.
         n_candidates: usize,
     },
+    /// A split reaches past the dataset's queries.
+    #[error("dataset {dataset}: splits reach query {end} but there are {n_queries}")]
+    SplitRange {
+        /// The dataset.
+        dataset: String,
+        /// Where the splits end.
+        end: usize,
+        /// Queries of the dataset.
+        n_queries: usize,
+    },
     /// Datasets give choices of different numbers of seeds.
     #[error("dataset {dataset}: choices of {seeds} other seeds, the first dataset has {expected}")]
     SeedCount {

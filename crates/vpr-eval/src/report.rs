@@ -227,18 +227,27 @@ fn comparison_table(out: &mut String, rows: &[Row]) {
             .iter()
             .map(|c| {
                 let d = &c.difference;
-                format!(
-                    "{} p = {:.3} ({}:{})",
-                    signed(d),
-                    d.p_value,
-                    d.only_a,
-                    d.only_b
-                )
+                // The mean row's pooled p weighs queries, its difference datasets: only its
+                // interval is shown, and decides.
+                let p = match row.kind {
+                    RowKind::Mean => "–".to_owned(),
+                    _ => p_value(d.p_value),
+                };
+                format!("{} {p} ({}:{})", signed(d), d.only_a, d.only_b)
             })
             .collect();
         if !cells.is_empty() {
             let _ = writeln!(out, "| {} | {} |", row.name, cells.join(" | "));
         }
+    }
+}
+
+/// `p = 0.012`, or `p < 0.001`.
+fn p_value(p: f64) -> String {
+    if p < 0.001 {
+        "p < 0.001".into()
+    } else {
+        format!("p = {p:.3}")
     }
 }
 
@@ -291,7 +300,7 @@ pub fn significance_sentence(rows: &[Row], alpha: f64) -> String {
                 .filter(|c| c.significant(r.kind, alpha))
                 .map(|c| {
                     format!(
-                        "ours {} {} on {} (p = {:.3})",
+                        "ours {} {} on {} ({})",
                         if c.difference.difference > 0.0 {
                             "beats"
                         } else {
@@ -299,20 +308,25 @@ pub fn significance_sentence(rows: &[Row], alpha: f64) -> String {
                         },
                         c.against.heading(),
                         r.name,
-                        c.difference.p_value
+                        p_value(c.difference.p_value)
                     )
                 })
         })
         .collect();
+    let tests: usize = rows
+        .iter()
+        .filter(|r| matches!(r.kind, RowKind::Dataset(_)))
+        .map(|r| r.comparisons.len())
+        .sum();
     if per_dataset.is_empty() {
         let _ = write!(
             out,
-            "On no single dataset is a difference significant (McNemar's exact test)."
+            "On no single dataset is a difference significant (McNemar's exact test, each of the {tests} at {alpha:.2})."
         );
     } else {
         let _ = write!(
             out,
-            "Significant on single datasets (McNemar's exact test): {}; every other dataset difference is not.",
+            "Significant on single datasets (McNemar's exact test, each of the {tests} at {alpha:.2}, uncorrected for their number): {}; every other dataset difference is not.",
             per_dataset.join("; ")
         );
     }
@@ -336,7 +350,7 @@ fn selector_notes(out: &mut String, t: &TableTwo) {
         };
         let _ = writeln!(
             out,
-            "\n`ours (gated)` runs ours' pair when the classifier's highest probability is at least {:.4} and {fallback} otherwise: the threshold and fallback that localise the most of the combined datasets' {} validation queries ({:.4} there, ungated ours {:.4}).",
+            "\n`ours (gated)` runs ours' pair when the probability the classifier gives its choice is at least {:.4} and {fallback} otherwise: the threshold and fallback that localise the most of the combined datasets' {} validation queries ({:.4} there, ungated ours {:.4}; optimistic, as training stopped on the same queries).",
             g.threshold, g.validation_queries, g.validation_recall, g.validation_recall_ungated
         );
     }
@@ -521,7 +535,14 @@ pub fn markdown(
             out,
             "Describing one query and matching it against every reference, for each technique a strategy runs; ours adds the classifier.\n"
         );
-        let headings: Vec<&str> = t.strategies.iter().map(|s| s.heading()).collect();
+        // Headings from the costs themselves, so that costs.json and report.json of different
+        // runs can never misalign.
+        let strategies: Vec<Strategy> = costs
+            .datasets
+            .first()
+            .map(|d| d.strategies.iter().map(|s| s.strategy).collect())
+            .unwrap_or_default();
+        let headings: Vec<&str> = strategies.iter().map(|s| s.heading()).collect();
         let _ = writeln!(out, "| dataset | {} |", headings.join(" | "));
         let _ = writeln!(out, "|---|{}", "---:|".repeat(headings.len()));
         for d in &costs.datasets {
@@ -887,7 +908,8 @@ mod tests {
         );
         assert!(md.contains("of the 5 curated training queries, 0 can be localised only"));
         assert!(
-            md.contains("| d | +0.2500 [+0.050, +0.450] p = 0.010 (3:1) |"),
+            md.contains("| d | +0.2500 [+0.050, +0.450] p = 0.010 (3:1) |")
+                && md.contains("| mean | +0.2500 [-0.050, +0.450] – (3:1) |"),
             "{md}"
         );
         // The mean row's interval holds 0, so it is not significant whatever its pooled p;
@@ -897,7 +919,7 @@ mod tests {
             "{md}"
         );
         assert!(
-            md.contains("Significant on single datasets (McNemar's exact test): ours beats base on d (p = 0.010); ours beats best average pair on d"),
+            md.contains("Significant on single datasets (McNemar's exact test, each of the 4 at 0.05, uncorrected for their number): ours beats base on d (p = 0.010); ours beats best average pair on d"),
             "{md}"
         );
         assert!(md.contains("best average pair (c1)"));

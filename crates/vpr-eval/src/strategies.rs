@@ -117,7 +117,8 @@ pub struct DatasetInput<'a> {
     pub splits: Splits,
     /// The candidate (index) the classifier chose for each query.
     pub chosen: Vec<usize>,
-    /// The classifier's highest output probability for each query (what the gate thresholds).
+    /// The probability the classifier gave its choice for each query (what the gate
+    /// thresholds).
     pub confidence: Vec<f32>,
     /// The choices of the models trained with the other seeds, one list per seed, each with a
     /// choice per query (empty with one seed).
@@ -160,6 +161,15 @@ impl DatasetOutcomes {
         }
         if input.candidates.is_empty() {
             return Err(EvalError::NoCandidates);
+        }
+        let splits = &input.splits;
+        let end = splits.train.end.max(splits.val.end).max(splits.test.end);
+        if end > rows {
+            return Err(EvalError::SplitRange {
+                dataset: input.name.clone(),
+                end,
+                n_queries: rows,
+            });
         }
         if input.chosen.len() != rows {
             return Err(EvalError::ChoiceCount {
@@ -303,7 +313,7 @@ pub struct Row {
     pub test_queries: usize,
     /// The candidate the best dataset-specific pair uses (dataset rows only).
     pub dataset_pair: Option<String>,
-    /// One cell per strategy, in [`Strategy::ALL`] order.
+    /// One cell per strategy, in [`TableTwo::strategies`] order.
     pub cells: Vec<Cell>,
     /// Ours against each strategy of [`COMPARED`], in that order; empty when a dataset of the
     /// row has no test query.
@@ -684,7 +694,7 @@ pub fn table_two(
                         options.bootstrap,
                     )
                 })
-                .collect();
+                .collect::<Result<_, _>>()?;
             let combined_columns = columns
                 .iter()
                 .zip(&datasets)
@@ -700,7 +710,7 @@ pub fn table_two(
                 &[&pooled],
                 gate.is_some(),
                 options.bootstrap,
-            ));
+            )?);
             rows.push(row(
                 "mean".into(),
                 RowKind::Mean,
@@ -709,10 +719,10 @@ pub fn table_two(
                 &all,
                 gate.is_some(),
                 options.bootstrap,
-            ));
-            RecallTable { queries, rows }
+            )?);
+            Ok(RecallTable { queries, rows })
         })
-        .collect();
+        .collect::<Result<_, EvalError>>()?;
     let outside_top_three = outside_top_three(&datasets, &traces, candidates);
     Ok(TableTwo {
         recall_at: RECALL_AT.to_vec(),
@@ -799,8 +809,10 @@ fn share(count: usize, total: usize) -> f64 {
 
 /// A row over one or more strata (datasets): every figure is the mean over strata of the
 /// stratum's figure (a dataset row and the pooled row are one stratum), as the paper's mean row
-/// is the mean of the dataset rows. Precision–recall summaries are averaged over the strata
-/// where they are defined.
+/// is the mean of the dataset rows. A stratum without queries (a dataset no pair localises any
+/// test query of, in the curated table) has no figures and is left out; a row with none at all
+/// shows 0 and has no intervals or comparisons. Precision–recall summaries are averaged over
+/// the strata where they are defined.
 fn row(
     name: String,
     kind: RowKind,
@@ -809,7 +821,12 @@ fn row(
     strata: &[&Columns],
     gated: bool,
     bootstrap: BootstrapSpec,
-) -> Row {
+) -> Result<Row, EvalError> {
+    let strata: Vec<&Columns> = strata
+        .iter()
+        .copied()
+        .filter(|c| c.strategies.first().is_some_and(|s| !s.is_empty()))
+        .collect();
     let k = strata.len().max(1) as f64;
     let mean = |f: &dyn Fn(&Columns) -> f64| strata.iter().map(|c| f(c)).sum::<f64>() / k;
     let recall = |outcomes: &[Outcome], n: usize| {
@@ -836,6 +853,7 @@ fn row(
         .collect();
     let position = |s: Strategy| strategies.iter().position(|&x| x == s);
     let comparisons = match position(Strategy::Ours) {
+        Some(_) if strata.is_empty() => Vec::new(),
         Some(ours) => COMPARED
             .par_iter()
             .filter_map(|&against| position(against).map(|other| (against, other)))
@@ -847,8 +865,7 @@ fn row(
                     difference: mean_paired_difference(&pairs, bootstrap)?,
                 })
             })
-            .collect::<Result<Vec<_>, EvalError>>()
-            .unwrap_or_default(),
+            .collect::<Result<Vec<_>, EvalError>>()?,
         None => Vec::new(),
     };
     let n_seeds = strata.first().map_or(0, |c| c.seeds.len());
@@ -865,7 +882,7 @@ fn row(
             )
         })
     });
-    Row {
+    Ok(Row {
         name,
         kind,
         test_queries: strata
@@ -877,7 +894,7 @@ fn row(
         comparisons,
         ours_seeds,
         abstention,
-    }
+    })
 }
 
 /// The precision–recall summary of top-1 outcomes, `None` when it is undefined.
@@ -1168,6 +1185,15 @@ mod tests {
             "dataset d: choice 1 but only 1 candidates"
         );
         input.seed_choices = Vec::new();
+        // Splits past the last query are refused, not indexed.
+        let mut past = input.clone();
+        past.splits = Splits::test_only(3);
+        assert_eq!(
+            table_two(&[past], &names, &TableOptions::default())
+                .unwrap_err()
+                .to_string(),
+            "dataset d: splits reach query 3 but there are 2"
+        );
         assert_eq!(
             table_two(&[input], &[], &TableOptions::default())
                 .unwrap_err()
