@@ -206,14 +206,14 @@ fn recall_table(out: &mut String, t: &TableTwo, rows: &[Row], n_index: usize) {
 /// A signed difference with its interval, as the comparison tables print it.
 fn signed(d: &PairedDifference) -> String {
     format!(
-        "{:+.4} [{:+.3}, {:+.3}]",
+        "{:+.4} [{:+.4}, {:+.4}]",
         d.difference, d.interval.low, d.interval.high
     )
 }
 
 /// Ours against each compared strategy in every row: the difference of Recall@1, its
-/// paired-bootstrap interval and McNemar's p (pooled over the datasets' queries for the mean
-/// row, whose significance its interval decides).
+/// paired-bootstrap interval and its p-value (McNemar's; for the mean row, the stratified
+/// sign-flip test of the mean).
 fn comparison_table(out: &mut String, rows: &[Row]) {
     let headings: Vec<String> = COMPARED
         .iter()
@@ -227,13 +227,13 @@ fn comparison_table(out: &mut String, rows: &[Row]) {
             .iter()
             .map(|c| {
                 let d = &c.difference;
-                // The mean row's pooled p weighs queries, its difference datasets: only its
-                // interval is shown, and decides.
-                let p = match row.kind {
-                    RowKind::Mean => "–".to_owned(),
-                    _ => p_value(d.p_value),
-                };
-                format!("{} {p} ({}:{})", signed(d), d.only_a, d.only_b)
+                format!(
+                    "{} {} ({}:{})",
+                    signed(d),
+                    p_value(d.p_value),
+                    d.only_a,
+                    d.only_b
+                )
             })
             .collect();
         if !cells.is_empty() {
@@ -258,14 +258,19 @@ pub fn significance_sentence(rows: &[Row], alpha: f64) -> String {
     if let Some(mean) = rows.iter().find(|r| r.kind == RowKind::Mean)
         && !mean.comparisons.is_empty()
     {
-        let (yes, no): (Vec<&Comparison>, Vec<&Comparison>) = mean
-            .comparisons
-            .iter()
-            .partition(|c| c.significant(RowKind::Mean, alpha));
+        let (yes, no): (Vec<&Comparison>, Vec<&Comparison>) =
+            mean.comparisons.iter().partition(|c| c.significant(alpha));
         let list = |cs: &[&Comparison]| -> String {
             let parts: Vec<String> = cs
                 .iter()
-                .map(|c| format!("{} ({})", c.against.heading(), signed(&c.difference)))
+                .map(|c| {
+                    format!(
+                        "{} ({}, {})",
+                        c.against.heading(),
+                        signed(&c.difference),
+                        p_value(c.difference.p_value)
+                    )
+                })
                 .collect();
             join_and(&parts)
         };
@@ -283,11 +288,7 @@ pub fn significance_sentence(rows: &[Row], alpha: f64) -> String {
                 let _ = write!(out, "differs significantly from {}. ", list(&yes));
             }
             _ => {
-                let _ = write!(
-                    out,
-                    "does not differ significantly from {}: every interval holds 0. ",
-                    list(&no)
-                );
+                let _ = write!(out, "does not differ significantly from {}. ", list(&no));
             }
         }
     }
@@ -297,7 +298,7 @@ pub fn significance_sentence(rows: &[Row], alpha: f64) -> String {
         .flat_map(|r| {
             r.comparisons
                 .iter()
-                .filter(|c| c.significant(r.kind, alpha))
+                .filter(|c| c.significant(alpha))
                 .map(|c| {
                     format!(
                         "ours {} {} on {} ({})",
@@ -507,9 +508,10 @@ pub fn markdown(
         recall_table(&mut out, t, &table.rows, 0);
         let _ = writeln!(
             out,
-            "\n### Ours against the others ({})\n\nDifference of Recall@1 with its {:.0} % paired-bootstrap interval, McNemar's exact p and the discordant queries (only ours : only the other). The mean row's difference is the mean of the dataset rows' and its p pools their queries; its interval decides its significance.\n",
+            "\n### Ours against the others ({})\n\nDifference of Recall@1 with its {:.0} % paired-bootstrap interval, McNemar's exact p and the discordant queries (only ours : only the other). The mean row's difference is the mean of the dataset rows', its p the stratified sign-flip test of that mean ({} draws), its discordant counts those of every dataset.\n",
             table.queries.title(),
-            100.0 * level
+            100.0 * level,
+            t.bootstrap.resamples
         );
         comparison_table(&mut out, &table.rows);
         let _ = writeln!(out, "\n{}", significance_sentence(&table.rows, 1.0 - level));
@@ -825,7 +827,7 @@ mod tests {
                             test_queries: 2,
                             dataset_pair: None,
                             cells: cells(0.5),
-                            comparisons: comparisons(0.25, -0.05, 0.45, 0.01),
+                            comparisons: comparisons(0.25, -0.05, 0.45, 0.2),
                             ours_seeds: None,
                             abstention: Some(0.25),
                         },
@@ -908,14 +910,12 @@ mod tests {
         );
         assert!(md.contains("of the 5 curated training queries, 0 can be localised only"));
         assert!(
-            md.contains("| d | +0.2500 [+0.050, +0.450] p = 0.010 (3:1) |")
-                && md.contains("| mean | +0.2500 [-0.050, +0.450] – (3:1) |"),
+            md.contains("| d | +0.2500 [+0.0500, +0.4500] p = 0.010 (3:1) |")
+                && md.contains("| mean | +0.2500 [-0.0500, +0.4500] p = 0.200 (3:1) |"),
             "{md}"
         );
-        // The mean row's interval holds 0, so it is not significant whatever its pooled p;
-        // the dataset row's p decides it.
         assert!(
-            md.contains("At the 0.05 level, ours' mean Recall@1 does not differ significantly from base (+0.2500 [-0.050, +0.450]), "),
+            md.contains("At the 0.05 level, ours' mean Recall@1 does not differ significantly from base (+0.2500 [-0.0500, +0.4500], p = 0.200), "),
             "{md}"
         );
         assert!(

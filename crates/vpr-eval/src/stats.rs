@@ -1,6 +1,8 @@
 //! The uncertainty of a Recall@1 over test queries: a percentile-bootstrap interval of one
 //! strategy's hit rate, a paired-bootstrap interval of the difference of two strategies' hit
-//! rates on the same queries, and McNemar's exact test of that difference.
+//! rates on the same queries, and McNemar's exact test of that difference; for a mean over
+//! datasets (strata), the same intervals resampled within each dataset and the stratified
+//! sign-flip test of the mean difference.
 //!
 //! Each query's outcome is a hit or a miss. A bootstrap resample draws the queries' indices with
 //! replacement; the paired bootstrap draws one set of indices for both strategies, so that what
@@ -240,8 +242,10 @@ pub fn paired_difference(
 
 /// The paired difference of two strategies over several strata (datasets), each a pair of the
 /// two strategies' outcomes on that dataset's queries: the mean over strata of each stratum's
-/// difference of hit rates, its stratified paired-bootstrap interval, and McNemar's exact test
-/// on the discordant queries of every stratum together.
+/// difference of hit rates, its stratified paired-bootstrap interval, and its p-value. With one
+/// stratum the p-value is McNemar's exact test; with several it is the stratified sign-flip
+/// test of the same mean ([`sign_flip_p`]), so that p-value and difference weigh the datasets
+/// alike (pooling the discordant queries into one McNemar test would weigh queries instead).
 pub fn mean_paired_difference(
     strata: &[(&[bool], &[bool])],
     spec: BootstrapSpec,
@@ -270,13 +274,59 @@ pub fn mean_paired_difference(
         .iter()
         .map(|(a, b)| discordant(a, b))
         .fold((0, 0), |(x, y), (a, b)| (x + a, y + b));
+    let p_value = if strata.len() == 1 {
+        mcnemar_counts(only_a, only_b)
+    } else {
+        sign_flip_p(&values, spec)
+    };
     Ok(PairedDifference {
         difference,
         interval: bootstrap(&values, spec),
         only_a,
         only_b,
-        p_value: mcnemar_counts(only_a, only_b),
+        p_value,
     })
+}
+
+/// The two-sided p-value of the stratified sign-flip (randomisation) test of a mean over strata
+/// of per-query differences in {−1, 0, 1}: under no difference between the strategies each
+/// discordant query's sign is a fair coin, so the statistic `mean over strata of (sum of the
+/// stratum's differences / its queries)` is recomputed with every discordant sign drawn afresh,
+/// `resamples` times from the spec's stream (per resample, stratum by stratum, one draw per
+/// discordant query in order: the sign flips when the draw's top bit is set). The p-value is
+/// `(1 + #{|T*| ≥ |T|}) / (1 + resamples)` (add-one, so it is never 0). With one stratum this is
+/// McNemar's test estimated by simulation, which is why one stratum gets the exact test.
+fn sign_flip_p(values: &[Vec<f64>], spec: BootstrapSpec) -> f64 {
+    let k = values.len() as f64;
+    // Per stratum: its discordant signs and its number of queries.
+    let strata: Vec<(Vec<f64>, f64)> = values
+        .iter()
+        .map(|v| {
+            let signs = v.iter().copied().filter(|&d| d != 0.0).collect();
+            (signs, v.len() as f64)
+        })
+        .collect();
+    let statistic = |flip: &mut dyn FnMut() -> bool| -> f64 {
+        strata
+            .iter()
+            .map(|(signs, n)| {
+                signs
+                    .iter()
+                    .map(|&d| if flip() { -d } else { d })
+                    .sum::<f64>()
+                    / n
+            })
+            .sum::<f64>()
+            / k
+    };
+    let observed = statistic(&mut || false).abs();
+    // Sums of the same few values in another order differ by rounding only.
+    let tolerance = 1e-12 * observed.max(1.0);
+    let mut stream = SplitMix64(spec.seed);
+    let extreme = (0..spec.resamples)
+        .filter(|_| statistic(&mut || stream.next() >> 63 == 1).abs() >= observed - tolerance)
+        .count();
+    (1 + extreme) as f64 / (1 + spec.resamples) as f64
 }
 
 /// The discordant queries: those only `a` localises, and those only `b` does.
@@ -376,6 +426,21 @@ mod tests {
         let lopsided: Vec<bool> = (0..n).map(|i| i % 10 != 0).collect();
         let p = mcnemar_exact(&lopsided, &vec![false; n]).unwrap();
         assert!(p == 0.0 || (p > 0.0 && p < 1e-300), "{p}");
+    }
+
+    #[test]
+    fn the_sign_flip_test_of_a_mean_row() {
+        // Two datasets where a always localises and b never does: only flipping every sign
+        // reaches |T| = 1 (a chance of 2 in 2^60), so p is the add-one floor.
+        let (a, b) = (vec![true; 30], vec![false; 30]);
+        let d = mean_paired_difference(&[(&a, &b), (&a, &b)], spec(999, 5)).unwrap();
+        assert_eq!((d.difference, d.p_value), (1.0, 1.0 / 1000.0));
+        // Identical strategies: every draw is as extreme as the observed 0, so p = 1.
+        let d = mean_paired_difference(&[(&a, &a), (&b, &b)], spec(999, 5)).unwrap();
+        assert_eq!(d.p_value, 1.0);
+        // One dataset keeps McNemar's exact test.
+        let one = mean_paired_difference(&[(&a[..8], &b[..8])], spec(999, 5)).unwrap();
+        assert!((one.p_value - 2.0 / 256.0).abs() < 1e-15);
     }
 
     #[test]

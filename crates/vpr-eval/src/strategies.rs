@@ -272,21 +272,17 @@ pub const COMPARED: [Strategy; 4] = [
 pub struct Comparison {
     /// The other strategy.
     pub against: Strategy,
-    /// Ours' Recall@1 minus the other's, its paired-bootstrap interval and McNemar's test (for
-    /// the mean row: the mean of the datasets' differences, resampled within each dataset, and
-    /// McNemar's test on every dataset's discordant queries together).
+    /// Ours' Recall@1 minus the other's, its paired-bootstrap interval and McNemar's exact test
+    /// (for the mean row: the mean of the datasets' differences, resampled within each
+    /// dataset, and the stratified sign-flip test of that mean, `stats::mean_paired_difference`).
     #[serde(flatten)]
     pub difference: PairedDifference,
 }
 
 impl Comparison {
-    /// Whether the difference is significant at `alpha`: McNemar's p below it for one set of
-    /// queries; for a mean over datasets, its interval (at the bootstrap's level) excluding 0.
-    pub fn significant(&self, kind: RowKind, alpha: f64) -> bool {
-        match kind {
-            RowKind::Mean => !self.difference.interval.contains(0.0),
-            _ => self.difference.p_value < alpha,
-        }
+    /// Whether the difference is significant at `alpha` (its p-value below it).
+    pub fn significant(&self, alpha: f64) -> bool {
+        self.difference.p_value < alpha
     }
 }
 

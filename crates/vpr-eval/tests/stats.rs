@@ -129,6 +129,7 @@ fn stratified_intervals_of_a_mean_row_equal_numpy() {
         assert!((d.difference - c.mean_difference).abs() < 1e-12, "{what}");
         assert_interval(d.interval, c.difference_interval, &what);
         assert_eq!((d.only_a, d.only_b), (c.only_a, c.only_b), "{what}");
-        assert_p(d.p_value, c.p_value, &what);
+        // The sign-flip test's p is a count over the same draws: equal exactly.
+        assert_eq!(d.p_value, c.p_value, "{what}");
     }
 }
