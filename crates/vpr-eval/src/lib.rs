@@ -1,5 +1,6 @@
 //! Evaluation of place-recognition results: Recall@N of a query×reference similarity matrix
-//! against ground truth, VPR-Bench's precision–recall figures, the strategies of the paper's
+//! against ground truth, VPR-Bench's precision–recall figures, the uncertainty of hit rates and
+//! their differences (`stats`), the gated selector (`gate`), the strategies of the paper's
 //! Table II, the report and, with the `figures` feature, its figures (Figs. 2–4 with plotters).
 //!
 //! # Example

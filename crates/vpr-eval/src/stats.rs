@@ -244,8 +244,10 @@ pub fn paired_difference(
 /// two strategies' outcomes on that dataset's queries: the mean over strata of each stratum's
 /// difference of hit rates, its stratified paired-bootstrap interval, and its p-value. With one
 /// stratum the p-value is McNemar's exact test; with several it is the stratified sign-flip
-/// test of the same mean ([`sign_flip_p`]), so that p-value and difference weigh the datasets
-/// alike (pooling the discordant queries into one McNemar test would weigh queries instead).
+/// test of the same mean (each discordant query's sign a fair coin under no difference, the
+/// mean redrawn `resamples` times from the spec's stream, `p = (1 + #{|T*| ≥ |T|}) / (1 +
+/// resamples)`), so that p-value and difference weigh the datasets alike (pooling the
+/// discordant queries into one McNemar test would weigh queries instead).
 pub fn mean_paired_difference(
     strata: &[(&[bool], &[bool])],
     spec: BootstrapSpec,
