@@ -57,6 +57,24 @@ pub fn choose(model: &Classifier, d: &DatasetData<'_>) -> Result<Choices> {
     Ok(Choices { chosen, confidence })
 }
 
+/// How a protocol evaluates Table II: the paper reports its curated test queries first and knows
+/// no gate; the toolkit reports every test query first and adds the gated selector. Both use
+/// the default bootstrap (10,000 resamples, 95 %, seed 0).
+pub(crate) fn table_options(protocol: Protocol) -> TableOptions {
+    match protocol {
+        Protocol::Toolkit => TableOptions {
+            bootstrap: BootstrapSpec::default(),
+            first: TestQueries::All,
+            gate: true,
+        },
+        Protocol::Paper => TableOptions {
+            bootstrap: BootstrapSpec::default(),
+            first: TestQueries::Curated,
+            gate: false,
+        },
+    }
+}
+
 /// The candidate with the most Recall@1 over the combined datasets' training queries, ties to
 /// the lower index: the best average pair of the paper, as Table II chooses it.
 pub fn best_average_pair(data: &[DatasetData<'_>], n_candidates: usize) -> usize {
@@ -237,20 +255,7 @@ impl ExperimentRun<'_> {
                 seed_choices: seed_choices.get(i).cloned().unwrap_or_default(),
             })
             .collect();
-        // The paper reports its curated test queries and knows no gate; the toolkit reports
-        // every test query first and adds the gated selector.
-        let options = match exp.params.protocol {
-            Protocol::Toolkit => TableOptions {
-                bootstrap: BootstrapSpec::default(),
-                first: TestQueries::All,
-                gate: true,
-            },
-            Protocol::Paper => TableOptions {
-                bootstrap: BootstrapSpec::default(),
-                first: TestQueries::Curated,
-                gate: false,
-            },
-        };
+        let options = table_options(exp.params.protocol);
         Ok(table_two(&inputs, &self.candidate_names(), &options)?)
     }
 
@@ -275,5 +280,19 @@ impl ExperimentRun<'_> {
                 .collect(),
             table_two: table,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_paper_reports_curated_queries_first_and_no_gate() {
+        let paper = table_options(Protocol::Paper);
+        assert_eq!((paper.first, paper.gate), (TestQueries::Curated, false));
+        let toolkit = table_options(Protocol::Toolkit);
+        assert_eq!((toolkit.first, toolkit.gate), (TestQueries::All, true));
+        assert_eq!(paper.bootstrap.params().resamples, 10_000);
     }
 }
