@@ -853,6 +853,40 @@ mod tests {
     }
 
     #[test]
+    fn the_papers_protocol_renders_without_the_gate_or_seeds() {
+        let mut r = report();
+        let t = &mut r.table_two;
+        t.strategies = Strategy::PAPER.to_vec();
+        t.gate = None;
+        for table in &mut t.tables {
+            table.queries = TestQueries::Curated;
+            for row in &mut table.rows {
+                row.cells.retain(|c| c.strategy != Strategy::OursGated);
+                row.ours_seeds = None;
+                row.abstention = None;
+            }
+        }
+        let md = markdown(&r, None, None, &[]);
+        let header = md
+            .lines()
+            .find(|l| l.starts_with("| dataset | role | test queries |"))
+            .unwrap();
+        let row = md.lines().find(|l| l.starts_with("| d (own pair")).unwrap();
+        // Six strategies after the three leading columns, in the heading and in the row alike.
+        assert_eq!(header.matches(" | ").count(), 3 + 6 - 1, "{header}");
+        assert_eq!(
+            row.matches(" | ").count(),
+            header.matches(" | ").count(),
+            "{row}"
+        );
+        assert!(
+            !md.contains("ours (gated)") && !md.contains("seeds (mean"),
+            "{md}"
+        );
+        assert!(md.contains("Recall@1 on the test splits, curated test queries"));
+    }
+
+    #[test]
     fn markdown_and_csv_hold_the_cells() {
         let r = report();
         let online = Online {
