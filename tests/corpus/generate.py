@@ -210,6 +210,7 @@ manifests("no-datasets", experiment=EXPERIMENT.replace('[{ name = "good", role =
 manifests("bad-dropout", experiment=EXPERIMENT + "[classifier]\ndropout = 1.5\n")
 manifests("bad-role", experiment=EXPERIMENT.replace('"combined"', '"training"'))
 manifests("bad-difference", experiment=EXPERIMENT + '[classifier]\ndifference = "sideways"\n')
+manifests("bad-train-reference", experiment=EXPERIMENT + '[classifier]\ntrain_reference = "nearest"\n')
 manifests("unknown-dataset", experiment=EXPERIMENT.replace('name = "good"', 'name = "elsewhere"'))
 
 # --- Second round (issue #24): images, layouts, hostile pickles, imports, parameters. ---
