@@ -42,10 +42,11 @@ pub fn shared_dir() -> Option<PathBuf> {
     None
 }
 
-/// Runs `vpr` with `args` in `cwd`, with the project's manifests and no data-root override
-/// from the environment; panics with its stderr unless it succeeds.
-pub fn run_vpr(args: &[&str], cwd: &Path) -> Output {
-    let out = Command::new(vpr_bin())
+/// `vpr` with `args` in `cwd`, with the project's manifests and no data-root override from the
+/// environment, ready to be given more and run.
+pub fn vpr_command<S: AsRef<std::ffi::OsStr>>(args: &[S], cwd: &Path) -> Command {
+    let mut command = Command::new(vpr_bin());
+    command
         .args(args)
         .current_dir(cwd)
         .env(
@@ -53,9 +54,13 @@ pub fn run_vpr(args: &[&str], cwd: &Path) -> Output {
             Path::new(env!("CARGO_MANIFEST_DIR")).join("../data-manifests"),
         )
         .env_remove("VPR_DATA_ROOT")
-        .env_remove("VPR_DATA_MIRROR")
-        .output()
-        .expect("vpr runs");
+        .env_remove("VPR_DATA_MIRROR");
+    command
+}
+
+/// Runs [`vpr_command`]; panics with its stderr unless it succeeds.
+pub fn run_vpr(args: &[&str], cwd: &Path) -> Output {
+    let out = vpr_command(args, cwd).output().expect("vpr runs");
     assert!(
         out.status.success(),
         "vpr {args:?} failed: {}",

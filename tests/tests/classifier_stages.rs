@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use ndarray::{Array1, Array2};
 use vpr_data::npy::read_array;
-use vpr_tests::{run_vpr, shared_dir};
+use vpr_tests::{run_vpr, shared_dir, vpr_command};
 
 const EXPERIMENT: &str = r#"
 name = "small"
@@ -220,15 +220,7 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
     // evaluate → report.json and costs.json; report renders them.
     // Evaluating more seeds than were trained names the missing model and how to train it.
     let args = with(&["evaluate", "--out", "results", "--seeds", "4"]);
-    let out = std::process::Command::new(vpr_tests::vpr_bin())
-        .args(&args)
-        .current_dir(tmp.path())
-        .env(
-            "VPR_MANIFESTS",
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../data-manifests"),
-        )
-        .output()
-        .unwrap();
+    let out = vpr_command(&args, tmp.path()).output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(
@@ -405,13 +397,7 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
 
     // Made again, on one thread, from the same artifacts: the same bytes.
     let args = with(&["evaluate", "--out", "again", "--seeds", "3"]);
-    let out = std::process::Command::new(vpr_tests::vpr_bin())
-        .args(&args)
-        .current_dir(tmp.path())
-        .env(
-            "VPR_MANIFESTS",
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../data-manifests"),
-        )
+    let out = vpr_command(&args, tmp.path())
         .env("RAYON_NUM_THREADS", "1")
         .output()
         .unwrap();
