@@ -54,15 +54,11 @@ fn run(ctx: &Context, args: TrainArgs) -> Result<()> {
     let run = ExperimentRun::open(&pipeline, args.exp.read(ctx)?)?;
     let n_seeds = usize::from(args.seeds.seeds);
     if !args.force && args.sweep.is_none() {
-        let mut stored = Some(Vec::new());
+        let mut stored = Vec::new();
         for seed in run.seeds(n_seeds) {
-            let path = run.seed_model_is_stored(seed)?;
-            stored = stored.zip(path).map(|(mut paths, p)| {
-                paths.push(p);
-                paths
-            });
+            stored.push(run.seed_model_is_stored(seed)?);
         }
-        if let Some(paths) = stored {
+        if let Some(paths) = stored.into_iter().collect::<Option<Vec<_>>>() {
             println!(
                 "model up to date: {} and {} more seeds' (--force trains again)",
                 paths[0].display(),
