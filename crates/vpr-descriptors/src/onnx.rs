@@ -34,22 +34,27 @@
 //! (rayon) and runs it as one tensor; [`OnnxTechnique::describe_all`] also loads the next
 //! batch while the current one runs. The [`Technique`] trait's per-image `describe_into` is a
 //! batch of one.
+//!
+//! Techniques that read tensors of the same model with the same input and pre-processing
+//! (ResNet stages, one stage pooled two ways) can share one [`network::Network`]:
+//! [`share_networks`] gives equal [`OnnxParams::network_key`]s one session returning all their
+//! tensors, and [`describe_together`] (or [`crate::describe_all_together`] over any techniques)
+//! runs each batch once for all of them, with the rows each would give alone, bit for bit.
 
+pub mod network;
 pub mod proto;
 pub mod runtime;
 
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Arc, OnceLock};
 
-use image::{DynamicImage, RgbImage};
+use image::DynamicImage;
 use ndarray::{Array2, Array4, ArrayView2, ArrayViewD, ArrayViewMut1, ArrayViewMut2, Axis};
-use ort::session::{OutputSelector, RunOptions, Session};
-use ort::value::{TensorRef, ValueType};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 use sha2::{Digest, Sha256};
 
+use self::network::{Network, SharedNetwork};
 use crate::kmeans::KMeansOptions;
 use crate::learn::{self, Learned, Training, unstack_whitening};
 use crate::technique::{MAX_SIDE, MAX_TRAINING_ROWS, Technique};
@@ -236,15 +241,13 @@ pub struct OnnxParams {
     pub intra_spinning: Option<bool>,
 }
 
-/// A loaded, checked ONNX technique.
+/// A loaded, checked ONNX technique: a tensor of a [`Network`] (its own, or one it shares with
+/// the other techniques of that network) and how it becomes a row.
 pub struct OnnxTechnique {
     params: OnnxParams,
-    path: PathBuf,
-    /// The sha256 of the model file as loaded.
-    model_sha256: String,
-    session: Mutex<Session>,
-    /// The model's batch size when its input fixes one.
-    fixed_batch: Option<usize>,
+    network: Arc<Network>,
+    /// Where its tensor is among the network's outputs.
+    output_idx: usize,
     /// One image's output shape.
     sample_shape: Vec<usize>,
     /// Values per row after pooling, before any whitening.
@@ -259,7 +262,7 @@ impl std::fmt::Debug for OnnxTechnique {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("OnnxTechnique")
             .field("params", &self.params)
-            .field("path", &self.path)
+            .field("path", &self.network.path())
             .field("sample_shape", &self.sample_shape)
             .field("pooled_dim", &self.pooled_dim)
             .finish_non_exhaustive()
@@ -500,126 +503,31 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 
 impl OnnxTechnique {
     fn load(params: OnnxParams, path: PathBuf) -> Result<Self> {
-        let model_err = |reason: String| DescriptorError::OnnxModel {
-            path: path.clone(),
-            reason,
-        };
-        let bytes = std::fs::read(&path).map_err(|e| model_err(format!("cannot read: {e}")))?;
-        let found = sha256_hex(&bytes);
-        if let Some(expected) = &params.sha256
-            && !found.eq_ignore_ascii_case(expected)
-        {
-            return Err(DescriptorError::OnnxChecksum {
-                path,
-                expected: expected.to_ascii_lowercase(),
-                found,
-            });
-        }
-        let names = proto::graph_names(&bytes)
-            .map_err(|e| model_err(format!("not a readable onnx model: {e}")))?;
-        let not_found = |what: &'static str, name: &str, candidates: Vec<&str>| {
-            DescriptorError::OnnxTensorNotFound {
-                path: path.clone(),
-                what,
-                name: name.to_string(),
-                nearest: proto::nearest(name, candidates, NEAREST),
-            }
-        };
-        if !names.inputs.contains(&params.input) {
-            return Err(not_found(
-                "input",
-                &params.input,
-                names.inputs.iter().map(String::as_str).collect(),
-            ));
-        }
-        if !names.has_tensor(&params.output) {
-            return Err(not_found("tensor", &params.output, names.tensors()));
-        }
-        let model = if names.outputs.contains(&params.output) {
-            bytes
-        } else {
-            proto::add_graph_outputs(&bytes, &[&params.output])
-                .map_err(|e| model_err(format!("cannot add output `{}`: {e}", params.output)))?
-        };
+        let network = Network::load(&params, path, &[params.output.as_str()])?;
+        Self::on(Arc::new(network), params)
+    }
 
-        let env = runtime::environment()?;
-        let ort_err = |e: &dyn std::fmt::Display| model_err(format!("onnx runtime: {e}"));
-        let mut builder = Session::builder(env).map_err(|e| ort_err(&e))?;
-        if params.intra_threads > 0 {
-            builder = builder
-                .with_intra_threads(params.intra_threads)
-                .map_err(|e| ort_err(&e))?;
-        }
-        if let Some(spinning) = params.intra_spinning {
-            builder = builder
-                .with_intra_op_spinning(spinning)
-                .map_err(|e| ort_err(&e))?;
-        }
-        let session = builder
-            .commit_from_memory(&model)
-            .map_err(|e| ort_err(&e))?;
-        drop(model);
-
-        let declared = session
-            .inputs()
-            .iter()
-            .find(|i| i.name() == params.input)
-            .map(|i| i.dtype().clone());
-        let shape: Vec<i64> = match declared {
-            Some(ValueType::Tensor { shape, .. }) => shape.to_vec(),
-            Some(other) => {
-                return Err(model_err(format!(
-                    "input `{}` is a {other}, not a tensor",
-                    params.input
-                )));
-            }
-            None => {
-                let inputs: Vec<&str> = session.inputs().iter().map(|i| i.name()).collect();
-                return Err(not_found("input", &params.input, inputs));
-            }
-        };
-        let configured = params.input_shape(None);
-        let fits = shape.len() == 4
-            && shape
-                .iter()
-                .zip(&configured)
-                .skip(1)
-                .all(|(&m, &c)| m < 0 || m == c);
-        if !fits {
-            return Err(DescriptorError::OnnxInputShape {
-                path,
-                name: params.input.clone(),
-                model: shape,
-                configured,
-            });
-        }
-        let fixed_batch = (shape[0] > 0).then_some(shape[0] as usize);
-        if let Some(k) = fixed_batch
-            && k != params.batch_size
-        {
-            return Err(param(
-                "batch_size",
+    /// The technique of `params` reading its tensor from `network`, which must return it.
+    pub(crate) fn on(network: Arc<Network>, params: OnnxParams) -> Result<Self> {
+        let (output_idx, shape) = network.output(&params.output).ok_or_else(|| {
+            param(
+                "output",
                 format!(
-                    "the model's input `{}` takes batches of exactly {k}",
-                    params.input
+                    "`{}` is not among the shared network's outputs",
+                    params.output
                 ),
-            ));
-        }
-
+            )
+        })?;
+        let sample_shape = shape.to_vec();
         let mut technique = OnnxTechnique {
             params,
-            path,
-            model_sha256: found,
-            session: Mutex::new(session),
-            fixed_batch,
+            network,
+            output_idx,
             sample_shape: Vec::new(),
             pooled_dim: 0,
             vocabulary: None,
             pca: None,
         };
-        // One dry run finds the output's shape and whether the model accepts the input.
-        let probe = Array4::<f32>::zeros(technique.tensor_dims(1));
-        let sample_shape = technique.run_raw(probe, |out| Ok(out.shape()[1..].to_vec()))?;
         let channels = |shape: &[usize]| match technique.params.output_layout {
             Layout::Nchw => shape[0],
             Layout::Nhwc => shape[2],
@@ -667,12 +575,12 @@ impl OnnxTechnique {
 
     /// The resolved model file.
     pub fn model_path(&self) -> &Path {
-        &self.path
+        self.network.path()
     }
 
     /// The sha256 of the model file as loaded (lower-case hex).
     pub fn model_sha256(&self) -> &str {
-        &self.model_sha256
+        self.network.model_sha256()
     }
 
     /// Whether the parameters pin the model's sha256 (else it was loaded unchecked).
@@ -685,113 +593,15 @@ impl OnnxTechnique {
         &self.sample_shape
     }
 
-    fn tensor_dims(&self, n: usize) -> (usize, usize, usize, usize) {
-        let (h, w) = (self.params.height as usize, self.params.width as usize);
-        match self.params.layout {
-            Layout::Nchw => (n, 3, h, w),
-            Layout::Nhwc => (n, h, w, 3),
-        }
-    }
-
-    /// Values per image in the input tensor.
-    fn sample_len(&self) -> usize {
-        3 * self.params.height as usize * self.params.width as usize
-    }
-
     /// Pre-processes one image into `out` (one sample of the input tensor, in its layout).
     pub fn preprocess_into(&self, image: &DynamicImage, out: &mut [f32]) -> Result<()> {
-        let p = &self.params;
-        if image.width() == 0 || image.height() == 0 {
-            return Err(DescriptorError::Image {
-                technique: KIND,
-                width: image.width(),
-                height: image.height(),
-                reason: "the image is empty".into(),
-            });
-        }
-        if out.len() != self.sample_len() {
-            return Err(DescriptorError::Dim {
-                technique: KIND,
-                found: out.len(),
-                expected: self.sample_len(),
-            });
-        }
-        let rgb = fit(image.to_rgb8(), p);
-        let (w, h) = (p.width as usize, p.height as usize);
-        let order: [usize; 3] = match p.colour {
-            ColourOrder::Rgb => [0, 1, 2],
-            ColourOrder::Bgr => [2, 1, 0],
-        };
-        let mul: [f32; 3] = std::array::from_fn(|c| p.scale / p.std[c]);
-        let add: [f32; 3] = std::array::from_fn(|c| -p.mean[c] / p.std[c]);
-        for (i, px) in rgb.pixels().enumerate() {
-            for c in 0..3 {
-                let v = f32::from(px.0[order[c]]) * mul[c] + add[c];
-                let at = match p.layout {
-                    Layout::Nchw => c * w * h + i,
-                    Layout::Nhwc => i * 3 + c,
-                };
-                out[at] = v;
-            }
-        }
-        Ok(())
+        self.network.preprocess_into(image, out)
     }
 
-    /// Pre-processes images in parallel into one input tensor.
-    fn prepare(&self, images: &[&DynamicImage]) -> Result<Array4<f32>> {
-        let mut batch = Array4::<f32>::zeros(self.tensor_dims(images.len()));
-        let len = self.sample_len();
-        if let Some(data) = batch.as_slice_mut() {
-            data.par_chunks_mut(len)
-                .zip(images.par_iter())
-                .try_for_each(|(out, image)| self.preprocess_into(image, out))?;
-        }
-        Ok(batch)
-    }
-
-    /// Runs one input tensor and hands the requested output (batch first) to `f`.
-    fn run_raw<T>(
-        &self,
-        batch: Array4<f32>,
-        f: impl FnOnce(ArrayViewD<'_, f32>) -> Result<T>,
-    ) -> Result<T> {
-        let n = batch.shape()[0];
-        let batch = match self.fixed_batch {
-            Some(k) if n < k => {
-                let mut padded = Array4::<f32>::zeros(self.tensor_dims(k));
-                padded
-                    .slice_mut(ndarray::s![..n, .., .., ..])
-                    .assign(&batch);
-                padded
-            }
-            _ => batch,
-        };
-        let fail = |reason: String| DescriptorError::OnnxInference {
-            path: self.path.clone(),
-            reason,
-        };
-        let tensor = TensorRef::from_array_view(batch.view()).map_err(|e| fail(e.to_string()))?;
-        let options = RunOptions::new()
-            .map_err(|e| fail(e.to_string()))?
-            .with_outputs(OutputSelector::no_default().with(self.params.output.as_str()));
-        let mut session = self.session.lock().unwrap_or_else(|p| p.into_inner());
-        let outputs = session
-            .run_with_options(ort::inputs![self.params.input.as_str() => tensor], &options)
-            .map_err(|e| fail(e.to_string()))?;
-        let value = outputs
-            .get(self.params.output.as_str())
-            .ok_or_else(|| fail(format!("no output `{}`", self.params.output)))?;
-        let view = value
-            .try_extract_array::<f32>()
-            .map_err(|e| fail(format!("output `{}`: {e}", self.params.output)))?;
-        if view.ndim() == 0 || view.shape()[0] < n {
-            return Err(fail(format!(
-                "output `{}` has shape {:?} for a batch of {n}",
-                self.params.output,
-                view.shape()
-            )));
-        }
-        f(view.slice_axis(Axis(0), (0..n).into()))
+    /// Whether `other` reads its tensor from the same loaded network, so that one pass
+    /// describes both ([`describe_together`]).
+    pub fn shares_network_with(&self, other: &OnnxTechnique) -> bool {
+        Arc::ptr_eq(&self.network, &other.network)
     }
 
     /// One image's output as local features: a row per spatial position, its channel vector
@@ -884,7 +694,7 @@ impl OnnxTechnique {
             what: "onnx",
             reason: format!(
                 "model {}: its {what} is not learned yet (learn it on training images first)",
-                self.path.display()
+                self.network.path().display()
             ),
         }
     }
@@ -911,31 +721,22 @@ impl OnnxTechnique {
         batch: Array4<f32>,
         f: impl FnOnce(ArrayViewD<'_, f32>) -> Result<T>,
     ) -> Result<T> {
-        self.run_raw(batch, |out| {
-            let got = &out.shape()[1..];
-            if got != self.sample_shape.as_slice() {
-                return Err(DescriptorError::OnnxInference {
-                    path: self.path.clone(),
-                    reason: format!(
-                        "output `{}` has shape {got:?} per image, expected {:?}",
-                        self.params.output, self.sample_shape
-                    ),
-                });
-            }
-            f(out)
-        })
+        self.network
+            .infer_with(batch, |views| f(views[self.output_idx].view()))
+    }
+
+    /// Post-processes this technique's output of a batch into pooled rows.
+    fn pool(&self, out: ArrayViewD<'_, f32>) -> Result<Array2<f32>> {
+        let mut rows = Array2::<f32>::zeros((out.shape()[0], self.pooled_dim));
+        for (sample, row) in out.outer_iter().zip(rows.outer_iter_mut()) {
+            self.postprocess(sample, row)?;
+        }
+        Ok(rows)
     }
 
     /// Runs a prepared tensor and post-processes it into pooled rows.
     fn infer(&self, batch: Array4<f32>) -> Result<Array2<f32>> {
-        let n = batch.shape()[0];
-        self.infer_with(batch, |out| {
-            let mut rows = Array2::<f32>::zeros((n, self.pooled_dim));
-            for (sample, row) in out.outer_iter().zip(rows.outer_iter_mut()) {
-                self.postprocess(sample, row)?;
-            }
-            Ok(rows)
-        })
+        self.infer_with(batch, |out| self.pool(out))
     }
 
     fn describe_refs(&self, images: &[&DynamicImage]) -> Result<Array2<f32>> {
@@ -944,7 +745,7 @@ impl OnnxTechnique {
             .chunks(self.params.batch_size)
             .zip(out.axis_chunks_iter_mut(Axis(0), self.params.batch_size))
         {
-            rows.assign(&self.infer(self.prepare(chunk)?)?);
+            rows.assign(&self.infer(self.network.prepare(chunk)?)?);
         }
         self.finish(out)
     }
@@ -984,7 +785,7 @@ impl OnnxTechnique {
         E: From<DescriptorError> + Send,
     {
         let mut out = Array2::<f32>::zeros((n, self.pooled_dim));
-        self.run_all(n, load, |start, batch| {
+        self.network.run_all(n, load, |start, batch| {
             let rows = self.infer(batch)?;
             out.slice_mut(ndarray::s![start..start + rows.nrows(), ..])
                 .assign(&rows);
@@ -1019,7 +820,7 @@ impl OnnxTechnique {
             .into());
         }
         let mut parts: Vec<Array2<f32>> = Vec::with_capacity(n);
-        self.run_all(n, load, |_, batch| {
+        self.network.run_all(n, load, |_, batch| {
             self.infer_with(batch, |out| {
                 for sample in out.outer_iter() {
                     let all = self.local_features(sample);
@@ -1136,47 +937,6 @@ impl OnnxTechnique {
         self.pca = Some(pca);
         Ok(())
     }
-
-    /// Runs `n` images in batches: `sink(start, batch)` gets each prepared batch (images
-    /// `start..`) while the next is loaded and pre-processed in parallel.
-    fn run_all<E>(
-        &self,
-        n: usize,
-        load: impl Fn(usize) -> std::result::Result<DynamicImage, E> + Sync,
-        mut sink: impl FnMut(usize, Array4<f32>) -> Result<()> + Send,
-    ) -> std::result::Result<(), E>
-    where
-        E: From<DescriptorError> + Send,
-    {
-        let bs = self.params.batch_size;
-        let prepare = |start: usize| -> std::result::Result<Array4<f32>, E> {
-            let end = (start + bs).min(n);
-            let images: Vec<DynamicImage> = (start..end)
-                .into_par_iter()
-                .map(&load)
-                .collect::<std::result::Result<_, E>>()?;
-            let refs: Vec<&DynamicImage> = images.iter().collect();
-            Ok(self.prepare(&refs)?)
-        };
-        if n == 0 {
-            return Ok(());
-        }
-        let mut next = prepare(0)?;
-        let mut start = 0;
-        while start < n {
-            let cur = next;
-            let after = start + bs;
-            let (done, prepared) =
-                rayon::join(|| sink(start, cur), || (after < n).then(|| prepare(after)));
-            done?;
-            match prepared {
-                Some(p) => next = p?,
-                None => break,
-            }
-            start = after;
-        }
-        Ok(())
-    }
 }
 
 /// An ONNX technique whose network is loaded (read, checked, given a session) only when it first
@@ -1191,6 +951,10 @@ pub struct LazyOnnx {
     vocabulary: Option<Vocabulary>,
     /// The whitening, once learned.
     pca: Option<Arc<PcaWhitening>>,
+    /// The sha256 its unpinned model was found to have.
+    found_sha256: Option<String>,
+    /// The network it shares with other techniques ([`share_networks`]), if any.
+    shared: Option<Arc<SharedNetwork>>,
     /// The loaded technique.
     loaded: OnceLock<OnnxTechnique>,
 }
@@ -1216,6 +980,8 @@ impl LazyOnnx {
             params,
             vocabulary: None,
             pca: None,
+            found_sha256: found_sha256.map(str::to_owned),
+            shared: None,
             loaded: OnceLock::new(),
         })
     }
@@ -1234,12 +1000,25 @@ impl LazyOnnx {
         &self.params
     }
 
+    /// What decides its network pass ([`OnnxParams::network_key`]).
+    pub fn network_key(&self) -> Value {
+        self.params.network_key(self.found_sha256.as_deref())
+    }
+
+    /// The network it shares with other techniques, once [`share_networks`] found some.
+    pub fn shared_network(&self) -> Option<&Arc<SharedNetwork>> {
+        self.shared.as_ref()
+    }
+
     /// The loaded technique, loading it on the first call.
     pub fn get(&self) -> Result<&OnnxTechnique> {
         if let Some(t) = self.loaded.get() {
             return Ok(t);
         }
-        let mut t = self.params.clone().validate()?;
+        let mut t = match &self.shared {
+            Some(shared) => OnnxTechnique::on(shared.get()?, self.params.clone())?,
+            None => self.params.clone().validate()?,
+        };
         if let Some(v) = &self.vocabulary {
             t.set_vocabulary(v.clone())?;
         }
@@ -1296,6 +1075,124 @@ impl LazyOnnx {
     }
 }
 
+/// Lets techniques of one network share it: those with equal
+/// [`network_key`](LazyOnnx::network_key)s get one [`SharedNetwork`] returning every tensor they
+/// read, so that [`describe_together`] describes them in one pass. A technique already loaded
+/// on its own drops that network and loads the shared one on next use; its learned state is
+/// kept. Call it once every technique is fitted (fitting loads a network only to learn).
+pub fn share_networks(techniques: &mut [&mut LazyOnnx]) {
+    let mut groups: Vec<(Value, Vec<usize>)> = Vec::new();
+    for (i, t) in techniques.iter().enumerate() {
+        let key = t.network_key();
+        match groups.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, members)) => members.push(i),
+            None => groups.push((key, vec![i])),
+        }
+    }
+    for (_, members) in groups.into_iter().filter(|(_, m)| m.len() > 1) {
+        let mut outputs: Vec<String> = Vec::new();
+        for &i in &members {
+            let output = &techniques[i].params.output;
+            if !outputs.contains(output) {
+                outputs.push(output.clone());
+            }
+        }
+        let params = techniques[members[0]].params.clone();
+        let shared = Arc::new(SharedNetwork::new(params, outputs));
+        for &i in &members {
+            let t = &mut *techniques[i];
+            t.shared = Some(Arc::clone(&shared));
+            t.loaded = OnceLock::new();
+        }
+    }
+}
+
+/// Describes `n` images with techniques that read one network
+/// ([`OnnxTechnique::shares_network_with`]) in one pass: each batch runs once and every
+/// technique pools its own tensor of it. The rows equal each technique's own
+/// [`describe_all`](OnnxTechnique::describe_all) bit for bit. `tick` is called once per image.
+pub fn describe_together<E>(
+    techniques: &[&OnnxTechnique],
+    n: usize,
+    load: impl Fn(usize) -> std::result::Result<DynamicImage, E> + Sync,
+    tick: &(dyn Fn() + Sync),
+) -> std::result::Result<Vec<Array2<f32>>, E>
+where
+    E: From<DescriptorError> + Send,
+{
+    let Some(first) = techniques.first() else {
+        return Ok(Vec::new());
+    };
+    check_shared(first, techniques)?;
+    let mut pooled: Vec<Array2<f32>> = techniques
+        .iter()
+        .map(|t| Array2::zeros((n, t.pooled_dim)))
+        .collect();
+    first.network.run_all(n, load, |start, batch| {
+        let rows = pool_together(techniques, batch)?;
+        for (out, rows) in pooled.iter_mut().zip(&rows) {
+            out.slice_mut(ndarray::s![start..start + rows.nrows(), ..])
+                .assign(rows);
+        }
+        for _ in 0..rows.first().map_or(0, Array2::nrows) {
+            tick();
+        }
+        Ok(())
+    })?;
+    let finished = techniques
+        .iter()
+        .zip(pooled)
+        .map(|(t, p)| t.finish(p))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(finished)
+}
+
+/// One image described by techniques that read one network, in one run: a row per technique
+/// (as each one's [`Technique::describe`]).
+pub fn describe_image_together(
+    techniques: &[&OnnxTechnique],
+    image: &DynamicImage,
+) -> Result<Vec<Vec<f32>>> {
+    let Some(first) = techniques.first() else {
+        return Ok(Vec::new());
+    };
+    check_shared(first, techniques)?;
+    let rows = pool_together(techniques, first.network.prepare(&[image])?)?;
+    techniques
+        .iter()
+        .zip(rows)
+        .map(|(t, r)| Ok(t.finish(r)?.row(0).to_vec()))
+        .collect()
+}
+
+/// An error unless every technique reads `first`'s network.
+fn check_shared(first: &OnnxTechnique, techniques: &[&OnnxTechnique]) -> Result<()> {
+    match techniques.iter().find(|t| !t.shares_network_with(first)) {
+        None => Ok(()),
+        Some(other) => Err(param(
+            "model",
+            format!(
+                "`{}` of {} and `{}` of {} are not read from one network",
+                first.params.output,
+                first.network.path().display(),
+                other.params.output,
+                other.network.path().display()
+            ),
+        )),
+    }
+}
+
+/// Runs a prepared batch once and pools every technique's tensor of it.
+fn pool_together(techniques: &[&OnnxTechnique], batch: Array4<f32>) -> Result<Vec<Array2<f32>>> {
+    let network = &techniques[0].network;
+    network.infer_with(batch, |views| {
+        techniques
+            .iter()
+            .map(|t| t.pool(views[t.output_idx].view()))
+            .collect()
+    })
+}
+
 /// A fingerprint of [`OnnxParams::fingerprint`] with the checksums of the learned state added
 /// (what [`OnnxTechnique`]'s fingerprint is once the state is set).
 pub fn learned_fingerprint(
@@ -1317,57 +1214,13 @@ pub fn learned_fingerprint(
     params
 }
 
-/// Brings an image to the network's input size by the parameters' resize policy: one SIMD
-/// bilinear convolution (`fast_image_resize`, PIL's `BILINEAR`: the kernel widened by the
-/// scale when shrinking) of the part of the image the centre crop keeps, straight to the
-/// input size. An image already at the intermediate size is only cropped.
-fn fit(rgb: RgbImage, p: &OnnxParams) -> RgbImage {
-    use fast_image_resize::{FilterType as Filter, PixelType, ResizeAlg, ResizeOptions, Resizer};
-    let (w, h) = (p.width, p.height);
-    let (iw, ih) = rgb.dimensions();
-    let (nw, nh) = match (p.resize, p.resize_shorter) {
-        (ResizePolicy::ShorterSideCrop, Some(shorter)) => {
-            let scale = f64::from(shorter) / f64::from(iw.min(ih));
-            let side = |v: u32| ((f64::from(v) * scale).round() as u32).max(shorter);
-            if iw <= ih {
-                (shorter, side(ih))
-            } else {
-                (side(iw), shorter)
-            }
-        }
-        _ => (w, h),
-    };
-    // The crop's corner in the intermediate image.
-    let (x, y) = ((nw - w) / 2, (nh - h) / 2);
-    if (nw, nh) == (iw, ih) {
-        return if (w, h) == (iw, ih) {
-            rgb
-        } else {
-            image::imageops::crop_imm(&rgb, x, y, w, h).to_image()
-        };
-    }
-    let (sx, sy) = (f64::from(iw) / f64::from(nw), f64::from(ih) / f64::from(nh));
-    let options = ResizeOptions::new()
-        .resize_alg(ResizeAlg::Convolution(Filter::Bilinear))
-        .crop(
-            f64::from(x) * sx,
-            f64::from(y) * sy,
-            f64::from(w) * sx,
-            f64::from(h) * sy,
-        );
-    let src =
-        fast_image_resize::images::Image::from_vec_u8(iw, ih, rgb.into_raw(), PixelType::U8x3)
-            .expect("an RgbImage's buffer holds its pixels");
-    let mut dst = fast_image_resize::images::Image::new(w, h, PixelType::U8x3);
-    Resizer::new()
-        .resize(&src, &mut dst, &options)
-        .expect("source and destination are both RGB8 and non-empty");
-    RgbImage::from_raw(w, h, dst.into_vec()).expect("the destination holds w x h RGB pixels")
-}
-
 impl Technique for OnnxTechnique {
     fn kind(&self) -> &'static str {
         KIND
+    }
+
+    fn as_onnx(&self) -> Option<&OnnxTechnique> {
+        Some(self)
     }
 
     /// The row length: the whitening's output once it is set, else the pooled length.
@@ -1379,7 +1232,7 @@ impl Technique for OnnxTechnique {
 
     fn fingerprint(&self) -> Value {
         learned_fingerprint(
-            self.params.fingerprint(Some(&self.model_sha256)),
+            self.params.fingerprint(Some(self.network.model_sha256())),
             self.vocabulary.as_ref(),
             self.pca.as_deref(),
         )

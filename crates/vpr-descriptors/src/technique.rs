@@ -98,6 +98,14 @@ pub trait Technique: Send + Sync {
     ) -> Result<()> {
         describe_into_rows(self, start, out, load, tick)
     }
+
+    /// The ONNX technique this is, so that techniques reading one network are described in one
+    /// pass of it ([`describe_all_together`], [`describe_together`]); `None` for every other
+    /// kind.
+    #[cfg(feature = "onnx")]
+    fn as_onnx(&self) -> Option<&crate::onnx::OnnxTechnique> {
+        None
+    }
 }
 
 /// Decodes image `i` of the images being described: the caller's IO. An error the caller's
@@ -129,6 +137,11 @@ impl<T: Technique + ?Sized> Technique for std::sync::Arc<T> {
         refs: ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
         (**self).similarity(queries, refs)
+    }
+
+    #[cfg(feature = "onnx")]
+    fn as_onnx(&self) -> Option<&crate::onnx::OnnxTechnique> {
+        (**self).as_onnx()
     }
 
     fn score_rows(
@@ -248,6 +261,111 @@ where
     with_callers_errors(&load, |load| {
         technique.describe_rows(0, out.view_mut(), load, tick)
     })?;
+    Ok(out)
+}
+
+/// The techniques of `techniques` that are described together, by index: those reading one
+/// ONNX network form a group (in their order), every other technique is a group of its own.
+fn pass_groups(techniques: &[&dyn Technique]) -> Vec<Vec<usize>> {
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for (i, &t) in techniques.iter().enumerate() {
+        match network_group(&mut groups, techniques, t) {
+            Some(group) => group.push(i),
+            None => groups.push(vec![i]),
+        }
+    }
+    groups
+}
+
+/// The group among `groups` (indices into `techniques`) whose techniques read the network `t`
+/// reads.
+#[cfg(feature = "onnx")]
+fn network_group<'g>(
+    groups: &'g mut [Vec<usize>],
+    techniques: &[&dyn Technique],
+    t: &dyn Technique,
+) -> Option<&'g mut Vec<usize>> {
+    let onnx = t.as_onnx()?;
+    groups.iter_mut().find(|g| {
+        techniques[g[0]]
+            .as_onnx()
+            .is_some_and(|o| o.shares_network_with(onnx))
+    })
+}
+
+/// Without ONNX Runtime every technique is described alone.
+#[cfg(not(feature = "onnx"))]
+fn network_group<'g>(
+    _groups: &'g mut [Vec<usize>],
+    _techniques: &[&dyn Technique],
+    _t: &dyn Technique,
+) -> Option<&'g mut Vec<usize>> {
+    None
+}
+
+/// The ONNX techniques of a group of [`pass_groups`] when it has more than one.
+#[cfg(feature = "onnx")]
+fn shared_pass<'a>(
+    techniques: &[&'a dyn Technique],
+    group: &[usize],
+) -> Option<Vec<&'a crate::onnx::OnnxTechnique>> {
+    if group.len() < 2 {
+        return None;
+    }
+    group.iter().map(|&i| techniques[i].as_onnx()).collect()
+}
+
+/// Describes `n` images with several techniques, a matrix each in `techniques`' order, as
+/// [`describe_all`] would one at a time; but techniques that read one ONNX network run it once
+/// per batch ([`crate::onnx::describe_together`]), with the same rows bit for bit. `tick` is
+/// called once per image and pass.
+pub fn describe_all_together<E>(
+    techniques: &[&dyn Technique],
+    n: usize,
+    load: impl Fn(usize) -> std::result::Result<DynamicImage, E> + Sync,
+    tick: &(dyn Fn() + Sync),
+) -> std::result::Result<Vec<Array2<f32>>, E>
+where
+    E: From<DescriptorError> + Send,
+{
+    let mut out: Vec<Option<Array2<f32>>> = vec![None; techniques.len()];
+    for group in pass_groups(techniques) {
+        #[cfg(feature = "onnx")]
+        if let Some(shared) = shared_pass(techniques, &group) {
+            let rows = crate::onnx::describe_together(&shared, n, &load, tick)?;
+            for (&i, rows) in group.iter().zip(rows) {
+                out[i] = Some(rows);
+            }
+            continue;
+        }
+        for &i in &group {
+            out[i] = Some(describe_all(techniques[i], n, &load, tick)?);
+        }
+    }
+    Ok(out.into_iter().flatten().collect())
+}
+
+/// Describes one image with several techniques, a row each in `techniques`' order, as
+/// [`Technique::describe`] would one at a time; techniques that read one ONNX network run it
+/// once ([`crate::onnx::describe_image_together`]).
+pub fn describe_together(
+    techniques: &[&dyn Technique],
+    image: &DynamicImage,
+) -> Result<Vec<Vec<f32>>> {
+    let mut out: Vec<Vec<f32>> = vec![Vec::new(); techniques.len()];
+    for group in pass_groups(techniques) {
+        #[cfg(feature = "onnx")]
+        if let Some(shared) = shared_pass(techniques, &group) {
+            let rows = crate::onnx::describe_image_together(&shared, image)?;
+            for (&i, row) in group.iter().zip(rows) {
+                out[i] = row;
+            }
+            continue;
+        }
+        for &i in &group {
+            out[i] = techniques[i].describe(image)?;
+        }
+    }
     Ok(out)
 }
 

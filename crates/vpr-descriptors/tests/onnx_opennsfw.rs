@@ -221,3 +221,67 @@ fn real_model_bad_parameters() {
     .unwrap_err();
     assert!(err.to_string().contains("nearest: input:0"), "{err}");
 }
+
+/// The four techniques of open_nsfw described in one pass of a shared network give the rows of
+/// four separate passes bit for bit, on corridor's queries (batches of 8 and a short last one)
+/// and image by image; `resnet-s2-vlad`'s vocabulary is learned from six references.
+#[test]
+fn shared_pass_equals_separate_passes() {
+    use vpr_descriptors::learn::InMemory;
+    use vpr_descriptors::onnx::{LazyOnnx, describe_image_together, describe_together};
+
+    let Some(ds) = setup() else { return };
+    let names = ["resnet-s1", "resnet-s2", "resnet-s3", "resnet-s2-vlad"];
+    let training: Vec<_> = (0..6).map(|i| ds.load_ref(i).unwrap()).collect();
+    let fitted = || -> Vec<LazyOnnx> {
+        names
+            .iter()
+            .map(|n| {
+                let lazy = LazyOnnx::new(params(n), None).unwrap();
+                lazy.fit(&InMemory::new(&training)).unwrap()
+            })
+            .collect()
+    };
+    let separate = fitted();
+    let mut lazy = fitted();
+    vpr_descriptors::onnx::share_networks(&mut lazy.iter_mut().collect::<Vec<_>>());
+    assert!(separate.iter().all(|l| l.shared_network().is_none()));
+    assert!(lazy.iter().all(|l| l.shared_network().is_some()));
+    assert_eq!(
+        lazy[0].shared_network().unwrap().outputs(),
+        ["Relu_21:0", "Relu_39:0", "Relu_48:0"]
+    );
+    let separate: Vec<&OnnxTechnique> = separate.iter().map(|l| l.get().unwrap()).collect();
+    let shared: Vec<&OnnxTechnique> = lazy.iter().map(|l| l.get().unwrap()).collect();
+    assert!(shared[1].shares_network_with(shared[3]));
+    assert!(!separate[1].shares_network_with(separate[3]));
+    for (s, t) in shared.iter().zip(&separate) {
+        assert_eq!(s.fingerprint(), t.fingerprint());
+    }
+
+    let n = 13;
+    let load_query = |i: usize| ds.load_query(i).map_err(BoxError::from);
+    let together = describe_together(&shared, n, load_query, &|| {}).unwrap();
+    let dyns: Vec<&dyn Technique> = shared.iter().map(|&t| t as &dyn Technique).collect();
+    let generic = vpr_descriptors::describe_all_together(&dyns, n, load_query, &|| {}).unwrap();
+    let image = ds.load_query(4).unwrap();
+    let one = describe_image_together(&shared, &image).unwrap();
+    let one_generic = vpr_descriptors::describe_together(&dyns, &image).unwrap();
+    for (k, t) in separate.iter().enumerate() {
+        let alone = t.describe_all(n, load_query, &|| {}).unwrap();
+        assert_eq!(alone.dim(), (n, t.dim()));
+        assert!(alone == together[k], "{}: one pass differs", names[k]);
+        assert!(
+            alone == generic[k],
+            "{}: describe_all_together differs",
+            names[k]
+        );
+        let row = t.describe(&image).unwrap();
+        assert!(row == one[k], "{}: one image in one pass differs", names[k]);
+        assert!(
+            row == one_generic[k],
+            "{}: describe_together differs",
+            names[k]
+        );
+    }
+}
