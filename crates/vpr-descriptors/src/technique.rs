@@ -279,28 +279,14 @@ fn pass_groups(techniques: &[&dyn Technique]) -> Vec<Vec<usize>> {
 
 /// The group among `groups` (indices into `techniques`) whose techniques read the network `t`
 /// reads.
-#[cfg(feature = "onnx")]
 fn network_group<'g>(
     groups: &'g mut [Vec<usize>],
     techniques: &[&dyn Technique],
     t: &dyn Technique,
 ) -> Option<&'g mut Vec<usize>> {
-    let onnx = t.as_onnx()?;
-    groups.iter_mut().find(|g| {
-        techniques[g[0]]
-            .as_onnx()
-            .is_some_and(|o| o.shares_network_with(onnx))
-    })
-}
-
-/// Without ONNX Runtime every technique is described alone.
-#[cfg(not(feature = "onnx"))]
-fn network_group<'g>(
-    _groups: &'g mut [Vec<usize>],
-    _techniques: &[&dyn Technique],
-    _t: &dyn Technique,
-) -> Option<&'g mut Vec<usize>> {
-    None
+    groups
+        .iter_mut()
+        .find(|g| share_a_pass(techniques[g[0]], t))
 }
 
 /// The ONNX techniques of a group of [`pass_groups`] when it has more than one.
@@ -313,6 +299,22 @@ fn shared_pass<'a>(
         return None;
     }
     group.iter().map(|&i| techniques[i].as_onnx()).collect()
+}
+
+/// Whether one pass of a network describes both `a` and `b` (ONNX techniques sharing it, see
+/// [`crate::onnx::share_networks`]); `false` for every other pair.
+#[cfg(feature = "onnx")]
+pub fn share_a_pass(a: &dyn Technique, b: &dyn Technique) -> bool {
+    match (a.as_onnx(), b.as_onnx()) {
+        (Some(a), Some(b)) => a.shares_network_with(b),
+        _ => false,
+    }
+}
+
+/// Without ONNX Runtime no two techniques share a pass.
+#[cfg(not(feature = "onnx"))]
+pub fn share_a_pass(_a: &dyn Technique, _b: &dyn Technique) -> bool {
+    false
 }
 
 /// Describes `n` images with several techniques, a matrix each in `techniques`' order, as

@@ -7,7 +7,7 @@ use std::time::Instant;
 use image::DynamicImage;
 use ndarray::{Array1, Array2, ArrayView2};
 use serde::Serialize;
-use vpr_descriptors::Technique;
+use vpr_descriptors::{Technique, describe_together, share_a_pass};
 use vpr_fusion::{argmax, fuse_row_into, top_k};
 
 use crate::database::Database;
@@ -78,6 +78,20 @@ pub struct Localizer<'a> {
     /// `None` when the features technique is the base.
     features: Option<&'a dyn Technique>,
     candidates: Vec<&'a dyn Technique>,
+    /// The candidates one pass of the base's network describes too (their indices).
+    with_base: Vec<usize>,
+}
+
+/// The base's step of one localisation.
+struct BaseStep {
+    /// The query's features row (the base's when it is the features technique).
+    features: Vec<f32>,
+    /// Its similarities to every reference.
+    similarities: Array1<f32>,
+    /// Its top-1 reference.
+    top1: usize,
+    /// Rows of the candidates the base's pass described too, by candidate index.
+    shared: Vec<(usize, Vec<f32>)>,
 }
 
 impl<'a> Localizer<'a> {
@@ -129,11 +143,15 @@ impl<'a> Localizer<'a> {
             .iter()
             .map(|c| bind(c))
             .collect::<Result<Vec<_>>>()?;
+        let with_base = (0..candidates.len())
+            .filter(|&c| share_a_pass(base, candidates[c]))
+            .collect();
         Ok(Localizer {
             db,
             base,
             features,
             candidates,
+            with_base,
         })
     }
 
@@ -176,19 +194,43 @@ impl<'a> Localizer<'a> {
             .collect())
     }
 
-    /// The base's description and similarities of `image`, and its top-1 reference.
+    /// The base's description and similarities of `image`, and its top-1 reference. One pass
+    /// of the base's network also describes the features technique and the candidates that
+    /// read it, so that none of them runs it again.
     fn base_step(
         &self,
         image: &DynamicImage,
         times: &mut StepTimes,
         clock: &mut Instant,
-    ) -> Result<(Vec<f32>, Array1<f32>, usize)> {
-        let described = self.base.describe(image)?;
+    ) -> Result<BaseStep> {
+        let mut techniques = vec![self.base];
+        techniques.extend(self.features);
+        techniques.extend(self.with_base.iter().map(|&c| self.candidates[c]));
+        let mut rows = describe_together(&techniques, image)?.into_iter();
+        let base_row = rows.next().ok_or(LocalizeError::Empty)?;
+        let features = match self.features {
+            None => base_row.clone(),
+            Some(_) => rows.next().ok_or(LocalizeError::Empty)?,
+        };
+        let shared = self.with_base.iter().copied().zip(rows).collect();
         times.describe_base_ms = lap(clock);
-        let s = self.similarities(self.base, &self.db.index.base, described.clone())?;
-        let top1 = argmax(s.view()).ok_or(LocalizeError::Empty)?;
+        let similarities = self.similarities(self.base, &self.db.index.base, base_row)?;
+        let top1 = argmax(similarities.view()).ok_or(LocalizeError::Empty)?;
         times.match_base_ms = lap(clock);
-        Ok((described, s, top1))
+        Ok(BaseStep {
+            features,
+            similarities,
+            top1,
+            shared,
+        })
+    }
+
+    /// Candidate `c`'s row of `image`: from the base's pass when it described it.
+    fn candidate_row(&self, c: usize, image: &DynamicImage, base: &BaseStep) -> Result<Vec<f32>> {
+        match base.shared.iter().find(|(i, _)| *i == c) {
+            Some((_, row)) => Ok(row.clone()),
+            None => Ok(self.candidates[c].describe(image)?),
+        }
     }
 
     /// The paper's online path: the base, the classifier's choice, the chosen technique only,
@@ -196,19 +238,17 @@ impl<'a> Localizer<'a> {
     pub fn localize(&self, image: &DynamicImage, k: usize) -> Result<Localization> {
         let mut times = StepTimes::default();
         let mut clock = Instant::now();
-        let (base_row, base_sim, top1) = self.base_step(image, &mut times, &mut clock)?;
+        let base = self.base_step(image, &mut times, &mut clock)?;
         let index = &self.db.index;
-        let query_features = match self.features {
-            None => Array1::from(base_row),
-            Some(t) => Array1::from(t.describe(image)?),
-        };
         let feature_refs = self.refs(&index.features)?;
         let model = &self.db.classifier;
-        let f = model.features(query_features.view(), feature_refs.row(top1))?;
+        let f = model.features(
+            ndarray::ArrayView1::from(&base.features),
+            feature_refs.row(base.top1),
+        )?;
         let chosen = model.choose(model.logits(f.view()).view());
         times.classify_ms = lap(&mut clock);
-        let (top, chosen_name) =
-            self.pair_steps(image, base_sim, chosen, k, &mut times, &mut clock)?;
+        let (top, chosen_name) = self.pair_steps(image, base, chosen, k, &mut times, &mut clock)?;
         Ok(Localization {
             chosen: Some(chosen_name),
             top,
@@ -220,19 +260,18 @@ impl<'a> Localizer<'a> {
     fn pair_steps(
         &self,
         image: &DynamicImage,
-        base_sim: Array1<f32>,
+        base: BaseStep,
         c: usize,
         k: usize,
         times: &mut StepTimes,
         clock: &mut Instant,
     ) -> Result<(Vec<Match>, String)> {
         let name = &self.db.index.candidates[c];
-        let technique = self.candidates[c];
-        let row = technique.describe(image)?;
+        let row = self.candidate_row(c, image, &base)?;
         times.describe_others_ms = lap(clock);
-        let sim = self.similarities(technique, name, row)?;
+        let sim = self.similarities(self.candidates[c], name, row)?;
         times.match_others_ms = lap(clock);
-        let top = Self::fused_top(&[base_sim, sim], k)?;
+        let top = Self::fused_top(&[base.similarities, sim], k)?;
         times.fuse_ms = lap(clock);
         Ok((top, name.clone()))
     }
@@ -247,8 +286,8 @@ impl<'a> Localizer<'a> {
         }
         let mut times = StepTimes::default();
         let mut clock = Instant::now();
-        let (_, base_sim, _) = self.base_step(image, &mut times, &mut clock)?;
-        let (top, name) = self.pair_steps(image, base_sim, c, k, &mut times, &mut clock)?;
+        let base = self.base_step(image, &mut times, &mut clock)?;
+        let (top, name) = self.pair_steps(image, base, c, k, &mut times, &mut clock)?;
         Ok(Localization {
             chosen: Some(name),
             top,
@@ -256,19 +295,36 @@ impl<'a> Localizer<'a> {
         })
     }
 
-    /// Brute force: every technique described and fused.
+    /// Brute force: every technique described and fused; techniques that read one network are
+    /// described by one pass of it.
     pub fn brute_force(&self, image: &DynamicImage, k: usize) -> Result<Localization> {
         let mut times = StepTimes::default();
         let mut clock = Instant::now();
-        let (_, base_sim, _) = self.base_step(image, &mut times, &mut clock)?;
-        let mut rows = vec![base_sim];
-        for (technique, name) in self.candidates.iter().zip(&self.db.index.candidates) {
-            let row = technique.describe(image)?;
-            times.describe_others_ms += lap(&mut clock);
-            rows.push(self.similarities(*technique, name, row)?);
-            times.match_others_ms += lap(&mut clock);
+        let base = self.base_step(image, &mut times, &mut clock)?;
+        let others: Vec<&dyn Technique> = (0..self.candidates.len())
+            .filter(|c| !self.with_base.contains(c))
+            .map(|c| self.candidates[c])
+            .collect();
+        let mut described = describe_together(&others, image)?.into_iter();
+        let mut rows = Vec::with_capacity(self.candidates.len());
+        for c in 0..self.candidates.len() {
+            rows.push(match base.shared.iter().find(|(i, _)| *i == c) {
+                Some((_, row)) => row.clone(),
+                None => described.next().ok_or(LocalizeError::Empty)?,
+            });
         }
-        let top = Self::fused_top(&rows, k)?;
+        times.describe_others_ms = lap(&mut clock);
+        let mut sims = vec![base.similarities];
+        for ((technique, name), row) in self
+            .candidates
+            .iter()
+            .zip(&self.db.index.candidates)
+            .zip(rows)
+        {
+            sims.push(self.similarities(*technique, name, row)?);
+        }
+        times.match_others_ms = lap(&mut clock);
+        let top = Self::fused_top(&sims, k)?;
         times.fuse_ms = lap(&mut clock);
         Ok(Localization {
             chosen: None,

@@ -46,8 +46,8 @@ impl ExperimentRun<'_> {
             techniques.push(&exp.features);
         }
         techniques.extend(&exp.candidates);
-        let mut described = Vec::new();
-        for t in techniques {
+        let mut chosen = Vec::new();
+        for t in &techniques {
             let built = self.built(t)?;
             if built.is_precomputed() {
                 return Err(PipelineError::Database {
@@ -57,6 +57,13 @@ impl ExperimentRun<'_> {
                     ),
                 });
             }
+            chosen.push((t.name.as_str(), built));
+        }
+        // The dataset may be one the experiment has not described: networks run once.
+        self.pipeline.describe_together(&sd, &chosen, Side::Ref)?;
+        let mut described = Vec::new();
+        for t in techniques {
+            let built = self.built(t)?;
             let refs = self.pipeline.descriptors(&sd, &t.name, built, Side::Ref)?;
             described.push((t.name.as_str(), built.fingerprint(), refs));
         }
@@ -120,6 +127,7 @@ impl Pipeline {
             }
         }
         if learned.is_empty() {
+            techniques.share_networks();
             return Ok(techniques);
         }
         let experiment = manifests.experiment(&db.index.experiment).map_err(|e| {
@@ -144,6 +152,7 @@ impl Pipeline {
                 self.build(entry, &toml::Table::new(), &training)?,
             );
         }
+        techniques.share_networks();
         Ok(techniques)
     }
 }

@@ -161,10 +161,24 @@ impl<'p> ExperimentRun<'p> {
         Splits::for_role(d.role, d.sd.ds.n_queries(), self.experiment.split)
     }
 
-    /// A technique's similarity matrix on one dataset, through the store.
+    /// A technique's similarity matrix on one dataset, through the store. When it has to be
+    /// computed and the technique shares its network with others of the experiment, the ones
+    /// whose matrices are not stored yet are described with it in one pass.
     pub fn similarity(&self, sd: &StageDataset, entry: &TechniqueEntry) -> Result<Array2<f32>> {
-        self.pipeline
-            .similarity(sd, &entry.name, self.built(entry)?)
+        let built = self.built(entry)?;
+        let partners = self.techniques.network_partners(&entry.name);
+        if partners.len() > 1 && !self.pipeline.holds_similarity(sd, &entry.name, built)? {
+            let mut unmatched = Vec::new();
+            for (name, b) in partners {
+                if !self.pipeline.holds_similarity(sd, name, b)? {
+                    unmatched.push((name, b));
+                }
+            }
+            for side in [Side::Query, Side::Ref] {
+                self.pipeline.describe_together(sd, &unmatched, side)?;
+            }
+        }
+        self.pipeline.similarity(sd, &entry.name, built)
     }
 
     /// Every dataset's data (computing what the artifact store lacks).

@@ -6,7 +6,7 @@ use std::path::Path;
 use ndarray::Array2;
 use serde_json::json;
 use vpr_data::{Dataset, content_checksum, read_precomputed};
-use vpr_descriptors::describe_all;
+use vpr_descriptors::{Technique, describe_all, describe_all_together};
 use vpr_project::{ArtifactKey, DatasetEntry};
 
 use crate::technique::Built;
@@ -50,6 +50,82 @@ impl Pipeline {
         })
     }
 
+    /// The artifact key of a technique's descriptors of one side of a dataset.
+    fn descriptors_key(sd: &StageDataset, name: &str, built: &Built, side: Side) -> ArtifactKey {
+        let kind = match side {
+            Side::Query => "query-descriptors",
+            Side::Ref => "ref-descriptors",
+        };
+        ArtifactKey::new(
+            sd.ds.name(),
+            name,
+            kind,
+            &json!({ "technique": built.fingerprint(), "dataset": sd.checksum }),
+        )
+    }
+
+    /// The artifact key of a (describing) technique's similarity matrix on a dataset.
+    fn similarity_key(sd: &StageDataset, name: &str, built: &Built) -> ArtifactKey {
+        ArtifactKey::new(
+            sd.ds.name(),
+            name,
+            "similarity",
+            &json!({ "technique": built.fingerprint(), "dataset": sd.checksum }),
+        )
+    }
+
+    /// Whether the store holds a describing technique's similarity matrix on `sd` (see
+    /// [`vpr_project::ArtifactStore::holds`]); always `false` for a VPR-Bench import.
+    pub fn holds_similarity(&self, sd: &StageDataset, name: &str, built: &Built) -> Result<bool> {
+        if built.is_precomputed() {
+            return Ok(false);
+        }
+        Ok(self
+            .store()
+            .holds(&Self::similarity_key(sd, name, built), "npy")?)
+    }
+
+    /// Describes one side of a dataset with several techniques at once and stores each one's
+    /// descriptors, as [`descriptors`](Self::descriptors) would one by one: techniques that read
+    /// one network run it once per batch ([`describe_all_together`]). Those whose descriptors
+    /// the store holds are left out; with fewer than two left, nothing runs here.
+    pub fn describe_together(
+        &self,
+        sd: &StageDataset,
+        techniques: &[(&str, &Built)],
+        side: Side,
+    ) -> Result<()> {
+        let mut missing = Vec::new();
+        for &(name, built) in techniques {
+            let key = Self::descriptors_key(sd, name, built, side);
+            if !self.store().holds(&key, "npy")? {
+                missing.push((name, built, key));
+            }
+        }
+        if missing.len() < 2 {
+            return Ok(());
+        }
+        let (paths, what) = match side {
+            Side::Query => (sd.ds.queries(), "queries"),
+            Side::Ref => (sd.ds.refs(), "refs"),
+        };
+        let chosen = missing
+            .iter()
+            .map(|(name, built, _)| built.technique(name))
+            .collect::<Result<Vec<&dyn Technique>>>()?;
+        let names: Vec<&str> = missing.iter().map(|(name, ..)| *name).collect();
+        let bar = self
+            .observer()
+            .start(paths.len() as u64, &format!("{} {what}", names.join("+")));
+        let load = |i: usize| -> Result<_> { Ok(vpr_data::dataset::load_image(&paths[i])?) };
+        let described = describe_all_together(&chosen, paths.len(), load, &|| bar.inc())?;
+        bar.finish();
+        for ((_, _, key), rows) in missing.iter().zip(&described) {
+            self.store().save_array(key, rows)?;
+        }
+        Ok(())
+    }
+
     /// The descriptors of one side of a dataset, from the store or computed.
     pub fn descriptors(
         &self,
@@ -58,16 +134,11 @@ impl Pipeline {
         built: &Built,
         side: Side,
     ) -> Result<Array2<f32>> {
-        let (kind, paths, what) = match side {
-            Side::Query => ("query-descriptors", sd.ds.queries(), "queries"),
-            Side::Ref => ("ref-descriptors", sd.ds.refs(), "refs"),
+        let (paths, what) = match side {
+            Side::Query => (sd.ds.queries(), "queries"),
+            Side::Ref => (sd.ds.refs(), "refs"),
         };
-        let key = ArtifactKey::new(
-            sd.ds.name(),
-            name,
-            kind,
-            &json!({ "technique": built.fingerprint(), "dataset": sd.checksum }),
-        );
+        let key = Self::descriptors_key(sd, name, built, side);
         self.store()
             .get_or_compute(&key, || -> Result<Array2<f32>> {
                 let bar = self
@@ -99,12 +170,7 @@ impl Pipeline {
                 Ok(m)
             });
         }
-        let key = ArtifactKey::new(
-            sd.ds.name(),
-            name,
-            "similarity",
-            &json!({ "technique": built.fingerprint(), "dataset": sd.checksum }),
-        );
+        let key = Self::similarity_key(sd, name, built);
         if let Some(m) = self.store().load_array(&key)? {
             return Ok(m);
         }

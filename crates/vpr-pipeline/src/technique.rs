@@ -3,10 +3,12 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use serde_json::json;
 use vpr_data::vpr_bench::precomputed_path;
 use vpr_descriptors::Technique;
+use vpr_descriptors::onnx::network::SharedNetwork;
 use vpr_descriptors::onnx::{LazyOnnx, OnnxParams, resolve_model_path};
 use vpr_descriptors::spec::{PrecomputedParams, TechniqueSpec};
 use vpr_project::{NeededFile, TechniqueEntry};
@@ -60,6 +62,15 @@ impl Built {
     /// Whether this is a VPR-Bench import.
     pub fn is_precomputed(&self) -> bool {
         matches!(self, Built::Precomputed { .. })
+    }
+
+    /// The network this technique shares with others of its set
+    /// ([`Techniques::share_networks`]), if it shares one.
+    pub fn shared_network(&self) -> Option<&Arc<SharedNetwork>> {
+        match self {
+            Built::Onnx(t) => t.shared_network(),
+            _ => None,
+        }
     }
 }
 
@@ -271,7 +282,34 @@ impl Techniques {
                 built.insert(entry.name.clone(), b);
             }
         }
-        Ok(Techniques { built })
+        let mut techniques = Techniques { built };
+        techniques.share_networks();
+        Ok(techniques)
+    }
+
+    /// Lets the ONNX techniques that read one network share it, so that one pass describes
+    /// them all ([`vpr_descriptors::onnx::share_networks`]); their descriptors are unchanged.
+    pub fn share_networks(&mut self) {
+        let mut onnx: Vec<&mut LazyOnnx> = self
+            .built
+            .values_mut()
+            .filter_map(|b| match b {
+                Built::Onnx(t) => Some(t.as_mut()),
+                _ => None,
+            })
+            .collect();
+        vpr_descriptors::onnx::share_networks(&mut onnx);
+    }
+
+    /// The techniques (`name` among them, by name) that share `name`'s network; empty when it
+    /// shares none.
+    pub fn network_partners(&self, name: &str) -> Vec<(&str, &Built)> {
+        let Some(network) = self.built.get(name).and_then(Built::shared_network) else {
+            return Vec::new();
+        };
+        self.iter()
+            .filter(|(_, b)| b.shared_network().is_some_and(|n| Arc::ptr_eq(n, network)))
+            .collect()
     }
 
     /// Adds (or replaces) the technique called `name`.

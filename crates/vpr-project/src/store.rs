@@ -289,6 +289,22 @@ impl ArtifactStore {
         Ok(a)
     }
 
+    /// Whether the store holds an artifact for `key` with extension `ext`: its record parses,
+    /// names `key` and gives the data file's length. The bytes are not read (so not checked
+    /// against the record's sha256, which every load does): for deciding what to compute.
+    pub fn holds(&self, key: &ArtifactKey, ext: &str) -> Result<bool> {
+        let data = self.path(key, ext);
+        let _lock = self.lock(&data, false)?;
+        let Ok(json) = fs::read(Self::record_path(&data)) else {
+            return Ok(false);
+        };
+        let Ok(record) = ArtifactRecord::from_json(&data, &json) else {
+            return Ok(false);
+        };
+        let len = fs::metadata(&data).map(|m| m.len()).ok();
+        Ok(record.key == *key && len == Some(record.bytes))
+    }
+
     /// Loads the raw bytes stored for `key` with extension `ext`, if valid.
     pub fn load_bytes(&self, key: &ArtifactKey, ext: &str) -> Result<Option<Vec<u8>>> {
         self.read_valid(key, &self.path(key, ext))
