@@ -122,15 +122,36 @@ impl Pipeline {
 /// Milliseconds for the classifier to choose for one query of `d`: its difference features
 /// from the base's top-1 and the forward pass.
 pub fn classifier_ms(model: &Classifier, d: &DatasetData<'_>) -> Result<f64> {
-    median_ms(&sample(d.queries.nrows()), |q| {
+    let (queries, refs) = d.descriptors()?;
+    median_ms(&sample(queries.nrows()), |q| {
         let r = d.base_top1[q];
-        let features = model.features(d.queries.row(q), d.refs.row(r))?;
+        let features = model.features(queries.row(q), refs.row(r))?;
         std::hint::black_box(model.choose(model.logits(features.view()).view()));
         Ok(())
     })
 }
 
 impl ExperimentRun<'_> {
+    /// [`classifier_ms`] of `model` on `d`: from the store, else measured and stored (keyed by
+    /// the model, so that a rerun reads no descriptors for it).
+    fn classifier_cost(&self, model: &Model, d: &DatasetData<'_>) -> Result<f64> {
+        let key = ArtifactKey::new(
+            d.sd.ds.name(),
+            &self.experiment.params.name,
+            "classifier-cost",
+            &json!({ "version": COST_VERSION, "model": model.key.fingerprint }),
+        );
+        let store = self.pipeline.store();
+        if let Some(stored) = store.load_array::<f64, ndarray::Ix1>(&key)?
+            && let [ms] = stored.as_slice().unwrap_or_default()
+        {
+            return Ok(*ms);
+        }
+        let ms = classifier_ms(&model.classifier, d)?;
+        store.save_array(&key, &ndarray::arr1(&[ms]))?;
+        Ok(ms)
+    }
+
     /// What `costs.json` holds: every technique's measured cost per query on every dataset, the
     /// classifier's, and each strategy's from them.
     pub fn costs(
@@ -153,7 +174,7 @@ impl ExperimentRun<'_> {
                     .iter()
                     .map(|t| self.pipeline.technique_cost(d.sd, &t.name, self.built(t)?))
                     .collect::<Result<Vec<_>>>()?;
-                let classifier_ms = classifier_ms(&model.classifier, d)?;
+                let classifier_ms = self.classifier_cost(model, d)?;
                 let specific = position(row.dataset_pair.as_deref().unwrap_or_default());
                 Ok(DatasetCosts {
                     dataset: d.name.clone(),

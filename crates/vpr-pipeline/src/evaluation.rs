@@ -42,11 +42,12 @@ pub struct Choices {
 /// how confident it is.
 pub fn choose(model: &Classifier, d: &DatasetData<'_>) -> Result<Choices> {
     let pairs: Vec<(usize, usize)> = d.base_top1.iter().copied().enumerate().collect();
+    let (queries, refs) = d.descriptors()?;
     let features = difference_features(
         &model.pca,
         model.config.difference,
-        d.queries.view(),
-        d.refs.view(),
+        queries.view(),
+        refs.view(),
         &pairs,
     )?;
     let logits = model.logits_batch(features.view());
@@ -160,47 +161,77 @@ impl ExperimentRun<'_> {
         data: &[DatasetData<'_>],
         given: &str,
     ) -> Result<Vec<Choices>> {
-        let store = self.pipeline.store();
-        let missing = |d: &DatasetData<'_>| PipelineError::NoPredictions {
-            experiment: self.experiment.params.name.clone(),
-            dataset: d.name.clone(),
-            given: given.to_owned(),
-        };
         data.iter()
             .map(|d| {
-                let key = self.predictions_key(model, d, "predictions");
-                let values: Array1<i64> = store.load_array(&key)?.ok_or_else(|| missing(d))?;
-                let chosen = values
-                    .iter()
-                    .map(|&v| {
-                        usize::try_from(v).map_err(|_| PipelineError::Stored {
-                            path: store.path(&key, "npy"),
-                            reason: format!("a negative choice {v}"),
-                        })
+                self.stored_predictions(model, d)?
+                    .ok_or_else(|| PipelineError::NoPredictions {
+                        experiment: self.experiment.params.name.clone(),
+                        dataset: d.name.clone(),
+                        given: given.to_owned(),
                     })
-                    .collect::<Result<Vec<_>>>()?;
-                let key = self.predictions_key(model, d, "confidence");
-                let confidence: Array1<f32> = store.load_array(&key)?.ok_or_else(|| missing(d))?;
-                if confidence.len() != chosen.len() {
-                    return Err(PipelineError::Stored {
-                        path: store.path(&key, "npy"),
-                        reason: format!(
-                            "{} confidences for {} choices",
-                            confidence.len(),
-                            chosen.len()
-                        ),
-                    });
-                }
-                Ok(Choices {
-                    chosen,
-                    confidence: confidence.to_vec(),
-                })
             })
             .collect()
     }
 
+    /// The predictions of `model` on every dataset: the stored ones, else chosen now and
+    /// stored (they depend on nothing but the model, whose key keys them, and the data it
+    /// was trained on).
+    pub fn predictions(&self, model: &Model, data: &[DatasetData<'_>]) -> Result<Vec<Choices>> {
+        data.iter()
+            .map(|d| {
+                if let Some(stored) = self.stored_predictions(model, d)? {
+                    return Ok(stored);
+                }
+                let choices = choose(&model.classifier, d)?;
+                self.save_predictions(
+                    model,
+                    std::slice::from_ref(d),
+                    std::slice::from_ref(&choices),
+                )?;
+                Ok(choices)
+            })
+            .collect()
+    }
+
+    /// The stored predictions of `model` on dataset `d`, if the store holds them.
+    fn stored_predictions(&self, model: &Model, d: &DatasetData<'_>) -> Result<Option<Choices>> {
+        let store = self.pipeline.store();
+        let key = self.predictions_key(model, d, "predictions");
+        let Some(values) = store.load_array::<i64, ndarray::Ix1>(&key)? else {
+            return Ok(None);
+        };
+        let chosen = values
+            .iter()
+            .map(|&v| {
+                usize::try_from(v).map_err(|_| PipelineError::Stored {
+                    path: store.path(&key, "npy"),
+                    reason: format!("a negative choice {v}"),
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let key = self.predictions_key(model, d, "confidence");
+        let Some(confidence) = store.load_array::<f32, ndarray::Ix1>(&key)? else {
+            return Ok(None);
+        };
+        if confidence.len() != chosen.len() {
+            return Err(PipelineError::Stored {
+                path: store.path(&key, "npy"),
+                reason: format!(
+                    "{} confidences for {} choices",
+                    confidence.len(),
+                    chosen.len()
+                ),
+            });
+        }
+        Ok(Some(Choices {
+            chosen,
+            confidence: confidence.to_vec(),
+        }))
+    }
+
     /// The choices of the models trained with every seed but the deployed one's, of `n_seeds`
-    /// (see [`ExperimentRun::seeds`]): per dataset, one list per seed.
+    /// (see [`ExperimentRun::seeds`]): per dataset, one list per seed. Each model's predictions
+    /// are kept in the store as the deployed model's are.
     pub fn seed_choices(
         &self,
         data: &[DatasetData<'_>],
@@ -210,8 +241,9 @@ impl ExperimentRun<'_> {
         let mut per_dataset = vec![Vec::new(); data.len()];
         for seed in self.seeds(n_seeds).into_iter().skip(1) {
             let model = self.seed_model(seed, given)?;
-            for (d, choices) in data.iter().zip(&mut per_dataset) {
-                choices.push(choose(&model.classifier, d)?.chosen);
+            for (choices, predicted) in per_dataset.iter_mut().zip(self.predictions(&model, data)?)
+            {
+                choices.push(predicted.chosen);
             }
         }
         Ok(per_dataset)

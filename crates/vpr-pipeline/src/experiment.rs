@@ -3,6 +3,7 @@
 //! the base technique's top-1 retrievals).
 
 use std::path::PathBuf;
+use std::sync::OnceLock;
 
 use ndarray::{Array2, ArrayView2, Axis, concatenate};
 use serde_json::json;
@@ -60,15 +61,39 @@ pub struct DatasetData<'r> {
     pub splits: Splits,
     /// Its labels.
     pub labels: Labels,
-    /// The feature technique's query descriptors.
-    pub queries: Array2<f32>,
-    /// The feature technique's reference descriptors.
-    pub refs: Array2<f32>,
+    /// The feature technique's descriptors (queries, references), read on first use.
+    descriptors: OnceLock<(Array2<f32>, Array2<f32>)>,
+    /// The pipeline that reads them.
+    pipeline: &'r Pipeline,
+    /// The feature technique, by name.
+    features: (&'r str, &'r Built),
     /// The base technique's top-1 reference of each query.
     pub base_top1: Vec<usize>,
     /// The correct reference the base scores highest for each query (ties to the lower
     /// index); `None` without a correct reference.
     pub base_best_correct: Vec<Option<usize>>,
+}
+
+impl DatasetData<'_> {
+    /// The feature technique's query and reference descriptors, read from the store (or
+    /// computed) on the first call: the stages that need only matrices and stored predictions
+    /// never read them.
+    pub fn descriptors(&self) -> Result<(&Array2<f32>, &Array2<f32>)> {
+        if self.descriptors.get().is_none() {
+            let (name, built) = self.features;
+            let queries = self
+                .pipeline
+                .descriptors(self.sd, name, built, Side::Query)?;
+            let refs = self.pipeline.descriptors(self.sd, name, built, Side::Ref)?;
+            // Another thread may have set them first: the same arrays, from the same store.
+            let _ = self.descriptors.set((queries, refs));
+        }
+        let (queries, refs) = self
+            .descriptors
+            .get()
+            .expect("the descriptors were set just above");
+        Ok((queries, refs))
+    }
 }
 
 /// For each row of `similarity`, the correct reference (by `gt`) it scores highest, ties to the
@@ -189,13 +214,6 @@ impl<'p> ExperimentRun<'p> {
             .iter()
             .map(|d| {
                 let labels = self.labels(&d.sd)?;
-                let name = &exp.features.name;
-                let queries = self
-                    .pipeline
-                    .descriptors(&d.sd, name, features, Side::Query)?;
-                let refs = self
-                    .pipeline
-                    .descriptors(&d.sd, name, features, Side::Ref)?;
                 let base_sim = self.similarity(&d.sd, &exp.base)?;
                 Ok(DatasetData {
                     name: d.entry.name.clone(),
@@ -203,8 +221,9 @@ impl<'p> ExperimentRun<'p> {
                     sd: &d.sd,
                     splits: self.splits(d),
                     labels,
-                    queries,
-                    refs,
+                    descriptors: OnceLock::new(),
+                    pipeline: self.pipeline,
+                    features: (&exp.features.name, features),
                     base_top1: vpr_classifier::features::top1(base_sim.view()),
                     base_best_correct: best_correct(base_sim.view(), d.sd.ds.ground_truth()),
                 })
@@ -275,13 +294,14 @@ impl<'p> ExperimentRun<'p> {
 pub fn pca_rows(data: &[DatasetData<'_>]) -> Result<Array2<f32>> {
     let mut parts = Vec::new();
     for d in data.iter().filter(|d| d.role == DatasetRole::Combined) {
-        let ref_end = training_refs(d.splits.train.len(), d.sd.ds.n_queries(), d.refs.nrows());
+        let (queries, refs) = d.descriptors()?;
+        let ref_end = training_refs(d.splits.train.len(), d.sd.ds.n_queries(), refs.nrows());
         parts.push(
-            d.queries
+            queries
                 .slice_axis(Axis(0), d.splits.train.clone().into())
                 .to_owned(),
         );
-        parts.push(d.refs.slice_axis(Axis(0), (0..ref_end).into()).to_owned());
+        parts.push(refs.slice_axis(Axis(0), (0..ref_end).into()).to_owned());
     }
     let views: Vec<_> = parts.iter().map(|p| p.view()).collect();
     concatenate(Axis(0), &views).map_err(|_| PipelineError::Shape {

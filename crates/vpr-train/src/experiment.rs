@@ -69,11 +69,12 @@ fn split_rows(
                     .map(|r| (q, r))
             })
             .collect();
+        let (query_rows, ref_rows) = d.descriptors()?;
         xs.push(difference_features(
             pca,
             run.classifier().difference,
-            d.queries.view(),
-            d.refs.view(),
+            query_rows.view(),
+            ref_rows.view(),
             &pairs,
         )?);
         let cols = d.labels.candidates.len() + usize::from(none);

@@ -46,11 +46,7 @@ pub fn run(ctx: &Context, args: PredictArgs) -> Result<()> {
     let run = ExperimentRun::open(&pipeline, args.exp.read(ctx)?)?;
     let data = run.load()?;
     let model = run.model(&args.exp.experiment)?;
-    let choices = data
-        .iter()
-        .map(|d| Ok(vpr_pipeline::choose(&model.classifier, d)?))
-        .collect::<Result<Vec<_>>>()?;
-    run.save_predictions(&model, &data, &choices)?;
+    let choices = run.predictions(&model, &data)?;
     let table = run.table(&data, &choices, &[])?;
     let results = recall_at_1(&table);
     if args.json {
