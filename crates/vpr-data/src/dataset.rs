@@ -371,6 +371,24 @@ pub fn content_checksum(root: &Path) -> Result<String> {
     Ok(sha256_hex(text.as_bytes()))
 }
 
+/// A stamp of files as they lie on disk: sha256 over one line `PATH BYTES MTIME_NS` per file,
+/// in the order given. Equal stamps mean none of the files was rewritten, as make and cargo
+/// assume, so that what was computed from their content ([`content_checksum`]) can be kept
+/// and found again by the stamp instead of reading every file.
+pub fn files_stamp<'a>(paths: impl IntoIterator<Item = &'a Path>) -> Result<String> {
+    let mut text = String::new();
+    for path in paths {
+        let meta = fs::metadata(path).map_err(|e| DataError::io(path, e))?;
+        let mtime = meta
+            .modified()
+            .ok()
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map_or(0, |d| d.as_nanos());
+        text.push_str(&format!("{} {} {mtime}\n", path.display(), meta.len()));
+    }
+    Ok(sha256_hex(text.as_bytes()))
+}
+
 /// The text [`content_checksum`] hashes, and each image's size in the dataset's order; `tick`
 /// after each image.
 fn content_text(

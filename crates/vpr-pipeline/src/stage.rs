@@ -38,16 +38,51 @@ impl StageDataset {
     }
 }
 
+/// Bumped whenever what keys a kept content checksum changes.
+const KEPT_CHECKSUM_VERSION: u32 = 1;
+
 impl Pipeline {
+    /// Opens a dataset folder with its content checksum, as [`StageDataset::open`], but the
+    /// checksum is kept in the store by the stamp of the dataset's files
+    /// ([`vpr_data::dataset::files_stamp`]: paths, sizes, modification times), so that a
+    /// folder whose files were not rewritten is not decoded again. A store that cannot keep
+    /// it (read-only) only costs the decoding.
+    pub fn open_dataset_dir(&self, dir: &Path, gaps: vpr_data::Gaps) -> Result<StageDataset> {
+        let ds = Dataset::open_with(dir, gaps)?;
+        let files = ds.queries().iter().chain(ds.refs());
+        let files = files.map(|p| p.as_path()).chain([ds.ground_truth().path()]);
+        let key = ArtifactKey::new(
+            ds.name(),
+            "_dataset",
+            "content-checksum",
+            &json!({
+                "stamp": vpr_data::dataset::files_stamp(files)?,
+                "definition": vpr_data::dataset::CONTENT_CHECKSUM_VERSION,
+                "version": KEPT_CHECKSUM_VERSION,
+            }),
+        );
+        let kept = self.store().load_bytes(&key, "txt")?;
+        if let Some(checksum) = kept.and_then(|b| String::from_utf8(b).ok())
+            && checksum.len() == 64
+            && checksum.bytes().all(|b| b.is_ascii_hexdigit())
+        {
+            return Ok(StageDataset { ds, checksum });
+        }
+        let checksum = content_checksum(dir)?;
+        if let Err(e) = self.store().save_bytes(&key, "txt", checksum.as_bytes()) {
+            tracing::debug!(error = %e, "content checksum not kept");
+        }
+        Ok(StageDataset { ds, checksum })
+    }
+
     /// Opens a manifest dataset under the data root, saying how to fetch it when it is missing.
     pub fn open_dataset(&self, entry: &DatasetEntry) -> Result<StageDataset> {
-        StageDataset::open(&self.data_root().join(&entry.folder), entry.gaps()).map_err(|e| {
-            PipelineError::Dataset {
+        self.open_dataset_dir(&self.data_root().join(&entry.folder), entry.gaps())
+            .map_err(|e| PipelineError::Dataset {
                 dataset: entry.name.clone(),
                 how: entry.how_to_get(),
                 error: Box::new(e),
-            }
-        })
+            })
     }
 
     /// The artifact key of a technique's descriptors of one side of a dataset.
@@ -122,6 +157,22 @@ impl Pipeline {
         bar.finish();
         for ((_, _, key), rows) in missing.iter().zip(&described) {
             self.store().save_array(key, rows)?;
+        }
+        Ok(())
+    }
+
+    /// Computes and stores the descriptors of one side of a dataset unless the store holds them
+    /// (which are then not read).
+    pub fn ensure_descriptors(
+        &self,
+        sd: &StageDataset,
+        name: &str,
+        built: &Built,
+        side: Side,
+    ) -> Result<()> {
+        let key = Self::descriptors_key(sd, name, built, side);
+        if !self.store().holds(&key, "npy")? {
+            self.descriptors(sd, name, built, side)?;
         }
         Ok(())
     }

@@ -59,7 +59,7 @@ fn similarity(ctx: &Context, args: CheckArgs) -> Result<()> {
         }
         let features = run.built(&exp.features)?;
         for side in [Side::Query, Side::Ref] {
-            pipeline.descriptors(&d.sd, &exp.features.name, features, side)?;
+            pipeline.ensure_descriptors(&d.sd, &exp.features.name, features, side)?;
         }
     }
     Ok(())

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context as _, Result};
 use clap::Args;
 use vpr_data::npy;
-use vpr_pipeline::{StageDataset, Training};
+use vpr_pipeline::Training;
 
 use crate::context::Context;
 
@@ -38,14 +38,14 @@ pub fn run(ctx: &Context, args: SimilarityArgs) -> Result<()> {
     let manifests = ctx.manifests()?;
     let entry = manifests.technique(&args.technique)?;
     let overrides = parse_overrides(&args.sets)?;
-    let sd = StageDataset::open(&args.dataset, args.gaps.gaps())?;
+    let pipeline = ctx.pipeline(args.vpr_bench.as_deref());
+    let sd = pipeline.open_dataset_dir(&args.dataset, args.gaps.gaps())?;
     let ground_truth = sd.ds.ground_truth().path().to_owned();
     let images = sd.ds.queries().iter().chain(sd.ds.refs());
     super::refuse_input_as_output(
         &args.out,
         images.map(|p| p.as_path()).chain([ground_truth.as_path()]),
     )?;
-    let pipeline = ctx.pipeline(args.vpr_bench.as_deref());
     // Outside an experiment a learned technique learns from the dataset's references.
     let built = pipeline.build(entry, &overrides, &Training::Dataset(&sd))?;
     // Overridden parameters change the fingerprint, so they get artifacts of their own.
