@@ -1,5 +1,6 @@
 //! CoHOG benchmarks on one thread with seeded inputs: describing one image at the working size,
-//! matching one query–reference pair (all 961 query regions good), and a 16×16 similarity
+//! matching one query–reference pair (all 961 query regions good) by the exact product and by
+//! the screened kernel (with the reference's preparation apart), and a 16×16 similarity
 //! (a 111×111 one is 12 321 pairs, ~10 s per iteration on one core).
 //!
 //! Run with `cargo bench -p vpr-descriptors --bench cohog`.
@@ -9,7 +10,11 @@ use image::{DynamicImage, GrayImage, Luma};
 use ndarray::Array2;
 use std::hint::black_box;
 use vpr_descriptors::Technique;
-use vpr_descriptors::cohog::{CoHogParams, REGION_DIM, good_regions, match_pair};
+use vpr_descriptors::cohog::screen::{Kernel, Scratch};
+use vpr_descriptors::cohog::{
+    CoHogParams, PreparedQuery, PreparedRegions, REGION_DIM, good_regions, match_pair,
+    match_prepared,
+};
 
 /// A seeded pseudo-random textured image (xorshift noise over a smooth pattern).
 fn image(seed: u64, w: u32, h: u32) -> DynamicImage {
@@ -46,6 +51,29 @@ fn bench(c: &mut Criterion) {
         let good = good_regions(qr, &all_good);
         c.bench_function(&format!("cohog/match_pair/{n}x{n}"), |b| {
             b.iter(|| match_pair(black_box(good.view()), black_box(rr)))
+        });
+        // The screened kernel (AMX where the processor has it), the query and the reference
+        // prepared once, as `similarity` prepares each for all the pairs it is in; and those
+        // preparations.
+        let prepared = PreparedRegions::new(rr);
+        let query = PreparedQuery::new(good.view());
+        assert_eq!(
+            match_prepared(&query, &prepared, &mut Scratch::default()).to_bits(),
+            match_pair(good.view(), rr).to_bits()
+        );
+        let kernel = match prepared.kernel() {
+            Kernel::Amx => "amx",
+            Kernel::Exact => "exact",
+        };
+        let mut scratch = Scratch::default();
+        c.bench_function(&format!("cohog/match_prepared/{kernel}/{n}x{n}"), |b| {
+            b.iter(|| match_prepared(black_box(&query), black_box(&prepared), &mut scratch))
+        });
+        c.bench_function(&format!("cohog/prepare_reference/{n}"), |b| {
+            b.iter(|| PreparedRegions::new(black_box(rr)))
+        });
+        c.bench_function(&format!("cohog/prepare_query/{n}"), |b| {
+            b.iter(|| PreparedQuery::new(black_box(good.view())))
         });
 
         let m = 16;

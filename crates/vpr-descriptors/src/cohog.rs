@@ -28,6 +28,7 @@
 pub mod entropy;
 pub mod gradient;
 pub mod opencv;
+pub mod screen;
 
 use image::{DynamicImage, GrayImage};
 use ndarray::{Array2, ArrayView2, ArrayViewMut1, Axis, s};
@@ -37,6 +38,7 @@ use serde_json::{Value, json};
 use crate::matching::dot_products;
 use crate::technique::{MAX_SIDE, Technique};
 use crate::{DescriptorError, Result};
+pub use screen::{PreparedQuery, PreparedRegions, match_prepared};
 
 /// Bumped whenever CoHOG's output changes, so cached descriptors are recomputed.
 const VERSION: u32 = 1;
@@ -343,17 +345,29 @@ impl Technique for CoHog {
         queries: ArrayView2<'_, f32>,
         refs: ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
+        use rayon::prelude::*;
         let refs = refs.as_standard_layout();
         let queries = queries.as_standard_layout();
         let mut out = crate::technique::zeros("cohog", queries.nrows(), refs.nrows())?;
+        // Each reference is prepared once for every query (its AMX tiles, where the screen
+        // runs); the scores are `match_pair`'s to the bit either way.
+        let rows: Vec<&[f32]> = refs
+            .outer_iter()
+            .map(|r| r.to_slice().expect("standard layout"))
+            .collect();
+        let prepared: Vec<PreparedRegions<'_>> = rows
+            .par_iter()
+            .map(|r| PreparedRegions::new(self.split_row(r).0))
+            .collect();
         ndarray::Zip::from(out.rows_mut())
             .and(queries.rows())
             .par_for_each(|mut row, q| {
                 let (regions, goodness) = self.split_row(q.as_slice().expect("standard layout"));
                 let good = good_regions(regions, goodness);
-                for (o, r) in row.iter_mut().zip(refs.rows()) {
-                    let (reference, _) = self.split_row(r.as_slice().expect("standard layout"));
-                    *o = match_pair(good.view(), reference);
+                let query = PreparedQuery::new(good.view());
+                let mut scratch = screen::Scratch::default();
+                for (o, reference) in row.iter_mut().zip(&prepared) {
+                    *o = match_prepared(&query, reference, &mut scratch);
                 }
             });
         Ok(out)

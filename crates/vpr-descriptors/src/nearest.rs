@@ -502,7 +502,7 @@ pub fn amx_available() -> bool {
 
 #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
 #[allow(unsafe_code)]
-mod amx {
+pub(crate) mod amx {
     //! The AMX screen: centres in bfloat16 tiles, rows 32 at a time against 32 centres at a
     //! time (four 16 × 16 accumulators).
 
@@ -568,7 +568,7 @@ mod amx {
     }
 
     /// f32 to bfloat16, rounding to nearest even (inputs finite).
-    fn bf16(v: f32) -> u16 {
+    pub(crate) fn bf16(v: f32) -> u16 {
         let bits = v.to_bits();
         let round = 0x7fff + ((bits >> 16) & 1);
         (bits.wrapping_add(round) >> 16) as u16
@@ -608,6 +608,35 @@ mod amx {
         crate::lanes::reduce16(acc)
     }
 
+    /// Rows in bfloat16 as [`Tiles::dots_bf16`] reads them: `block`'s rows converted, each
+    /// padded with zeros to `dp` values (a multiple of 32, at least the rows' length), and zero
+    /// rows up to a multiple of 32 rows, in a 64-byte-aligned run of `buffer`; also their
+    /// squared norms ([`super::exact_dot`]) into `norms_sq`.
+    pub(crate) fn rows_bf16<'b>(
+        block: ArrayView2<'_, f32>,
+        dp: usize,
+        buffer: &'b mut Vec<u16>,
+        norms_sq: &mut Vec<f32>,
+    ) -> &'b [u16] {
+        let (n, d) = block.dim();
+        assert!(
+            dp.is_multiple_of(PAIRS) && dp >= d,
+            "rows pad to a multiple of 32 values"
+        );
+        let np = n.div_ceil(2 * TILE) * 2 * TILE;
+        let a = aligned(buffer, np * dp);
+        norms_sq.clear();
+        for (dst, row) in a.chunks_exact_mut(dp).zip(block.outer_iter()) {
+            let row = row.to_slice().expect("standard layout");
+            // SAFETY: AMX implies AVX-512F, BW and DQ (checked with it in `available`), and
+            // bfloat16 rows are made only where AMX is.
+            norms_sq.push(unsafe { bf16_row(row, &mut dst[..d]) });
+            dst[d..].fill(0);
+        }
+        a[n * dp..].fill(0);
+        a
+    }
+
     /// The tile configuration: palette 1, tiles 0–3 accumulators (16 rows of 16 f32), 4–5 rows
     /// of two row blocks, 6–7 centres of two centre blocks (16 rows of 32 bfloat16 each).
     #[repr(C, align(64))]
@@ -628,7 +657,7 @@ mod amx {
     /// Centres in AMX's pair-interleaved layout, padded with zeros to multiples of 32 values
     /// and 32 centres.
     #[derive(Debug, Clone)]
-    pub(super) struct Tiles {
+    pub(crate) struct Tiles {
         /// Padded row length.
         dp: usize,
         /// Padded number of centres.
@@ -641,7 +670,7 @@ mod amx {
     }
 
     impl Tiles {
-        pub(super) fn new(centres: ArrayView2<'_, f32>) -> Self {
+        pub(crate) fn new(centres: ArrayView2<'_, f32>) -> Self {
             let (k, d) = centres.dim();
             let dp = d.div_ceil(PAIRS) * PAIRS;
             let kp = k.div_ceil(2 * TILE) * 2 * TILE;
@@ -667,9 +696,19 @@ mod amx {
             Tiles { dp, kp, data, at }
         }
 
+        /// [`rows_bf16`] for these centres' padded row length.
+        pub(crate) fn rows_bf16<'b>(
+            &self,
+            block: ArrayView2<'_, f32>,
+            buffer: &'b mut Vec<u16>,
+            norms_sq: &mut Vec<f32>,
+        ) -> &'b [u16] {
+            rows_bf16(block, self.dp, buffer, norms_sq)
+        }
+
         /// Screened dot products of every row of `block` with every centre into `c`, row
         /// after row; returns the row stride (the padded number of centres, the first k
-        /// meaningful).
+        /// meaningful). Also the rows' squared norms into `norms_sq`.
         pub(super) fn dots<'c>(
             &self,
             block: ArrayView2<'_, f32>,
@@ -677,19 +716,31 @@ mod amx {
             a: &mut Vec<u16>,
             norms_sq: &mut Vec<f32>,
         ) -> (&'c mut [f32], usize) {
-            let (n, d) = block.dim();
+            let n = block.nrows();
+            let a = self.rows_bf16(block, a, norms_sq);
+            self.dots_bf16(a, n, c)
+        }
+
+        /// [`dots`](Self::dots) of `n` rows already in bfloat16 as
+        /// [`rows_bf16`](Self::rows_bf16) gives them: `a` 64-byte aligned, holding the padded
+        /// rows (`n` rounded up to 32, each of the padded row length).
+        pub(crate) fn dots_bf16<'c>(
+            &self,
+            a: &[u16],
+            n: usize,
+            c: &'c mut Vec<f32>,
+        ) -> (&'c mut [f32], usize) {
             let (dp, kp, chunks) = (self.dp, self.kp, self.dp / PAIRS);
             let np = n.div_ceil(2 * TILE) * 2 * TILE;
-            // The buffers only grow: rows past n and their scores are never read, so what a
-            // previous block left there does no harm, and nothing is cleared per block.
-            let a = aligned(a, np * dp);
-            norms_sq.clear();
-            for (dst, row) in a.chunks_exact_mut(dp).zip(block.outer_iter()) {
-                let row = row.to_slice().expect("standard layout");
-                // SAFETY: AMX implies AVX-512F, BW and DQ (checked with it in `available`).
-                norms_sq.push(unsafe { bf16_row(row, &mut dst[..d]) });
-                dst[d..].fill(0);
-            }
+            assert!(
+                a.len() >= np * dp,
+                "the bfloat16 rows are padded to 32 rows"
+            );
+            assert_eq!(
+                a.as_ptr().align_offset(64),
+                0,
+                "the bfloat16 rows are aligned"
+            );
             let c = aligned(c, np * kp);
             let config = Config::new();
             let (a_stride, c_stride) = (dp * 2, kp * 4);
