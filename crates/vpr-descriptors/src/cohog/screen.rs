@@ -6,9 +6,9 @@
 //! The screen. Each value `x` is split into two bfloat16 parts, `x_h = bf16(x)` and
 //! `x_l = bf16(x − x_h)` (`x − x_h` is exact in f32), and one AMX product over 96 values,
 //! `[q_h | q_h | q_l] · [r_h | r_l | r_h]`, gives `q_h·r_h + q_h·r_l + q_l·r_h`: three
-//! passes of bfloat16 for about sixteen bits of each factor (one pass, eight bits, left so many
-//! regions within its bound of the maximum that re-checking them cost more than the exact
-//! product). With `|x − x_h| ≤ 2⁻⁸|x|`, `|x_l| ≤ 2⁻⁸(1 + 2⁻⁸)|x|` and
+//! passes of bfloat16 for about sixteen bits of each factor (one pass, eight bits, leaves so
+//! many regions within its bound of the maximum that re-checking them costs more than the two
+//! passes more; see `docs/benchmarks.md`). With `|x − x_h| ≤ 2⁻⁸|x|`, `|x_l| ≤ 2⁻⁸(1 + 2⁻⁸)|x|` and
 //! `|x − x_h − x_l| ≤ 2⁻¹⁶|x|`, the terms left out (`q_l r_l` and the parts below both
 //! splits) come to at most `3.1·2⁻¹⁶|q_t||r_t|` each; AMX multiplies bfloat16 pairs exactly
 //! and accumulates in f32, within `γ₉₆ = 96·2⁻²⁴/(1 − 96·2⁻²⁴)` of the sum of the (at most
