@@ -263,6 +263,9 @@ impl CoHog {
 /// per-query parallelism, and on one thread it runs serially.
 const TILE: usize = 128;
 
+/// References prepared at once by `similarity`.
+const REF_BLOCK: usize = 256;
+
 /// The query's good regions as a `g × 32` matrix.
 pub fn good_regions(regions: ArrayView2<'_, f32>, goodness: &[f32]) -> Array2<f32> {
     let good: Vec<usize> = (0..regions.nrows())
@@ -350,26 +353,32 @@ impl Technique for CoHog {
         let queries = queries.as_standard_layout();
         let mut out = crate::technique::zeros("cohog", queries.nrows(), refs.nrows())?;
         // Each reference is prepared once for every query (its AMX tiles, where the screen
-        // runs); the scores are `match_pair`'s to the bit either way.
+        // runs), a block of references at a time so that the tiles (190 KB a reference at 961
+        // regions) stay a bounded 48 MiB; each query is prepared once per block. The scores
+        // are `match_pair`'s to the bit either way.
         let rows: Vec<&[f32]> = refs
             .outer_iter()
             .map(|r| r.to_slice().expect("standard layout"))
             .collect();
-        let prepared: Vec<PreparedRegions<'_>> = rows
-            .par_iter()
-            .map(|r| PreparedRegions::new(self.split_row(r).0))
-            .collect();
-        ndarray::Zip::from(out.rows_mut())
-            .and(queries.rows())
-            .par_for_each(|mut row, q| {
-                let (regions, goodness) = self.split_row(q.as_slice().expect("standard layout"));
-                let good = good_regions(regions, goodness);
-                let query = PreparedQuery::new(good.view());
-                let mut scratch = screen::Scratch::default();
-                for (o, reference) in row.iter_mut().zip(&prepared) {
-                    *o = match_prepared(&query, reference, &mut scratch);
-                }
-            });
+        for (block, first) in rows.chunks(REF_BLOCK).zip((0..).step_by(REF_BLOCK)) {
+            let prepared: Vec<PreparedRegions<'_>> = block
+                .par_iter()
+                .map(|r| PreparedRegions::new(self.split_row(r).0))
+                .collect();
+            let mut scores = out.slice_mut(s![.., first..first + block.len()]);
+            ndarray::Zip::from(scores.rows_mut())
+                .and(queries.rows())
+                .par_for_each(|mut row, q| {
+                    let (regions, goodness) =
+                        self.split_row(q.as_slice().expect("standard layout"));
+                    let good = good_regions(regions, goodness);
+                    let query = PreparedQuery::new(good.view());
+                    let mut scratch = screen::Scratch::default();
+                    for (o, reference) in row.iter_mut().zip(&prepared) {
+                        *o = match_prepared(&query, reference, &mut scratch);
+                    }
+                });
+        }
         Ok(out)
     }
 }

@@ -49,6 +49,6 @@ pub mod vlad;
 
 pub use error::{DescriptorError, Result};
 pub use technique::{
-    LoadImage, MAX_SIDE, MAX_TRAINING_ROWS, Technique, check_dim, check_dims, describe_all,
-    describe_all_together, describe_blocks, describe_together, share_a_pass,
+    LoadImage, MAX_SIDE, MAX_TRAINING_ROWS, Technique, check_dim, check_dims, count_passes,
+    describe_all, describe_all_together, describe_blocks, describe_together, share_a_pass,
 };

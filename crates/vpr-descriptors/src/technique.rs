@@ -289,6 +289,12 @@ fn network_group<'g>(
         .find(|g| share_a_pass(techniques[g[0]], t))
 }
 
+/// How many passes [`describe_all_together`] makes over the images for `techniques` (so
+/// many ticks per image): one per network they share, one per other technique.
+pub fn count_passes(techniques: &[&dyn Technique]) -> usize {
+    pass_groups(techniques).len()
+}
+
 /// The ONNX techniques of a group of [`pass_groups`] when it has more than one.
 #[cfg(feature = "onnx")]
 fn shared_pass<'a>(

@@ -25,7 +25,8 @@ pub struct Match {
 /// Milliseconds spent in each step of one localisation.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct StepTimes {
-    /// Describing the query with the base (and the features technique, when it differs).
+    /// Describing the query with the base (and the features technique, when it differs, and
+    /// the candidates one pass of the base's network describes too).
     pub describe_base_ms: f64,
     /// Scoring it against the base's references and taking its top-1.
     pub match_base_ms: f64,

@@ -148,7 +148,11 @@ impl ExperimentRun<'_> {
             return Ok(*ms);
         }
         let ms = classifier_ms(&model.classifier, d)?;
-        store.save_array(&key, &ndarray::arr1(&[ms]))?;
+        // Keeping it only saves the measurement next run: a store that cannot keep it
+        // (read-only) is not an error.
+        if let Err(e) = store.save_array(&key, &ndarray::arr1(&[ms])) {
+            tracing::debug!(error = %e, "classifier cost not kept");
+        }
         Ok(ms)
     }
 

@@ -29,6 +29,15 @@ pub struct Model {
     pub bytes: Vec<u8>,
 }
 
+/// Whether predictions computed now must be kept in the store.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Keep {
+    /// A store that cannot keep them is an error: a later stage reads them.
+    Required,
+    /// They only save time next run (the other seeds' models' choices).
+    IfPossible,
+}
+
 /// What a classifier chose for every query of one dataset.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Choices {
@@ -175,19 +184,31 @@ impl ExperimentRun<'_> {
 
     /// The predictions of `model` on every dataset: the stored ones, else chosen now and
     /// stored (they depend on nothing but the model, whose key keys them, and the data it
-    /// was trained on).
+    /// was trained on); a store that cannot keep them is an error (`vpr evaluate` reads them).
     pub fn predictions(&self, model: &Model, data: &[DatasetData<'_>]) -> Result<Vec<Choices>> {
+        self.predictions_kept(model, data, Keep::Required)
+    }
+
+    /// [`predictions`](Self::predictions), keeping them as `keep` says.
+    fn predictions_kept(
+        &self,
+        model: &Model,
+        data: &[DatasetData<'_>],
+        keep: Keep,
+    ) -> Result<Vec<Choices>> {
         data.iter()
             .map(|d| {
                 if let Some(stored) = self.stored_predictions(model, d)? {
                     return Ok(stored);
                 }
                 let choices = choose(&model.classifier, d)?;
-                self.save_predictions(
-                    model,
-                    std::slice::from_ref(d),
-                    std::slice::from_ref(&choices),
-                )?;
+                let one = std::slice::from_ref(d);
+                match self.save_predictions(model, one, std::slice::from_ref(&choices)) {
+                    Err(e) if keep == Keep::IfPossible => {
+                        tracing::debug!(error = %e, "predictions not kept");
+                    }
+                    kept => kept?,
+                }
                 Ok(choices)
             })
             .collect()
@@ -241,8 +262,8 @@ impl ExperimentRun<'_> {
         let mut per_dataset = vec![Vec::new(); data.len()];
         for seed in self.seeds(n_seeds).into_iter().skip(1) {
             let model = self.seed_model(seed, given)?;
-            for (choices, predicted) in per_dataset.iter_mut().zip(self.predictions(&model, data)?)
-            {
+            let predicted = self.predictions_kept(&model, data, Keep::IfPossible)?;
+            for (choices, predicted) in per_dataset.iter_mut().zip(predicted) {
                 choices.push(predicted.chosen);
             }
         }

@@ -149,9 +149,10 @@ impl Pipeline {
             .map(|(name, built, _)| built.technique(name))
             .collect::<Result<Vec<&dyn Technique>>>()?;
         let names: Vec<&str> = missing.iter().map(|(name, ..)| *name).collect();
+        let ticks = paths.len() * vpr_descriptors::count_passes(&chosen);
         let bar = self
             .observer()
-            .start(paths.len() as u64, &format!("{} {what}", names.join("+")));
+            .start(ticks as u64, &format!("{} {what}", names.join("+")));
         let load = |i: usize| -> Result<_> { Ok(vpr_data::dataset::load_image(&paths[i])?) };
         let described = describe_all_together(&chosen, paths.len(), load, &|| bar.inc())?;
         bar.finish();

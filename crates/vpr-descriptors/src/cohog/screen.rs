@@ -12,9 +12,9 @@
 //! `|x − x_h − x_l| ≤ 2⁻¹⁶|x|`, the terms left out (`q_l r_l` and the parts below both
 //! splits) come to at most `3.1·2⁻¹⁶|q_t||r_t|` each; AMX multiplies bfloat16 pairs exactly
 //! and accumulates in f32, within `γ₉₆ = 96·2⁻²⁴/(1 − 96·2⁻²⁴)` of the sum of the (at most
-//! `1.01|q_t||r_t|`) products, and flushes subnormals (under `1e-30` for values below
-//! `1e6`). By Cauchy–Schwarz the screened `s_ij` is within `A‖q_i‖‖r_j‖` of the true product
-//! `t_ij`, `A = 3.2·2⁻¹⁶ + 1.01γ₉₆`.
+//! `1.02|q_t||r_t|`) products, and flushes subnormals (under `1e-30` for tame values, see
+//! [`is_tame`]). By Cauchy–Schwarz the screened `s_ij` is within `A‖q_i‖‖r_j‖` of the true
+//! product `t_ij`, `A = 3.2·2⁻¹⁶ + 1.02γ₉₆`.
 //!
 //! Why it is exact. `match_pair` takes, for each query region `i`, the maximum over `j` of the
 //! f32 product `e_ij` its matrix product computes (the `gemm` crate sums the 32 terms by fused
@@ -24,11 +24,18 @@
 //! tenth for the rounding of the bound itself), the maximiser `j*` of `e_i·` has
 //! `s_ij* ≥ e_ij* − B_i ≥ e_ik − B_i ≥ s_ik − 2B_i` for every `k`: it is among the `j` with
 //! `s_ij ≥ maxₖ s_ik − 2B_i`, and their `e_ij`, computed as `gemm` computes them, have the same
-//! maximum. The row maxima, and so their mean summed in the same order, are `match_pair`'s.
+//! maximum. The row maxima, and so their mean summed row after row in the same order, are
+//! `match_pair`'s.
 //!
 //! Only on x86-64 Linux with AMX-BF16 (and the kernel's permission, and unless `VPR_SIMD=scalar`
-//! forces the plain paths); elsewhere, and for values too large for the bounds, the exact
-//! matrix product runs as before.
+//! forces the plain paths); elsewhere, and for values the bounds do not cover ([`is_tame`]), the
+//! exact matrix product runs as before.
+
+// Without AMX the screen's buffers and split are built but never read.
+#![cfg_attr(
+    not(all(target_arch = "x86_64", target_os = "linux")),
+    allow(dead_code, unused_variables)
+)]
 
 use ndarray::{ArrayView2, s};
 
@@ -42,9 +49,15 @@ const TILE: usize = 128;
 /// shapes `gemm` sums in another order.
 pub const EXACT_ROWS: usize = 8;
 
-/// Values at least this large (or not finite) leave a reference to the exact product: bfloat16
-/// would round them to infinity, and the subnormal term of the bound assumes them smaller.
-const TAME: f32 = 1e6;
+/// Whether the screen's bound covers `v`: finite and below `1e6` (bfloat16 would round larger
+/// values to infinity, and the subnormal term of the bound assumes them smaller), and zero or
+/// at least `1e-15` (so that squared norms, summed in f32, neither underflow nor lose the
+/// relative accuracy the bound's tenth of slack allows, and no split part is subnormal
+/// unless its value is negligible beside the row's norm).
+fn is_tame(v: f32) -> bool {
+    let a = v.abs();
+    a < 1e6 && (a == 0.0 || a >= 1e-15)
+}
 
 /// Which kernel scores a pair.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -121,7 +134,7 @@ impl<'a> PreparedRegions<'a> {
         let usable = kernel == Kernel::Amx
             && regions.is_standard_layout()
             && regions.ncols() == super::REGION_DIM
-            && regions.iter().all(|v| v.abs() < TAME);
+            && regions.iter().all(|&v| is_tame(v));
         #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
         let tiles = (usable && crate::nearest::amx_available()).then(|| {
             let mut expanded = Vec::new();
@@ -160,8 +173,11 @@ impl<'a> PreparedRegions<'a> {
 #[derive(Debug)]
 pub struct PreparedQuery<'a> {
     good: ArrayView2<'a, f32>,
-    /// Whether the screen may score it (standard layout, every value below the bound's limit).
+    /// Whether the screen may score it (standard layout of 32 values a row, all finite).
     tame: bool,
+    /// Whether the bound covers each row ([`is_tame`] values only); the maxima of the others are
+    /// re-checked over every reference region.
+    row_tame: Vec<bool>,
     /// Its rows split for the screen (`g × 96`, see the module docs) in bfloat16, padded to a
     /// multiple of 32 rows, from `bf16_at` (64-byte aligned), when tame and AMX is here.
     bf16: Vec<u16>,
@@ -175,7 +191,11 @@ impl<'a> PreparedQuery<'a> {
     pub fn new(good: ArrayView2<'a, f32>) -> Self {
         let tame = good.is_standard_layout()
             && good.ncols() == super::REGION_DIM
-            && good.iter().all(|v| v.abs() < TAME);
+            && good.iter().all(|v| v.is_finite());
+        let row_tame = good
+            .outer_iter()
+            .map(|row| row.iter().all(|&v| is_tame(v)))
+            .collect();
         let mut bf16 = Vec::new();
         let mut bf16_at = 0;
         let mut norms = Vec::new();
@@ -196,6 +216,7 @@ impl<'a> PreparedQuery<'a> {
         PreparedQuery {
             good,
             tame,
+            row_tame,
             bf16,
             bf16_at,
             norms,
@@ -253,14 +274,14 @@ pub fn match_prepared(
         }
         #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
         {
-            total += screened_block(query, start..end, reference, scratch);
+            screened_block(query, start..end, reference, scratch, &mut total);
         }
     }
     let _ = scratch;
     (total / g as f64) as f32
 }
 
-/// The f64 sum, in row order, of the row maxima of the query's rows `rows` (a block that
+/// Adds to `total`, row after row, the row maxima of the query's rows `rows` (a block that
 /// [`screens`]) by the screen and the exact re-check of the undecided pairs.
 #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
 fn screened_block(
@@ -268,7 +289,8 @@ fn screened_block(
     rows: std::ops::Range<usize>,
     reference: &PreparedRegions<'_>,
     scratch: &mut Scratch,
-) -> f64 {
+    total: &mut f64,
+) {
     let tiles = reference.tiles.as_ref().expect("the screen has tiles");
     let n_refs = reference.regions.nrows();
     let m = rows.len();
@@ -282,11 +304,17 @@ fn screened_block(
     let (products, stride) = tiles.dots_bf16(block, m, scores);
     let u = 2f32.powi(-24);
     let gamma = |n: f32| n * u / (1.0 - n * u);
-    let screen = 3.2 * 2f32.powi(-16) + 1.01 * gamma(96.0);
+    let screen = 3.2 * 2f32.powi(-16) + 1.02 * gamma(96.0);
     let eta = 1.1 * (screen + gamma(32.0));
     pair_rows.clear();
     pair_refs.clear();
     for (i, s) in products.chunks_exact(stride).take(m).enumerate() {
+        if !query.row_tame[rows.start + i] {
+            // Outside the bound: every region is a candidate.
+            pair_refs.extend(0..n_refs as u32);
+            pair_rows.extend(std::iter::repeat_n(i as u32, n_refs));
+            continue;
+        }
         let bound = eta * query.norms[rows.start + i] * reference.max_norm + 1e-30;
         // SAFETY: the screen exists only where AMX does, which implies AVX-512F.
         #[allow(unsafe_code)]
@@ -307,7 +335,10 @@ fn screened_block(
     unsafe {
         exact_max_avx512(good, refs, pair_rows, pair_refs, best)
     };
-    best.iter().map(|&b| f64::from(b)).sum()
+    // Row after row into the running total, as `match_pair` adds them.
+    for &b in best.iter() {
+        *total += f64::from(b);
+    }
 }
 
 /// The reference regions `j` whose screened product `s_j` is at least `max(s) − slack`
@@ -450,16 +481,25 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     /// `n` regions as CoHOG makes them: non-negative, L2-normalised, some all zero (flat
-    /// regions) and some values tiny (subnormal ones among them).
-    fn regions(n: usize, seed: u64) -> Array2<f32> {
+    /// regions); with `tiny`, also rows of subnormal values and rows of values near 1e-23,
+    /// which the screen's bound does not cover.
+    fn regions_with(n: usize, seed: u64, tiny: bool) -> Array2<f32> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut out = Array2::<f32>::zeros((n, REGION_DIM));
         for mut row in out.outer_iter_mut() {
             match rng.random_range(0..10) {
                 0 => continue,
-                1 => row
-                    .iter_mut()
-                    .for_each(|v| *v = rng.random::<f32>() * 1e-39),
+                // Left as they are, not normalised.
+                1 if tiny => {
+                    row.iter_mut()
+                        .for_each(|v| *v = rng.random::<f32>() * 1e-39);
+                    continue;
+                }
+                2 if tiny => {
+                    row.iter_mut()
+                        .for_each(|v| *v = rng.random::<f32>() * 1e-23);
+                    continue;
+                }
                 _ => row
                     .iter_mut()
                     .for_each(|v| *v = rng.random::<f32>().powi(3)),
@@ -470,6 +510,12 @@ mod tests {
             }
         }
         out
+    }
+
+    /// [`regions_with`] without the tiny rows (for references: one such row sends the whole
+    /// reference to the exact product).
+    fn regions(n: usize, seed: u64) -> Array2<f32> {
+        regions_with(n, seed, false)
     }
 
     /// Near ties, the screen's hard case: reference regions that are the query's regions with
@@ -527,6 +573,14 @@ mod tests {
     }
 
     #[test]
+    fn a_reference_with_tiny_values_takes_the_exact_product() {
+        let r = regions_with(200, 9, true);
+        assert!(r.iter().any(|&v| v != 0.0 && !is_tame(v)));
+        assert_eq!(PreparedRegions::new(r.view()).kernel(), Kernel::Exact);
+        same_bits(&regions_with(100, 10, true), &r);
+    }
+
+    #[test]
     fn values_too_large_for_the_bounds_take_the_exact_product() {
         let mut r = regions(49, 7);
         r[[3, 5]] = 2e6;
@@ -545,7 +599,8 @@ mod tests {
             seed in any::<u64>(),
             ties in any::<bool>(),
         ) {
-            let good = regions(g, seed);
+            // Queries with rows outside the bound: those rows are re-checked in full.
+            let good = regions_with(g, seed, true);
             let reference = if ties && g > 0 {
                 near_copies(&good, n_refs, seed ^ 1)
             } else {

@@ -4,10 +4,12 @@
 //!
 //! A [`Network`] is loaded for a set of tensor names: each one that is not a graph output yet is
 //! added as one ([`super::proto::add_graph_outputs`]), and one dry run finds every tensor's shape
-//! per image. Adding outputs does not change the values of any tensor (ONNX Runtime keeps a
-//! graph output's producer as it is; the test `shared_pass_equals_separate_passes` checks it bit
-//! for bit on open_nsfw), and a pass costs about the same whichever tensors it returns, since the
-//! whole graph runs either way.
+//! per image. A pass costs about the same whichever tensors it returns, since the whole graph
+//! runs either way. On open_nsfw the shared pass gives every tensor the bits of its own pass
+//! (the test `shared_pass_equals_separate_passes`); in general ONNX Runtime may fuse nodes
+//! differently around a tensor made an output, so with another model a technique reading a
+//! tensor downstream of another's could get slightly other bits in a shared pass than alone
+//! (its fingerprint is the same either way).
 //!
 //! [`SharedNetwork`] is a network not loaded yet: techniques that share one hold the same
 //! `Arc`, and the first to describe loads it for all of them.
