@@ -371,10 +371,12 @@ pub fn content_checksum(root: &Path) -> Result<String> {
     Ok(sha256_hex(text.as_bytes()))
 }
 
-/// A stamp of files as they lie on disk: sha256 over one line `PATH BYTES MTIME_NS` per file,
-/// in the order given. Equal stamps mean none of the files was rewritten, as make and cargo
-/// assume, so that what was computed from their content ([`content_checksum`]) can be kept
-/// and found again by the stamp instead of reading every file.
+/// A stamp of files as they lie on disk: sha256 over one line `PATH BYTES MTIME_NS` per file
+/// (on Unix also the inode and the status-change time, which copies that keep modification
+/// times, `cp -p`, `rsync -a`, `tar`, still change), in the order given. Equal stamps mean none
+/// of the files was rewritten, as make and cargo assume, so that what was computed from their
+/// content ([`content_checksum`]) can be kept and found again by the stamp instead of reading
+/// every file.
 pub fn files_stamp<'a>(paths: impl IntoIterator<Item = &'a Path>) -> Result<String> {
     let mut text = String::new();
     for path in paths {
@@ -384,7 +386,18 @@ pub fn files_stamp<'a>(paths: impl IntoIterator<Item = &'a Path>) -> Result<Stri
             .ok()
             .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
             .map_or(0, |d| d.as_nanos());
-        text.push_str(&format!("{} {} {mtime}\n", path.display(), meta.len()));
+        text.push_str(&format!("{} {} {mtime}", path.display(), meta.len()));
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::MetadataExt;
+            text.push_str(&format!(
+                " {} {}.{}",
+                meta.ino(),
+                meta.ctime(),
+                meta.ctime_nsec()
+            ));
+        }
+        text.push('\n');
     }
     Ok(sha256_hex(text.as_bytes()))
 }

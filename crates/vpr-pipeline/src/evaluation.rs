@@ -29,6 +29,10 @@ pub struct Model {
     pub bytes: Vec<u8>,
 }
 
+/// Bumped whenever how a model's choices are made from its inputs changes (stored predictions
+/// are found again by the model alone).
+const PREDICTIONS_VERSION: u32 = 1;
+
 /// Whether predictions computed now must be kept in the store.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Keep {
@@ -142,7 +146,7 @@ impl ExperimentRun<'_> {
             d.sd.ds.name(),
             &self.experiment.params.name,
             what,
-            &model.key.fingerprint,
+            &serde_json::json!({ "model": model.key.fingerprint, "version": PREDICTIONS_VERSION }),
         )
     }
 
