@@ -13,7 +13,7 @@
 //! splits) come to at most `3.1·2⁻¹⁶|q_t||r_t|` each; AMX multiplies bfloat16 pairs exactly
 //! and accumulates in f32, within `γ₉₆ = 96·2⁻²⁴/(1 − 96·2⁻²⁴)` of the sum of the (at most
 //! `1.02|q_t||r_t|`) products, and flushes subnormals (under `1e-30` for tame values, see
-//! [`is_tame`]). By Cauchy–Schwarz the screened `s_ij` is within `A‖q_i‖‖r_j‖` of the true
+//! `is_tame`). By Cauchy–Schwarz the screened `s_ij` is within `A‖q_i‖‖r_j‖` of the true
 //! product `t_ij`, `A = 3.2·2⁻¹⁶ + 1.02γ₉₆`.
 //!
 //! Why it is exact. `match_pair` takes, for each query region `i`, the maximum over `j` of the
@@ -28,8 +28,8 @@
 //! `match_pair`'s.
 //!
 //! Only on x86-64 Linux with AMX-BF16 (and the kernel's permission, and unless `VPR_SIMD=scalar`
-//! forces the plain paths); elsewhere, and for values the bounds do not cover ([`is_tame`]), the
-//! exact matrix product runs as before.
+//! forces the plain paths); elsewhere, and for values the bounds do not cover (`is_tame`:
+//! finite, below 1e6, and zero or at least 1e-15), the exact matrix product runs as before.
 
 // Without AMX the screen's buffers and split are built but never read.
 #![cfg_attr(
