@@ -82,8 +82,12 @@ pub fn run(root: &Path, shared: &Path) -> Result<()> {
     let before = store_entries(&store)?;
     println!("upstream-check: reproduce default from upstream");
     stages::run_all(&upstream_run, &default)?;
+    // A dataset's kept content checksum is found by the stamp of its files (paths, sizes,
+    // times), so the derived copies get entries of their own; what they hold must be the
+    // mirror's checksums, or every descriptor would be computed again and listed here.
     let added: Vec<_> = store_entries(&store)?
         .difference(&before)
+        .filter(|entry| !is_kept_checksum(entry))
         .cloned()
         .collect();
     if !added.is_empty() {
@@ -123,6 +127,15 @@ pub fn run(root: &Path, shared: &Path) -> Result<()> {
         "upstream-check: vpr-bench-spedtest's report: {checked} intervals, each holding its estimate"
     );
     Ok(())
+}
+
+/// Whether a store entry (relative path) is a dataset's kept content checksum
+/// (`<dataset>/_dataset/…`, see `vpr_pipeline::Pipeline::open_dataset_dir`).
+fn is_kept_checksum(entry: &str) -> bool {
+    Path::new(entry)
+        .components()
+        .nth(1)
+        .is_some_and(|c| c.as_os_str() == "_dataset")
 }
 
 /// The paths of the files below an artifact store, relative to it.
@@ -212,5 +225,23 @@ impl Drop for ArchiveServer {
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_a_datasets_kept_checksums_are_left_out_of_the_comparison() {
+        assert!(is_kept_checksum(
+            "corridor/_dataset/content-checksum-ed0e.txt"
+        ));
+        assert!(is_kept_checksum(
+            "corridor/_dataset/content-checksum-ed0e.txt.json"
+        ));
+        assert!(!is_kept_checksum("corridor/hog/similarity-1234.npy"));
+        assert!(!is_kept_checksum("_/default/model-99.safetensors"));
+        assert!(!is_kept_checksum("_dataset/x.txt"));
     }
 }
