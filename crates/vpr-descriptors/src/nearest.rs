@@ -721,6 +721,55 @@ pub(crate) mod amx {
             self.dots_bf16(a, n, c)
         }
 
+        /// Tiles 0–3 set to the products of rows `a..a + 32` (bfloat16, padded rows of `dp`)
+        /// with centre block `b` (centres `32b..32b + 32`): 0 and 1 the first 16 rows with the
+        /// two halves of the block, 2 and 3 the next 16.
+        ///
+        /// # Safety
+        /// The tile configuration of [`Config`] is loaded; `a` points at 32 padded rows, and
+        /// `b` is below `kp / 32`.
+        #[inline(always)]
+        unsafe fn multiply_block(&self, a: *const u16, b: usize) {
+            let (dp, chunks) = (self.dp, self.dp / PAIRS);
+            // SAFETY: every load reads 16 rows of 64 bytes inside the 32 rows at `a` or inside
+            // one 1 KiB tile of `self.data` (block `b` is a tile of it, by the contract).
+            unsafe {
+                asm!(
+                    "tilezero tmm0",
+                    "tilezero tmm1",
+                    "tilezero tmm2",
+                    "tilezero tmm3",
+                    options(nostack, nomem)
+                );
+                for q in 0..chunks {
+                    let a0 = a.add(q * PAIRS);
+                    let a1 = a0.add(TILE * dp);
+                    let b0 = self
+                        .data
+                        .as_ptr()
+                        .add(self.at + (2 * b * chunks + q) * TILE * PAIRS);
+                    let b1 = b0.add(chunks * TILE * PAIRS);
+                    asm!(
+                        "tileloadd tmm4, [{a0} + {sa}*1]",
+                        "tileloadd tmm5, [{a1} + {sa}*1]",
+                        "tileloadd tmm6, [{b0} + {sb}*1]",
+                        "tileloadd tmm7, [{b1} + {sb}*1]",
+                        "tdpbf16ps tmm0, tmm4, tmm6",
+                        "tdpbf16ps tmm1, tmm4, tmm7",
+                        "tdpbf16ps tmm2, tmm5, tmm6",
+                        "tdpbf16ps tmm3, tmm5, tmm7",
+                        a0 = in(reg) a0,
+                        a1 = in(reg) a1,
+                        b0 = in(reg) b0,
+                        b1 = in(reg) b1,
+                        sa = in(reg) dp * 2,
+                        sb = in(reg) 64usize,
+                        options(nostack, readonly)
+                    );
+                }
+            }
+        }
+
         /// [`dots`](Self::dots) of `n` rows already in bfloat16 as
         /// [`rows_bf16`](Self::rows_bf16) gives them: `a` 64-byte aligned, holding the padded
         /// rows (`n` rounded up to 32, each of the padded row length).
@@ -730,7 +779,7 @@ pub(crate) mod amx {
             n: usize,
             c: &'c mut Vec<f32>,
         ) -> (&'c mut [f32], usize) {
-            let (dp, kp, chunks) = (self.dp, self.kp, self.dp / PAIRS);
+            let (dp, kp) = (self.dp, self.kp);
             let np = n.div_ceil(2 * TILE) * 2 * TILE;
             assert!(
                 a.len() >= np * dp,
@@ -743,7 +792,7 @@ pub(crate) mod amx {
             );
             let c = aligned(c, np * kp);
             let config = Config::new();
-            let (a_stride, c_stride) = (dp * 2, kp * 4);
+            let c_stride = kp * 4;
             // SAFETY: `available` holds (a `Tiles` exists only then), so the processor has
             // AMX-TILE and AMX-BF16 and Linux saves this thread's tile state. Every load reads
             // 16 rows of 64 bytes inside `a` (rows r0..r0+32 ≤ np, bytes 64q..64q+64 ≤ 2dp) or
@@ -754,39 +803,7 @@ pub(crate) mod amx {
                 asm!("ldtilecfg [{}]", in(reg) config.0.as_ptr(), options(nostack));
                 for r0 in (0..np).step_by(2 * TILE) {
                     for b0 in (0..kp / TILE).step_by(2) {
-                        asm!(
-                            "tilezero tmm0",
-                            "tilezero tmm1",
-                            "tilezero tmm2",
-                            "tilezero tmm3",
-                            options(nostack, nomem)
-                        );
-                        for q in 0..chunks {
-                            let a0 = a.as_ptr().add(r0 * dp + q * PAIRS);
-                            let a1 = a0.add(TILE * dp);
-                            let b0p = self
-                                .data
-                                .as_ptr()
-                                .add(self.at + (b0 * chunks + q) * TILE * PAIRS);
-                            let b1p = b0p.add(chunks * TILE * PAIRS);
-                            asm!(
-                                "tileloadd tmm4, [{a0} + {sa}*1]",
-                                "tileloadd tmm5, [{a1} + {sa}*1]",
-                                "tileloadd tmm6, [{b0} + {sb}*1]",
-                                "tileloadd tmm7, [{b1} + {sb}*1]",
-                                "tdpbf16ps tmm0, tmm4, tmm6",
-                                "tdpbf16ps tmm1, tmm4, tmm7",
-                                "tdpbf16ps tmm2, tmm5, tmm6",
-                                "tdpbf16ps tmm3, tmm5, tmm7",
-                                a0 = in(reg) a0,
-                                a1 = in(reg) a1,
-                                b0 = in(reg) b0p,
-                                b1 = in(reg) b1p,
-                                sa = in(reg) a_stride,
-                                sb = in(reg) 64usize,
-                                options(nostack, readonly)
-                            );
-                        }
+                        self.multiply_block(a.as_ptr().add(r0 * dp), b0 / 2);
                         let c0 = c.as_mut_ptr().add(r0 * kp + b0 * TILE);
                         let c1 = c0.add(TILE * kp);
                         asm!(
@@ -805,6 +822,198 @@ pub(crate) mod amx {
             }
             (&mut c[..n * kp], kp)
         }
+
+        /// The products of [`dots_bf16`](Self::dots_bf16) in blocks of 32 rows × 32 centres,
+        /// and each block's row maxima over its centres below `k` (`1 ≤ k` ≤ the centres).
+        /// Block `(rb, b)` (rows `32rb..`, centres `32b..`) is at `(rb·nb + b)·1024` of the
+        /// first slice, row after row, and its 32 maxima at `(rb·nb + b)·32` of the second;
+        /// returns `nb`, the blocks of centres. A block's maxima are taken while its products
+        /// are still in the first-level cache; centre blocks are the outer loop, so each
+        /// centre tile comes from the second-level cache once per call.
+        pub(crate) fn block_maxima_bf16<'c>(
+            &self,
+            a: &[u16],
+            n: usize,
+            k: usize,
+            scores: &'c mut Vec<f32>,
+            maxima: &'c mut Vec<f32>,
+        ) -> (&'c [f32], &'c [f32], usize) {
+            const BLOCK: usize = 2 * TILE;
+            let (dp, kp) = (self.dp, self.kp);
+            let (nr, nb) = (n.div_ceil(BLOCK), kp / BLOCK);
+            assert!(
+                a.len() >= nr * BLOCK * dp,
+                "the bfloat16 rows are padded to 32 rows"
+            );
+            assert_eq!(
+                a.as_ptr().align_offset(64),
+                0,
+                "the bfloat16 rows are aligned"
+            );
+            assert!(
+                (1..=kp).contains(&k) && kp - k < BLOCK,
+                "k names the centres"
+            );
+            let scores = aligned(scores, nr * nb * BLOCK * BLOCK);
+            let maxima = aligned(maxima, nr * nb * BLOCK);
+            let config = Config::new();
+            // SAFETY: as in `dots_bf16` for the loads; every store writes 16 rows of 64 bytes
+            // at stride 128 inside one 4 KiB block of `scores`, and `block_row_maxima` reads
+            // one stored block (its safety: AVX-512F, which AMX implies).
+            unsafe {
+                asm!("ldtilecfg [{}]", in(reg) config.0.as_ptr(), options(nostack));
+                for b in 0..nb {
+                    for r0 in 0..nr {
+                        self.multiply_block(a.as_ptr().add(r0 * BLOCK * dp), b);
+                        let at = r0 * nb + b;
+                        let c0 = scores.as_mut_ptr().add(at * BLOCK * BLOCK);
+                        let c1 = c0.add(TILE * BLOCK);
+                        asm!(
+                            "tilestored [{c0} + {s}*1], tmm0",
+                            "tilestored [{c0} + {s}*1 + 64], tmm1",
+                            "tilestored [{c1} + {s}*1], tmm2",
+                            "tilestored [{c1} + {s}*1 + 64], tmm3",
+                            c0 = in(reg) c0,
+                            c1 = in(reg) c1,
+                            s = in(reg) BLOCK * 4,
+                            options(nostack)
+                        );
+                        // Read back at once, from the first-level cache (measured faster
+                        // than a block later, behind the next block's products).
+                        block_row_maxima(
+                            c0,
+                            (k - b * BLOCK).min(BLOCK),
+                            maxima.as_mut_ptr().add(at * BLOCK),
+                        );
+                    }
+                }
+                asm!("tilerelease", options(nostack, nomem));
+            }
+            (scores, maxima, nb)
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+        use ndarray::Array2;
+
+        /// The blocked products are `dots_bf16`'s to the bit, and each block's maxima the
+        /// largest of its row's products over the first `k` centres, for shapes that leave
+        /// partial row and centre blocks (and a last block of one centre).
+        #[test]
+        fn block_maxima_are_the_maxima_of_the_products() {
+            if !available() {
+                // Only where the processor lacks AMX or `VPR_SIMD=scalar` forces the plain
+                // paths; CI's processors have it, and its first test run checks this kernel.
+                assert!(
+                    crate::simd::scalar_forced() || std::env::var_os("CI").is_none(),
+                    "CI's processors have AMX"
+                );
+                return;
+            }
+            for (n, k, d) in [(45, 65, 96), (128, 961, 96), (7, 33, 32), (64, 32, 64)] {
+                let value = |i: usize, t: usize, s: usize| {
+                    let x = ((i * 31 + t * 17 + s * 7) % 97) as f32 / 97.0;
+                    if (i + t).is_multiple_of(5) { -x } else { x }
+                };
+                let rows = Array2::from_shape_fn((n, d), |(i, t)| value(i, t, 1));
+                let centres = Array2::from_shape_fn((k, d), |(j, t)| value(j, t, 2));
+                let tiles = Tiles::new(centres.view());
+                let (mut buffer, mut norms) = (Vec::new(), Vec::new());
+                let a = tiles.rows_bf16(rows.view(), &mut buffer, &mut norms);
+                let mut c = Vec::new();
+                let (flat, stride) = tiles.dots_bf16(a, n, &mut c);
+                let flat = flat.to_vec();
+                let (mut scores, mut maxima) = (Vec::new(), Vec::new());
+                let (blocked, block_max, nb) =
+                    tiles.block_maxima_bf16(a, n, k, &mut scores, &mut maxima);
+                assert_eq!(nb, k.div_ceil(32));
+                for i in 0..n {
+                    for b in 0..nb {
+                        let block = (i / 32) * nb + b;
+                        let mut top = f32::NEG_INFINITY;
+                        for col in 0..32 {
+                            let j = 32 * b + col;
+                            let v = blocked[block * 1024 + (i % 32) * 32 + col];
+                            if j < k {
+                                assert_eq!(v.to_bits(), flat[i * stride + j].to_bits());
+                                top = top.max(v);
+                            }
+                        }
+                        assert_eq!(
+                            block_max[block * 32 + i % 32].to_bits(),
+                            top.to_bits(),
+                            "row {i}, block {b} of {n} x {k}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// The maxima of a 32 × 32 block's rows (row after row from `block`) over their first
+    /// `cols` values (1 ≤ `cols` ≤ 32), into `out[0..32]`.
+    ///
+    /// # Safety
+    /// The processor must have AVX-512F; `block` holds 1024 values and `out` 32.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn block_row_maxima(block: *const f32, cols: usize, out: *mut f32) {
+        use std::arch::x86_64::*;
+        let low = crate::lanes::tail_mask(cols);
+        let high = crate::lanes::tail_mask(cols.saturating_sub(TILE));
+        let floor = _mm512_set1_ps(f32::NEG_INFINITY);
+        for half in 0..2 {
+            // SAFETY: rows 16·half..16·half + 16 of the block, and 16 values of `out`.
+            unsafe {
+                let rows: [__m512; 16] = std::array::from_fn(|r| {
+                    let p = block.add((TILE * half + r) * 2 * TILE);
+                    _mm512_max_ps(
+                        _mm512_mask_loadu_ps(floor, low, p),
+                        _mm512_mask_loadu_ps(floor, high, p.add(TILE)),
+                    )
+                });
+                _mm512_storeu_ps(out.add(TILE * half), max_across16(rows));
+            }
+        }
+    }
+
+    /// Lane `r` of the result is the largest lane of `v[r]`: four halvings, each a shuffle
+    /// pairing the halves of two vectors and a maximum (46 instructions for 16 reductions).
+    #[target_feature(enable = "avx512f")]
+    fn max_across16(v: [std::arch::x86_64::__m512; 16]) -> std::arch::x86_64::__m512 {
+        use std::arch::x86_64::*;
+        // Row 2k in quarters 0–1 of w[k], row 2k + 1 in quarters 2–3.
+        let w: [__m512; 8] = std::array::from_fn(|k| {
+            let (a, b) = (v[2 * k], v[2 * k + 1]);
+            _mm512_max_ps(
+                _mm512_shuffle_f32x4::<0x44>(a, b),
+                _mm512_shuffle_f32x4::<0xEE>(a, b),
+            )
+        });
+        // Row 4k + j in quarter j of x[k].
+        let x: [__m512; 4] = std::array::from_fn(|k| {
+            let (a, b) = (w[2 * k], w[2 * k + 1]);
+            _mm512_max_ps(
+                _mm512_shuffle_f32x4::<0x88>(a, b),
+                _mm512_shuffle_f32x4::<0xDD>(a, b),
+            )
+        });
+        // Rows 8k + j in lanes 0–1 and 8k + 4 + j in lanes 2–3 of quarter j of y[k].
+        let y: [__m512; 2] = std::array::from_fn(|k| {
+            let (a, b) = (x[2 * k], x[2 * k + 1]);
+            _mm512_max_ps(
+                _mm512_shuffle_ps::<0x44>(a, b),
+                _mm512_shuffle_ps::<0xEE>(a, b),
+            )
+        });
+        // Row 4t + j in lane 4j + t.
+        let z = _mm512_max_ps(
+            _mm512_shuffle_ps::<0x88>(y[0], y[1]),
+            _mm512_shuffle_ps::<0xDD>(y[0], y[1]),
+        );
+        let order = _mm512_setr_epi32(0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 15);
+        _mm512_permutexvar_ps(order, z)
     }
 }
 

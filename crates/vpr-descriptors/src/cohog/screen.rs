@@ -27,6 +27,11 @@
 //! maximum. The row maxima, and so their mean summed row after row in the same order, are
 //! `match_pair`'s.
 //!
+//! The scan. The kernel keeps each 32 × 32 block of products and takes its row maxima while
+//! the block is still in the first-level cache; a row's screened maximum is the largest of its
+//! blocks', and only the blocks whose maximum reaches the row's threshold are read again for
+//! the regions to re-check (usually one or two of the 31 at 961 regions).
+//!
 //! Only on x86-64 Linux with AMX-BF16 (and the kernel's permission, and unless `VPR_SIMD=scalar`
 //! forces the plain paths); elsewhere, and for values the bounds do not cover (`is_tame`:
 //! finite, below 1e6, and zero or at least 1e-15), the exact matrix product runs as before.
@@ -143,8 +148,6 @@ impl<'a> PreparedRegions<'a> {
                 .expect("the expansion holds 96 values a region");
             crate::nearest::amx::Tiles::new(expanded)
         });
-        #[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
-        let _ = usable;
         PreparedRegions {
             regions,
             #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
@@ -240,8 +243,12 @@ fn screens(m: usize, n: usize) -> bool {
 /// Reusable buffers of [`match_prepared`].
 #[derive(Debug, Default)]
 pub struct Scratch {
-    /// Screened products of a block, row after row.
+    /// Screened products of a block, 32 × 32 at a time.
     scores: Vec<f32>,
+    /// Each 32 × 32 block's row maxima.
+    maxima: Vec<f32>,
+    /// Twice each row's bound (the slack below its screened maximum).
+    slack: Vec<f32>,
     /// The block's undecided pairs: the row, and the reference region.
     pair_rows: Vec<u32>,
     pair_refs: Vec<u32>,
@@ -277,7 +284,6 @@ pub fn match_prepared(
             screened_block(query, start..end, reference, scratch, &mut total);
         }
     }
-    let _ = scratch;
     (total / g as f64) as f32
 }
 
@@ -296,30 +302,52 @@ fn screened_block(
     let m = rows.len();
     let Scratch {
         scores,
+        maxima,
+        slack,
         pair_rows,
         pair_refs,
         best,
     } = scratch;
     let block = &query.bf16[query.bf16_at + rows.start * SPLIT..];
-    let (products, stride) = tiles.dots_bf16(block, m, scores);
+    let (scores, maxima, nb) = tiles.block_maxima_bf16(block, m, n_refs, scores, maxima);
     let u = 2f32.powi(-24);
     let gamma = |n: f32| n * u / (1.0 - n * u);
     let screen = 3.2 * 2f32.powi(-16) + 1.02 * gamma(96.0);
     let eta = 1.1 * (screen + gamma(32.0));
     pair_rows.clear();
     pair_refs.clear();
-    for (i, s) in products.chunks_exact(stride).take(m).enumerate() {
-        if !query.row_tame[rows.start + i] {
+    slack.clear();
+    slack.resize(m.div_ceil(32) * 32, 0.0);
+    let mut tame = [0u16; TILE / 16];
+    for i in 0..m {
+        if query.row_tame[rows.start + i] {
+            let bound = eta * query.norms[rows.start + i] * reference.max_norm + 1e-30;
+            slack[i] = 2.0 * bound;
+            tame[i / 16] |= 1 << (i % 16);
+        } else {
             // Outside the bound: every region is a candidate.
             pair_refs.extend(0..n_refs as u32);
             pair_rows.extend(std::iter::repeat_n(i as u32, n_refs));
-            continue;
         }
-        let bound = eta * query.norms[rows.start + i] * reference.max_norm + 1e-30;
-        // SAFETY: the screen exists only where AMX does, which implies AVX-512F.
+    }
+    for (group, &rows_kept) in tame.iter().enumerate().take(m.div_ceil(16)) {
+        // SAFETY: the screen exists only where AMX does, which implies AVX-512F; the group's
+        // 16 rows are inside the blocks `block_maxima_bf16` returned and inside `slack`.
         #[allow(unsafe_code)]
         unsafe {
-            undecided_avx512(&s[..n_refs], 2.0 * bound, i as u32, pair_rows, pair_refs)
+            undecided_avx512(
+                Blocks {
+                    scores,
+                    maxima,
+                    nb,
+                    n_refs,
+                },
+                group,
+                rows_kept,
+                &slack[16 * group..16 * group + 16],
+                pair_rows,
+                pair_refs,
+            )
         };
     }
     best.clear();
@@ -341,85 +369,96 @@ fn screened_block(
     }
 }
 
-/// The reference regions `j` whose screened product `s_j` is at least `max(s) − slack`
-/// (`s` not empty), in increasing order, appended to `refs` with `row` beside each in `rows`:
-/// one pass for the maximum (four running maxima of sixteen lanes), one storing the indices
-/// its comparison keeps.
+/// A block's screened products as [`crate::nearest::amx::Tiles::block_maxima_bf16`] lays them
+/// out.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+#[derive(Clone, Copy)]
+struct Blocks<'a> {
+    scores: &'a [f32],
+    maxima: &'a [f32],
+    /// Blocks of 32 reference regions.
+    nb: usize,
+    /// Reference regions (the rest of the last block is padding).
+    n_refs: usize,
+}
+
+/// For the 16 rows of `group` whose bits `rows_kept` sets, the reference regions `j` whose
+/// screened product is at least the row's screened maximum less its `slack`, appended to
+/// `refs` with the row beside each in `rows`. The maxima of 32 regions at a time come from
+/// the kernel, so only blocks holding a kept region are read.
 ///
 /// # Safety
-/// The processor must have AVX-512F.
+/// The processor must have AVX-512F; the group's rows are inside `blocks`, `slack` holds 16
+/// values.
 #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
 #[allow(unsafe_code)]
 #[target_feature(enable = "avx512f")]
 unsafe fn undecided_avx512(
-    s: &[f32],
-    slack: f32,
-    row: u32,
+    blocks: Blocks<'_>,
+    group: usize,
+    rows_kept: u16,
+    slack: &[f32],
     rows: &mut Vec<u32>,
     refs: &mut Vec<u32>,
 ) {
     use std::arch::x86_64::*;
-    let n = s.len();
-    let p = s.as_ptr();
-    let mut tops = [_mm512_set1_ps(f32::NEG_INFINITY); 4];
-    let mut i = 0;
-    // SAFETY (every load below): the offsets stay inside `s`, or the mask covers only values
-    // i..n of it.
-    while i + 64 <= n {
-        for (k, top) in tops.iter_mut().enumerate() {
-            *top = _mm512_max_ps(*top, unsafe { _mm512_loadu_ps(p.add(i + 16 * k)) });
-        }
-        i += 64;
+    if rows_kept == 0 {
+        return;
     }
-    while i < n {
-        let mask = crate::lanes::tail_mask(n - i);
-        let v = unsafe { _mm512_maskz_loadu_ps(mask, p.add(i)) };
-        tops[0] = _mm512_mask_max_ps(tops[0], mask, tops[0], v);
-        i += 16;
-    }
-    let top = _mm512_max_ps(
-        _mm512_max_ps(tops[0], tops[1]),
-        _mm512_max_ps(tops[2], tops[3]),
-    );
-    let threshold = _mm512_set1_ps(_mm512_reduce_max_ps(top) - slack);
-    let lanes = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-    let mut keep_from = |i: usize, keep: u16| {
-        let at = _mm512_add_epi32(lanes, _mm512_set1_epi32(i as i32));
-        let kept = keep.count_ones() as usize;
-        refs.reserve(16);
-        // SAFETY: the store writes `kept` ≤ 16 indices past the end, inside the room just
-        // reserved, and the length then counts exactly the indices written.
-        unsafe {
-            _mm512_mask_compressstoreu_epi32(refs.as_mut_ptr().add(refs.len()).cast(), keep, at);
-            refs.set_len(refs.len() + kept);
-        }
-        rows.extend(std::iter::repeat_n(row, kept));
-    };
-    // Most values are ruled out, and a compressing store is slow: four vectors are compared
-    // at once and stored only where one keeps something.
-    let mut i = 0;
-    while i + 64 <= n {
-        let keep: [u16; 4] = std::array::from_fn(|k| {
-            let v = unsafe { _mm512_loadu_ps(p.add(i + 16 * k)) };
-            _mm512_cmp_ps_mask::<_CMP_GE_OQ>(v, threshold)
+    let Blocks {
+        scores,
+        maxima,
+        nb,
+        n_refs,
+    } = blocks;
+    let (row_block, half) = (group / 2, group % 2);
+    let maxima_at = |b: usize| (row_block * nb + b) * 32 + 16 * half;
+    assert!(maxima_at(nb - 1) + 16 <= maxima.len() && slack.len() == 16);
+    assert!((row_block * nb + nb) * 1024 <= scores.len());
+    // SAFETY (every load below): the offsets stay inside `maxima`, `slack` and `scores`, as
+    // the assertions above check.
+    let mut top = _mm512_set1_ps(f32::NEG_INFINITY);
+    for b in 0..nb {
+        top = _mm512_max_ps(top, unsafe {
+            _mm512_loadu_ps(maxima.as_ptr().add(maxima_at(b)))
         });
-        if keep.iter().any(|&k| k != 0) {
-            for (k, &mask) in keep.iter().enumerate() {
-                if mask != 0 {
-                    keep_from(i + 16 * k, mask);
+    }
+    let threshold = _mm512_sub_ps(top, unsafe { _mm512_loadu_ps(slack.as_ptr()) });
+    let mut thresholds = [0f32; 16];
+    unsafe { _mm512_storeu_ps(thresholds.as_mut_ptr(), threshold) };
+    let lanes = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    for b in 0..nb {
+        let block_max = unsafe { _mm512_loadu_ps(maxima.as_ptr().add(maxima_at(b))) };
+        let mut hit = _mm512_mask_cmp_ps_mask::<_CMP_GE_OQ>(rows_kept, block_max, threshold);
+        while hit != 0 {
+            let r = hit.trailing_zeros() as usize;
+            hit &= hit - 1;
+            let line = (row_block * nb + b) * 1024 + (16 * half + r) * 32;
+            let at_least = _mm512_set1_ps(thresholds[r]);
+            for part in 0..2 {
+                let first = 32 * b + 16 * part;
+                let valid = crate::lanes::tail_mask(n_refs.saturating_sub(first));
+                let v = unsafe { _mm512_loadu_ps(scores.as_ptr().add(line + 16 * part)) };
+                let keep = _mm512_mask_cmp_ps_mask::<_CMP_GE_OQ>(valid, v, at_least);
+                if keep == 0 {
+                    continue;
                 }
+                let at = _mm512_add_epi32(lanes, _mm512_set1_epi32(first as i32));
+                let kept = keep.count_ones() as usize;
+                refs.reserve(16);
+                // SAFETY: the store writes `kept` ≤ 16 indices past the end, inside the room
+                // just reserved, and the length then counts exactly the indices written.
+                unsafe {
+                    _mm512_mask_compressstoreu_epi32(
+                        refs.as_mut_ptr().add(refs.len()).cast(),
+                        keep,
+                        at,
+                    );
+                    refs.set_len(refs.len() + kept);
+                }
+                rows.extend(std::iter::repeat_n((16 * group + r) as u32, kept));
             }
         }
-        i += 64;
-    }
-    while i < n {
-        let mask = crate::lanes::tail_mask(n - i);
-        let v = unsafe { _mm512_maskz_loadu_ps(mask, p.add(i)) };
-        let keep = _mm512_mask_cmp_ps_mask::<_CMP_GE_OQ>(mask, v, threshold);
-        if keep != 0 {
-            keep_from(i, keep);
-        }
-        i += 16;
     }
 }
 
