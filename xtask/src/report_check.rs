@@ -156,6 +156,83 @@ pub fn check(results: &Path) -> Result<usize> {
     Ok(checked)
 }
 
+/// Checks `results/costs.json` for techniques that read one network: every dataset lists at
+/// least `min_passes` shared passes of two or more techniques, each technique of a pass names
+/// the others in `shares_pass_with`, and fusing everything costs that pass once (so less than
+/// every technique's own describing and matching summed). Returns the passes checked.
+pub fn check_costs(results: &Path, min_passes: usize) -> Result<usize> {
+    let path = results.join("costs.json");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let costs: Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    let mut checked = 0;
+    for d in costs["datasets"].as_array().into_iter().flatten() {
+        let at = || format!("{}: dataset {}", path.display(), d["dataset"]);
+        let passes = d["shared_passes"].as_array().cloned().unwrap_or_default();
+        ensure!(
+            passes.len() >= min_passes,
+            "{}: {} shared passes, expected at least {min_passes}",
+            at(),
+            passes.len()
+        );
+        let techniques = d["techniques"].as_array().cloned().unwrap_or_default();
+        let total = |t: &Value| {
+            t["describe_ms"].as_f64().unwrap_or(0.0) + t["match_ms"].as_f64().unwrap_or(0.0)
+        };
+        let mut saved = 0.0;
+        for pass in &passes {
+            let names: Vec<&str> = pass["techniques"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(Value::as_str)
+                .collect();
+            let pass_ms = pass["describe_ms"].as_f64().unwrap_or(0.0);
+            ensure!(
+                names.len() >= 2 && pass_ms > 0.0,
+                "{}: a shared pass {pass}",
+                at()
+            );
+            for name in &names {
+                let t = techniques
+                    .iter()
+                    .find(|t| t["technique"] == *name)
+                    .with_context(|| format!("{}: {name} of a shared pass has no cost", at()))?;
+                let partners: Vec<&str> = t["shares_pass_with"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .filter_map(Value::as_str)
+                    .collect();
+                let others: Vec<&str> = names.iter().copied().filter(|n| n != name).collect();
+                ensure!(
+                    partners == others,
+                    "{}: {name} shares its pass with {partners:?}, not {others:?}",
+                    at()
+                );
+                saved += t["describe_ms"].as_f64().unwrap_or(0.0);
+            }
+            saved -= pass_ms;
+            checked += 1;
+        }
+        let all = d["strategies"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .find(|s| s["strategy"] == "all-fused")
+            .and_then(|s| s["ms"].as_f64())
+            .with_context(|| format!("{}: no cost of all-fused", at()))?;
+        let every: f64 = techniques.iter().map(total).sum();
+        ensure!(
+            (all - (every - saved)).abs() <= 1e-9 * every.max(1.0),
+            "{}: all-fused costs {all} ms, not every technique's {every} ms less the {saved} ms its shared passes save",
+            at()
+        );
+    }
+    Ok(checked)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -208,5 +285,41 @@ mod tests {
             format!("{err:#}").contains("ours − \"base\" = 0.2 outside its interval"),
             "{err:#}"
         );
+    }
+
+    /// A costs.json of one dataset: `b` alone, `x` and `y` from one pass of 7 ms; fusing all
+    /// costs `all_ms`.
+    fn costs(all_ms: f64, partners_of_x: &[&str]) -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        let costs = serde_json::json!({"datasets": [{
+            "dataset": "d",
+            "techniques": [
+                {"technique": "b", "describe_ms": 1.0, "match_ms": 0.5, "source": "measured"},
+                {"technique": "x", "describe_ms": 5.0, "match_ms": 0.5, "source": "measured",
+                 "shares_pass_with": partners_of_x},
+                {"technique": "y", "describe_ms": 6.0, "match_ms": 0.5, "source": "measured",
+                 "shares_pass_with": ["x"]},
+            ],
+            "classifier_ms": 0.1,
+            "shared_passes": [{"techniques": ["x", "y"], "describe_ms": 7.0}],
+            "strategies": [{"strategy": "all-fused", "ms": all_ms}],
+        }]});
+        std::fs::write(dir.path().join("costs.json"), costs.to_string()).unwrap();
+        dir
+    }
+
+    #[test]
+    fn a_shared_pass_must_be_counted_once() {
+        // 1.5 + 0.5 + 0.5 + 7 = 9.5, where the passes apart would cost 13.5.
+        assert_eq!(check_costs(costs(9.5, &["y"]).path(), 1).unwrap(), 1);
+        let err = check_costs(costs(13.5, &["y"]).path(), 1).unwrap_err();
+        assert!(err.to_string().contains("less the 4 ms"), "{err}");
+        let err = check_costs(costs(9.5, &[]).path(), 1).unwrap_err();
+        assert!(
+            err.to_string().contains("x shares its pass with []"),
+            "{err}"
+        );
+        let err = check_costs(costs(9.5, &["y"]).path(), 2).unwrap_err();
+        assert!(err.to_string().contains("expected at least 2"), "{err}");
     }
 }

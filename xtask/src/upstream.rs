@@ -112,6 +112,9 @@ pub fn run(root: &Path, shared: &Path) -> Result<()> {
     println!("upstream-check: report.json is byte-identical from the mirror and from upstream");
     let checked = crate::report_check::check(&mirror.results)?;
     println!("upstream-check: default's report: {checked} intervals, each holding its estimate");
+    // resnet-s1, -s2, -s3 and -s2-vlad are outputs of one network, described in one pass.
+    let passes = crate::report_check::check_costs(&mirror.results, 1)?;
+    println!("upstream-check: default's costs: {passes} shared network passes, each counted once");
 
     let spedtest = from_upstream("vpr-bench-spedtest");
     stages::run_all(&spedtest, &stages::experiment("vpr-bench-spedtest")?)?;

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use vpr_data::DatasetRole;
 use vpr_labels::TableOne;
 
-use crate::cost::{StrategyCost, TechniqueCost};
+use crate::cost::{SharedPass, StrategyCost, TechniqueCost};
 use crate::gate::Fallback;
 use crate::stats::PairedDifference;
 use crate::strategies::{COMPARED, Comparison, Row, RowKind, Strategy, TableTwo};
@@ -56,6 +56,9 @@ pub struct DatasetCosts {
     pub techniques: Vec<TechniqueCost>,
     /// Milliseconds for the classifier's features and forward pass of one query.
     pub classifier_ms: f64,
+    /// The network passes that describe several of the techniques at once.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub shared_passes: Vec<SharedPass>,
     /// Each strategy's cost per query.
     pub strategies: Vec<StrategyCost>,
 }
@@ -398,6 +401,38 @@ fn pr_table(out: &mut String, t: &TableTwo, rows: &[Row]) {
     }
 }
 
+/// The network passes that describe several techniques at once, with their cost per query on
+/// each dataset (nothing when no technique shares one).
+fn shared_pass_lines(out: &mut String, costs: &Costs) {
+    let mut passes: Vec<&[String]> = Vec::new();
+    for d in &costs.datasets {
+        for p in &d.shared_passes {
+            if !passes.contains(&p.techniques.as_slice()) {
+                passes.push(&p.techniques);
+            }
+        }
+    }
+    for techniques in passes {
+        let per_dataset: Vec<String> = costs
+            .datasets
+            .iter()
+            .filter_map(|d| {
+                let p = d
+                    .shared_passes
+                    .iter()
+                    .find(|p| p.techniques == techniques)?;
+                Some(format!("{} {:.2}", d.dataset, p.describe_ms))
+            })
+            .collect();
+        let _ = writeln!(
+            out,
+            "\nOne pass of their network describes {} together (ms per query: {}); a strategy that runs several of them counts the pass once. The figures above are each technique's pass alone.",
+            techniques.join(", "),
+            per_dataset.join(", ")
+        );
+    }
+}
+
 /// The online run's rows: each strategy's Recall@1 and per-query time.
 fn online_table(out: &mut String, online: &Online) {
     let _ = writeln!(out, "\n## Online path (`vpr localize --compare`)\n");
@@ -570,6 +605,7 @@ pub fn markdown(
                 .collect();
             let _ = writeln!(out, "| {} | {} |", d.dataset, cells.join(" | "));
         }
+        shared_pass_lines(&mut out, costs);
     }
 
     if let Some(online) = online {

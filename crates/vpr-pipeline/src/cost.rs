@@ -8,7 +8,7 @@ use ndarray::s;
 use serde_json::json;
 use vpr_classifier::Classifier;
 use vpr_data::read_precomputed;
-use vpr_eval::cost::{OursRun, TechniqueCost, strategy_costs};
+use vpr_eval::cost::{OursRun, SharedPass, TechniqueCost, strategy_costs};
 use vpr_eval::report::{Costs, DatasetCosts};
 use vpr_eval::strategies::TableTwo;
 use vpr_project::ArtifactKey;
@@ -62,6 +62,7 @@ impl Pipeline {
                 describe_ms: stored.encode_seconds * 1e3,
                 match_ms: stored.match_seconds * sd.ds.n_refs() as f64 * 1e3,
                 source: "vpr-bench".into(),
+                shares_pass_with: Vec::new(),
             });
         }
         let key = ArtifactKey::new(
@@ -115,7 +116,60 @@ impl Pipeline {
             describe_ms,
             match_ms,
             source: "measured".into(),
+            shares_pass_with: Vec::new(),
         })
+    }
+
+    /// What describing one query of `sd` with all of `group` (techniques that read one
+    /// network) in one pass costs: from the store, else measured and stored.
+    pub fn shared_pass_cost(
+        &self,
+        sd: &StageDataset,
+        group: &[(&str, &Built)],
+    ) -> Result<SharedPass> {
+        let names: Vec<String> = group.iter().map(|(n, _)| (*n).to_owned()).collect();
+        let key = ArtifactKey::new(
+            sd.ds.name(),
+            &names.join("+"),
+            "pass-cost",
+            &json!({
+                "version": COST_VERSION,
+                "techniques": group.iter().map(|(_, b)| b.fingerprint()).collect::<Vec<_>>(),
+                "dataset": sd.checksum,
+            }),
+        );
+        if let Some(bytes) = self.store().load_bytes(&key, "json")? {
+            return serde_json::from_slice(&bytes).map_err(|e| PipelineError::Stored {
+                path: self.store().path(&key, "json"),
+                reason: format!("not a shared pass's cost: {e}"),
+            });
+        }
+        let techniques = group
+            .iter()
+            .map(|(n, b)| b.technique(n))
+            .collect::<Result<Vec<_>>>()?;
+        let queries = sample(sd.ds.n_queries());
+        let images = queries
+            .iter()
+            .map(|&q| Ok((q, vpr_data::dataset::load_image(&sd.ds.queries()[q])?)))
+            .collect::<Result<std::collections::BTreeMap<_, _>>>()?;
+        let describe_ms = median_ms(&queries, |q| {
+            drop(vpr_descriptors::describe_together(
+                &techniques,
+                &images[&q],
+            )?);
+            Ok(())
+        })?;
+        let pass = SharedPass {
+            techniques: names,
+            describe_ms,
+        };
+        let bytes = serde_json::to_vec_pretty(&pass).map_err(|e| PipelineError::Json {
+            what: "a shared pass's cost",
+            reason: e.to_string(),
+        })?;
+        self.store().save_bytes(&key, "json", &bytes)?;
+        Ok(pass)
     }
 }
 
@@ -156,8 +210,35 @@ impl ExperimentRun<'_> {
         Ok(ms)
     }
 
+    /// The experiment's techniques (base and candidates) that read one network, two or more
+    /// a group, in the experiment's order; precomputed imports share nothing.
+    fn pass_groups(&self) -> Vec<Vec<(&str, &Built)>> {
+        let exp = &self.experiment;
+        let names: Vec<&str> = [&exp.base]
+            .into_iter()
+            .chain(&exp.candidates)
+            .map(|t| t.name.as_str())
+            .collect();
+        let mut groups: Vec<Vec<(&str, &Built)>> = Vec::new();
+        for &name in &names {
+            if groups.iter().flatten().any(|(n, _)| *n == name) {
+                continue;
+            }
+            let partners = self.techniques.network_partners(name);
+            let group: Vec<(&str, &Built)> = names
+                .iter()
+                .filter_map(|n| partners.iter().find(|(p, _)| p == n).copied())
+                .collect();
+            if group.len() > 1 {
+                groups.push(group);
+            }
+        }
+        groups
+    }
+
     /// What `costs.json` holds: every technique's measured cost per query on every dataset, the
-    /// classifier's, and each strategy's from them.
+    /// classifier's, and each strategy's from them (a shared network pass counted once where a
+    /// strategy runs several of its techniques).
     pub fn costs(
         &self,
         data: &[DatasetData<'_>],
@@ -174,10 +255,22 @@ impl ExperimentRun<'_> {
             .zip(table.all_rows())
             .zip(&table.traces)
             .map(|((d, row), trace)| {
-                let measured = techniques
+                let mut measured = techniques
                     .iter()
                     .map(|t| self.pipeline.technique_cost(d.sd, &t.name, self.built(t)?))
                     .collect::<Result<Vec<_>>>()?;
+                let groups = self.pass_groups();
+                let shared_passes = groups
+                    .iter()
+                    .map(|g| self.pipeline.shared_pass_cost(d.sd, g))
+                    .collect::<Result<Vec<_>>>()?;
+                for (cost, t) in measured.iter_mut().zip(&techniques) {
+                    cost.shares_pass_with = shared_passes
+                        .iter()
+                        .filter(|p| p.techniques.contains(&t.name))
+                        .flat_map(|p| p.techniques.iter().filter(|n| **n != t.name).cloned())
+                        .collect();
+                }
                 let classifier_ms = self.classifier_cost(model, d)?;
                 let specific = position(row.dataset_pair.as_deref().unwrap_or_default());
                 Ok(DatasetCosts {
@@ -186,6 +279,7 @@ impl ExperimentRun<'_> {
                         &table.strategies,
                         &measured[0],
                         &measured[1..],
+                        &shared_passes,
                         average,
                         specific,
                         OursRun {
@@ -198,6 +292,7 @@ impl ExperimentRun<'_> {
                     ),
                     techniques: measured,
                     classifier_ms,
+                    shared_passes,
                 })
             })
             .collect::<Result<_>>()?;
