@@ -792,7 +792,6 @@ pub(crate) mod amx {
             );
             let c = aligned(c, np * kp);
             let config = Config::new();
-            let c_stride = kp * 4;
             // SAFETY: `available` holds (a `Tiles` exists only then), so the processor has
             // AMX-TILE and AMX-BF16 and Linux saves this thread's tile state. Every load reads
             // 16 rows of 64 bytes inside `a` (rows r0..r0+32 ≤ np, bytes 64q..64q+64 ≤ 2dp) or
@@ -804,18 +803,7 @@ pub(crate) mod amx {
                 for r0 in (0..np).step_by(2 * TILE) {
                     for b0 in (0..kp / TILE).step_by(2) {
                         self.multiply_block(a.as_ptr().add(r0 * dp), b0 / 2);
-                        let c0 = c.as_mut_ptr().add(r0 * kp + b0 * TILE);
-                        let c1 = c0.add(TILE * kp);
-                        asm!(
-                            "tilestored [{c0} + {s}*1], tmm0",
-                            "tilestored [{c0} + {s}*1 + 64], tmm1",
-                            "tilestored [{c1} + {s}*1], tmm2",
-                            "tilestored [{c1} + {s}*1 + 64], tmm3",
-                            c0 = in(reg) c0,
-                            c1 = in(reg) c1,
-                            s = in(reg) c_stride,
-                            options(nostack)
-                        );
+                        store_block(c.as_mut_ptr().add(r0 * kp + b0 * TILE), kp);
                     }
                 }
                 asm!("tilerelease", options(nostack, nomem));
@@ -867,17 +855,7 @@ pub(crate) mod amx {
                         self.multiply_block(a.as_ptr().add(r0 * BLOCK * dp), b);
                         let at = r0 * nb + b;
                         let c0 = scores.as_mut_ptr().add(at * BLOCK * BLOCK);
-                        let c1 = c0.add(TILE * BLOCK);
-                        asm!(
-                            "tilestored [{c0} + {s}*1], tmm0",
-                            "tilestored [{c0} + {s}*1 + 64], tmm1",
-                            "tilestored [{c1} + {s}*1], tmm2",
-                            "tilestored [{c1} + {s}*1 + 64], tmm3",
-                            c0 = in(reg) c0,
-                            c1 = in(reg) c1,
-                            s = in(reg) BLOCK * 4,
-                            options(nostack)
-                        );
+                        store_block(c0, BLOCK);
                         // Read back at once, from the first-level cache (measured faster
                         // than a block later, behind the next block's products).
                         block_row_maxima(
@@ -949,6 +927,29 @@ pub(crate) mod amx {
                     }
                 }
             }
+        }
+    }
+
+    /// Stores tiles 0–3 ([`Tiles::multiply_block`]'s 32 × 32 products) at `c`, rows `stride`
+    /// values apart: 0 and 1 side by side in the first 16 rows, 2 and 3 in the next 16.
+    ///
+    /// # Safety
+    /// The tile configuration of [`Config`] is loaded, and `c` has room for 32 rows of 32
+    /// values at that stride.
+    #[inline(always)]
+    unsafe fn store_block(c: *mut f32, stride: usize) {
+        // SAFETY: every store writes 16 rows of 64 bytes inside the room the caller gives.
+        unsafe {
+            asm!(
+                "tilestored [{c0} + {s}*1], tmm0",
+                "tilestored [{c0} + {s}*1 + 64], tmm1",
+                "tilestored [{c1} + {s}*1], tmm2",
+                "tilestored [{c1} + {s}*1 + 64], tmm3",
+                c0 = in(reg) c,
+                c1 = in(reg) c.add(TILE * stride),
+                s = in(reg) stride * 4,
+                options(nostack)
+            );
         }
     }
 

@@ -47,6 +47,21 @@ fn median_ms(queries: &[usize], mut f: impl FnMut(usize) -> Result<()>) -> Resul
     Ok(times.get(times.len() / 2).copied().unwrap_or(0.0))
 }
 
+/// The sampled queries of `sd` ([`sample`]) and their images, decoded before any timing.
+fn sampled_queries(
+    sd: &StageDataset,
+) -> Result<(
+    Vec<usize>,
+    std::collections::BTreeMap<usize, image::DynamicImage>,
+)> {
+    let queries = sample(sd.ds.n_queries());
+    let images = queries
+        .iter()
+        .map(|&q| Ok((q, vpr_data::dataset::load_image(&sd.ds.queries()[q])?)))
+        .collect::<Result<_>>()?;
+    Ok((queries, images))
+}
+
 impl Pipeline {
     /// What technique `name` costs per query on `sd`: from the store, else measured and stored.
     pub fn technique_cost(
@@ -75,30 +90,36 @@ impl Pipeline {
                 "dataset": sd.checksum,
             }),
         );
-        if let Some(bytes) = self.store().load_bytes(&key, "json")? {
+        self.kept_json(&key, "a technique cost", || self.measure(sd, name, built))
+    }
+
+    /// The JSON value kept under `key` (`what` names it in errors), else `compute`'s, kept.
+    fn kept_json<T: serde::Serialize + serde::de::DeserializeOwned>(
+        &self,
+        key: &ArtifactKey,
+        what: &'static str,
+        compute: impl FnOnce() -> Result<T>,
+    ) -> Result<T> {
+        if let Some(bytes) = self.store().load_bytes(key, "json")? {
             return serde_json::from_slice(&bytes).map_err(|e| PipelineError::Stored {
-                path: self.store().path(&key, "json"),
-                reason: format!("not a technique cost: {e}"),
+                path: self.store().path(key, "json"),
+                reason: format!("not {what}: {e}"),
             });
         }
-        let cost = self.measure(sd, name, built)?;
-        let bytes = serde_json::to_vec_pretty(&cost).map_err(|e| PipelineError::Json {
-            what: "a technique cost",
+        let value = compute()?;
+        let bytes = serde_json::to_vec_pretty(&value).map_err(|e| PipelineError::Json {
+            what,
             reason: e.to_string(),
         })?;
-        self.store().save_bytes(&key, "json", &bytes)?;
-        Ok(cost)
+        self.store().save_bytes(key, "json", &bytes)?;
+        Ok(value)
     }
 
     /// [`Pipeline::technique_cost`] measured: describing a sampled query, then matching its
     /// descriptor against every reference.
     fn measure(&self, sd: &StageDataset, name: &str, built: &Built) -> Result<TechniqueCost> {
         let technique = built.technique(name)?;
-        let queries = sample(sd.ds.n_queries());
-        let images = queries
-            .iter()
-            .map(|&q| Ok((q, vpr_data::dataset::load_image(&sd.ds.queries()[q])?)))
-            .collect::<Result<std::collections::BTreeMap<_, _>>>()?;
+        let (queries, images) = sampled_queries(sd)?;
         // One query at a time, as the online path describes it (a network's batch of one).
         let describe_ms = median_ms(&queries, |q| {
             drop(technique.describe(&images[&q])?);
@@ -138,38 +159,24 @@ impl Pipeline {
                 "dataset": sd.checksum,
             }),
         );
-        if let Some(bytes) = self.store().load_bytes(&key, "json")? {
-            return serde_json::from_slice(&bytes).map_err(|e| PipelineError::Stored {
-                path: self.store().path(&key, "json"),
-                reason: format!("not a shared pass's cost: {e}"),
-            });
-        }
-        let techniques = group
-            .iter()
-            .map(|(n, b)| b.technique(n))
-            .collect::<Result<Vec<_>>>()?;
-        let queries = sample(sd.ds.n_queries());
-        let images = queries
-            .iter()
-            .map(|&q| Ok((q, vpr_data::dataset::load_image(&sd.ds.queries()[q])?)))
-            .collect::<Result<std::collections::BTreeMap<_, _>>>()?;
-        let describe_ms = median_ms(&queries, |q| {
-            drop(vpr_descriptors::describe_together(
-                &techniques,
-                &images[&q],
-            )?);
-            Ok(())
-        })?;
-        let pass = SharedPass {
-            techniques: names,
-            describe_ms,
-        };
-        let bytes = serde_json::to_vec_pretty(&pass).map_err(|e| PipelineError::Json {
-            what: "a shared pass's cost",
-            reason: e.to_string(),
-        })?;
-        self.store().save_bytes(&key, "json", &bytes)?;
-        Ok(pass)
+        self.kept_json(&key, "a shared pass's cost", || {
+            let techniques = group
+                .iter()
+                .map(|(n, b)| b.technique(n))
+                .collect::<Result<Vec<_>>>()?;
+            let (queries, images) = sampled_queries(sd)?;
+            let describe_ms = median_ms(&queries, |q| {
+                drop(vpr_descriptors::describe_together(
+                    &techniques,
+                    &images[&q],
+                )?);
+                Ok(())
+            })?;
+            Ok(SharedPass {
+                techniques: names,
+                describe_ms,
+            })
+        })
     }
 }
 
