@@ -1,0 +1,145 @@
+//! Sequence matching over similarity matrices: a robot's queries arrive as a stream of frames,
+//! and a place seen in one frame is near the place seen in the next. Two methods, both on any
+//! queries × references similarity matrix (one technique's, or a fusion's), whole or streamed a
+//! block of queries at a time:
+//!
+//! - [`seqslam`]: SeqSLAM (Milford and Wyeth, ICRA 2012) as OpenSeqSLAM (Sünderhauf, 2013)
+//!   computes it: each query's differences contrast-enhanced over a window of references, then
+//!   the straight line of lowest summed difference through every reference at a range of
+//!   speeds;
+//! - [`hmm`]: the hidden Markov model of multi-process fusion (Hausler, Jacobson and Milford,
+//!   RA-L 2019): the (fused, normalised) scores as observations, transitions within a window of
+//!   reference steps, Viterbi decoding, and an online variant that decides each query a bounded
+//!   number of frames late.
+//!
+//! Both return [`Matches`]: the decoded reference of every query and a score for every
+//! reference (higher is better), so that Recall@N ranks references by the sequence evidence.
+//!
+//! # Example
+//!
+//! A route traversed twice, the second time with one frame whose best single-frame match is
+//! wrong; the sequence puts it back on the route:
+//!
+//! ```
+//! use ndarray::Array2;
+//! use vpr_sequence::hmm::HmmParams;
+//! use vpr_sequence::seqslam::SeqSlamParams;
+//!
+//! // Query q matches reference q, except that query 4 looks most like reference 9.
+//! let mut s = Array2::from_shape_fn((9, 12), |(q, r)| if q == r { 1.0f32 } else { 0.0 });
+//! s[[4, 9]] = 2.0;
+//! let hmm = HmmParams::default().validate()?.run(s.view())?;
+//! assert_eq!(hmm.matched, (0..9).collect::<Vec<_>>());
+//! let seqslam = SeqSlamParams { frames: 5, ..SeqSlamParams::default() }.validate()?;
+//! assert_eq!(seqslam.run(s.view())?.matched[4], 4);
+//! # Ok::<(), vpr_sequence::SequenceError>(())
+//! ```
+
+use ndarray::{Array2, ArrayView1};
+
+pub mod hmm;
+pub mod seqslam;
+
+/// What can go wrong while matching sequences.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SequenceError {
+    /// A parameter is out of its range.
+    #[error("sequence parameter `{field}` {reason}")]
+    Param {
+        /// The parameter.
+        field: &'static str,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A block of queries has another number of references than the blocks before it.
+    #[error("a block of queries has {got} references, the blocks before it {expected}")]
+    References {
+        /// References in the block.
+        got: usize,
+        /// References in the earlier blocks.
+        expected: usize,
+    },
+    /// A score is NaN or infinite.
+    #[error("query {query} has a non-finite score for reference {ref_idx}")]
+    NonFinite {
+        /// The query (its row in the whole stream).
+        query: usize,
+        /// The reference.
+        ref_idx: usize,
+    },
+}
+
+/// The result of a sequence method over a stream of queries.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Matches {
+    /// Per query, the reference the sequence decodes it to.
+    pub matched: Vec<usize>,
+    /// Per query and reference, the method's score (higher is better; `-inf` where the
+    /// method rules a reference out): queries × references, what Recall@N ranks.
+    pub scores: Array2<f32>,
+}
+
+/// One query's result, as the streamed methods hand them out.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MatchRow {
+    /// The query (its row in the whole stream).
+    pub query: usize,
+    /// The reference decoded.
+    pub matched: usize,
+    /// A score for every reference (see [`Matches::scores`]).
+    pub scores: Vec<f32>,
+}
+
+impl Matches {
+    /// Gathers streamed rows, in query order, for `n_refs` references.
+    pub fn from_rows(rows: Vec<MatchRow>, n_refs: usize) -> Self {
+        let mut scores = Array2::from_elem((rows.len(), n_refs), f32::NEG_INFINITY);
+        let mut matched = Vec::with_capacity(rows.len());
+        for (i, row) in rows.into_iter().enumerate() {
+            debug_assert_eq!(row.query, i, "rows come in query order");
+            scores
+                .row_mut(i)
+                .iter_mut()
+                .zip(&row.scores)
+                .for_each(|(o, &s)| *o = s);
+            matched.push(row.matched);
+        }
+        Matches { matched, scores }
+    }
+}
+
+/// The index of the highest value, ties to the lowest index (`0` for an empty row).
+pub(crate) fn argmax(values: &[f64]) -> usize {
+    let mut best = 0;
+    for (i, &v) in values.iter().enumerate() {
+        if v > values[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+/// `row` as f64, or the error naming the first non-finite score.
+pub(crate) fn finite_row(
+    row: ArrayView1<'_, f32>,
+    query: usize,
+) -> Result<Vec<f64>, SequenceError> {
+    row.iter()
+        .enumerate()
+        .map(|(ref_idx, &s)| {
+            if s.is_finite() {
+                Ok(f64::from(s))
+            } else {
+                Err(SequenceError::NonFinite { query, ref_idx })
+            }
+        })
+        .collect()
+}
+
+/// A parameter error.
+pub(crate) fn param(field: &'static str, reason: impl Into<String>) -> SequenceError {
+    SequenceError::Param {
+        field,
+        reason: reason.into(),
+    }
+}
