@@ -107,11 +107,13 @@ impl Hmm {
         prev: &[f64],
         obs: &[f64],
         out: &mut Vec<f64>,
-        from: Option<&mut Vec<u32>>,
+        mut from: Option<&mut Vec<u32>>,
     ) {
         let n = obs.len() as i64;
         out.clear();
-        let mut pointers = Vec::new();
+        if let Some(from) = from.as_deref_mut() {
+            from.clear();
+        }
         for j in 0..n {
             // Predecessors i with j − i in step_min..=step_max.
             let lo = (j - self.params.step_max).max(0);
@@ -124,10 +126,9 @@ impl Hmm {
                 }
             }
             out.push(obs[j as usize] + best.0);
-            pointers.push(best.1 as u32);
-        }
-        if let Some(from) = from {
-            *from = pointers;
+            if let Some(from) = from.as_deref_mut() {
+                from.push(best.1 as u32);
+            }
         }
     }
 
@@ -179,27 +180,30 @@ impl Hmm {
 
     /// Max-marginals of the rows of `window` (observations and forward scores, oldest first)
     /// given no observation after its last: the best path score through each state less the
-    /// best path's, oldest row first; and the states that maximise them.
-    fn window_rows(&self, window: &VecDeque<(Vec<f64>, Vec<f64>)>, first: usize) -> Vec<MatchRow> {
+    /// best path's, oldest row first; and the states that maximise them. With `first_only`,
+    /// the oldest row's alone.
+    fn window_rows(
+        &self,
+        window: &VecDeque<(Vec<f64>, Vec<f64>)>,
+        first: usize,
+        first_only: bool,
+    ) -> Vec<MatchRow> {
         let Some((last_obs, _)) = window.back() else {
             return Vec::new();
         };
-        let mut beta = vec![0.0; last_obs.len()];
-        let mut betas = vec![Vec::new(); window.len()];
+        let (mut beta, mut next) = (vec![0.0; last_obs.len()], Vec::new());
+        let mut rows = Vec::new();
         for k in (0..window.len()).rev() {
             if k + 1 < window.len() {
-                let mut next = Vec::new();
                 self.backward_step(&beta, &window[k + 1].0, &mut next);
-                beta = next;
+                std::mem::swap(&mut beta, &mut next);
             }
-            betas[k] = beta.clone();
+            if !first_only || k == 0 {
+                rows.push(marginal_row(first + k, &window[k].1, &beta));
+            }
         }
-        window
-            .iter()
-            .zip(betas)
-            .enumerate()
-            .map(|(k, ((_, alpha), beta))| marginal_row(first + k, alpha, &beta))
-            .collect()
+        rows.reverse();
+        rows
     }
 }
 
@@ -325,7 +329,7 @@ impl OnlineHmm<'_> {
             self.pushed += 1;
             if self.window.len() > self.hmm.params.lag {
                 // The oldest row's max-marginals given every query so far.
-                let decided = self.hmm.window_rows(&self.window, self.decided);
+                let decided = self.hmm.window_rows(&self.window, self.decided, true);
                 out.extend(decided.into_iter().next());
                 self.decided += 1;
                 self.window.pop_front();
@@ -336,7 +340,7 @@ impl OnlineHmm<'_> {
 
     /// Decides the queries still waiting, by every query given.
     pub fn finish(self) -> Vec<MatchRow> {
-        self.hmm.window_rows(&self.window, self.decided)
+        self.hmm.window_rows(&self.window, self.decided, false)
     }
 }
 

@@ -466,8 +466,10 @@ mod tests {
 
         #[test]
         fn reversing_the_queries_reverses_the_matches_under_mirrored_speeds(
-            n_queries in 1usize..40, n_refs in 1usize..40, seed in any::<u64>(),
+            n_queries in 1usize..40, n_refs in 3usize..40, seed in any::<u64>(),
         ) {
+            // Two references enhance to exactly ±1/√2, so their sums tie and the tie goes to
+            // the lower index, which reversal does not mirror: three or more.
             // Speeds −1, −0.5, 0, 0.5, 1: the set is its own mirror, exactly.
             let spec = SeqSlamParams { frames: 7, v_min: -1.0, v_max: 1.0, v_step: 0.5, ..SeqSlamParams::default() }
                 .validate()
@@ -481,8 +483,9 @@ mod tests {
 
         #[test]
         fn reversing_queries_and_references_mirrors_every_match(
-            n_queries in 1usize..40, n_refs in 1usize..40, seed in any::<u64>(),
+            n_queries in 1usize..40, n_refs in 3usize..40, seed in any::<u64>(),
         ) {
+            // Three or more references, as above.
             // The one reordering of the references that keeps a route a route.
             let spec = SeqSlamParams::default().validate().unwrap();
             let s = noise(n_queries, n_refs, seed);
