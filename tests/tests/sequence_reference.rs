@@ -1,6 +1,7 @@
-//! `vpr-sequence` against the plain numpy SeqSLAM and HMM of `tests/fixtures/sequence/generate.py`
-//! on nordland-trimmed's HOG matrix, computed here by the real `vpr similarity`: the same
-//! contrast-enhanced differences, sequence scores and matches, and the same Viterbi path.
+//! `vpr-sequence` against the plain numpy SeqSLAM and HMM of
+//! `tests/fixtures/sequence/generate.py` on nordland-trimmed's HOG matrix (`hog-128`), computed
+//! here by the real `vpr similarity`: the same contrast-enhanced differences, sequence scores and
+//! matches, and the same Viterbi path; then `vpr sequence` on it, and its errors.
 
 use std::fs;
 use std::path::Path;
@@ -36,7 +37,7 @@ fn seqslam_and_the_hmm_equal_the_numpy_reference_on_nordland_hog() {
             "--dataset",
             dataset.to_str().unwrap(),
             "--technique",
-            "hog",
+            "hog-128",
             "--out",
             "hog.npy",
         ],
@@ -118,6 +119,85 @@ fn seqslam_and_the_hmm_equal_the_numpy_reference_on_nordland_hog() {
         .map(|v| v.as_u64().unwrap() as usize)
         .collect();
     assert_eq!(hmm.matched, path);
+
+    // `vpr sequence` prints the Recall@1 of those matches, beside the single-frame one.
+    let ds = vpr_data::Dataset::open(&dataset).unwrap();
+    let recall_1 = |matched: &[usize]| {
+        let hits = matched
+            .iter()
+            .enumerate()
+            .filter(|&(q, c)| ds.ground_truth().correct(q).contains(c))
+            .count();
+        hits as f64 / matched.len() as f64
+    };
+    let printed = |method: &str| -> Value {
+        let out = run_vpr(
+            &[
+                "sequence",
+                "--dataset",
+                dataset.to_str().unwrap(),
+                "--similarity",
+                "hog.npy",
+                "--method",
+                method,
+                "--json",
+            ],
+            tmp.path(),
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let seqslam = printed("seqslam");
+    assert!(
+        (seqslam["sequence"]["recall@1"].as_f64().unwrap() - recall_1(&expected)).abs() < 1e-12
+    );
+    let hmm_printed = printed("hmm");
+    assert!(
+        (hmm_printed["sequence"]["recall@1"].as_f64().unwrap() - recall_1(&path)).abs() < 1e-12
+    );
+    let single: Vec<usize> = s
+        .outer_iter()
+        .map(|r| vpr_fusion::argmax(r).unwrap())
+        .collect();
+    assert!(
+        (seqslam["single_frame"]["recall@1"].as_f64().unwrap() - recall_1(&single)).abs() < 1e-12
+    );
+    // On this route both lift Recall@1 far above single frames.
+    assert!(
+        recall_1(&expected) > recall_1(&single) + 0.2 && recall_1(&path) > recall_1(&single) + 0.2
+    );
+    assert_eq!(seqslam["params"]["frames"], 11);
+
+    // Bad input names what is wrong.
+    let fails = |args: &[&str]| {
+        let out = vpr_tests::vpr_command(args, tmp.path()).output().unwrap();
+        assert!(!out.status.success(), "{args:?}");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let base = [
+        "sequence",
+        "--dataset",
+        dataset.to_str().unwrap(),
+        "--similarity",
+        "hog.npy",
+    ];
+    let err = fails(&[&base[..], &["--method", "seqslam", "--set", "frames=10"]].concat());
+    assert!(
+        err.contains("sequence parameter `frames` is 10, not an odd number"),
+        "{err}"
+    );
+    let err = fails(&[&base[..], &["--method", "hmm", "--set", "steps=3"]].concat());
+    assert!(err.contains("unknown field `steps`"), "{err}");
+    let corridor = shared.join("datasets/corridor");
+    let err = fails(&[
+        "sequence",
+        "--dataset",
+        corridor.to_str().unwrap(),
+        "--similarity",
+        "hog.npy",
+        "--method",
+        "hmm",
+    ]);
+    assert!(err.contains("hog.npy") && err.contains("1192"), "{err}");
 }
 
 fn hex(bytes: &[u8]) -> String {

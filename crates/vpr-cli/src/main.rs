@@ -35,6 +35,9 @@ enum Command {
     Similarity(cmd::similarity::SimilarityArgs),
     /// Fuse similarity matrices by multi-process fusion, streamed in blocks of queries.
     Fuse(cmd::fuse::FuseArgs),
+    /// Match sequences of queries (SeqSLAM, or multi-process fusion's HMM) over similarity
+    /// matrices, and their Recall@1/5/10 beside the single-frame ones.
+    Sequence(cmd::sequence::SequenceArgs),
     /// Multi-hot labels of which (base, candidate) fusions localise each query.
     Labels(cmd::labels::LabelsArgs),
     /// Train the complementarity classifier of an experiment (runs `vpr-train`, the one
@@ -64,6 +67,7 @@ fn main() -> ExitCode {
         Command::Import(c) => cmd::import::run(&ctx, c),
         Command::Recall(a) => cmd::recall::run(&ctx, a),
         Command::Fuse(a) => cmd::fuse::run(&ctx, a),
+        Command::Sequence(a) => cmd::sequence::run(&ctx, a),
         Command::Similarity(a) => cmd::similarity::run(&ctx, a),
         Command::Labels(a) => cmd::labels::run(&ctx, a),
         Command::Train(a) => cmd::train::run(&cli.global, a),

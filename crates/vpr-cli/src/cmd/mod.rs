@@ -11,6 +11,7 @@ pub mod localize;
 pub mod predict;
 pub mod recall;
 pub mod report;
+pub mod sequence;
 pub mod similarity;
 pub mod train;
 
@@ -80,4 +81,20 @@ pub fn write_json(
     vpr_data::atomic::write_atomic(path, |w| w.write_all(&bytes))?;
     ctx.say(format!("wrote {}", path.display()));
     Ok(())
+}
+
+/// Parses `key=value` overrides: the value as a TOML value, else as a string.
+pub(crate) fn parse_overrides(sets: &[String]) -> anyhow::Result<toml::Table> {
+    let mut table = toml::Table::new();
+    for set in sets {
+        let (key, value) = set
+            .split_once('=')
+            .ok_or_else(|| anyhow::anyhow!("--set `{set}`: expected key=value"))?;
+        let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_owned()));
+        table.insert(key.trim().to_owned(), parsed);
+    }
+    Ok(table)
 }

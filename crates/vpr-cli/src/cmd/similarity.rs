@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context as _, Result};
+use anyhow::Result;
 use clap::Args;
 use vpr_data::npy;
 use vpr_pipeline::Training;
@@ -37,7 +37,7 @@ pub struct SimilarityArgs {
 pub fn run(ctx: &Context, args: SimilarityArgs) -> Result<()> {
     let manifests = ctx.manifests()?;
     let entry = manifests.technique(&args.technique)?;
-    let overrides = parse_overrides(&args.sets)?;
+    let overrides = super::parse_overrides(&args.sets)?;
     let pipeline = ctx.pipeline(args.vpr_bench.as_deref());
     let sd = pipeline.open_dataset_dir(&args.dataset, args.gaps.gaps())?;
     let ground_truth = sd.ds.ground_truth().path().to_owned();
@@ -60,20 +60,4 @@ pub fn run(ctx: &Context, args: SimilarityArgs) -> Result<()> {
         args.out.display()
     ));
     Ok(())
-}
-
-/// Parses `key=value` overrides: the value as a TOML value, else as a string.
-fn parse_overrides(sets: &[String]) -> Result<toml::Table> {
-    let mut table = toml::Table::new();
-    for set in sets {
-        let (key, value) = set
-            .split_once('=')
-            .with_context(|| format!("--set `{set}`: expected key=value"))?;
-        let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
-            .ok()
-            .and_then(|mut t| t.remove("v"))
-            .unwrap_or_else(|| toml::Value::String(value.to_owned()));
-        table.insert(key.trim().to_owned(), parsed);
-    }
-    Ok(table)
 }
