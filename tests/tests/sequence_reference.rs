@@ -107,11 +107,14 @@ fn seqslam_and_the_hmm_equal_the_numpy_reference_on_nordland_hog() {
     }
 
     let observations = vpr_fusion::fuse(&[s.view()]).unwrap();
-    let hmm = HmmParams::default()
-        .validate()
-        .unwrap()
-        .run(observations.view())
-        .unwrap();
+    let hmm = HmmParams {
+        step_min: 0,
+        ..HmmParams::default()
+    }
+    .validate()
+    .unwrap()
+    .run(observations.view())
+    .unwrap();
     let path: Vec<usize> = fixture["hmm"]["path"]
         .as_array()
         .unwrap()
@@ -130,27 +133,25 @@ fn seqslam_and_the_hmm_equal_the_numpy_reference_on_nordland_hog() {
             .count();
         hits as f64 / matched.len() as f64
     };
-    let printed = |method: &str| -> Value {
-        let out = run_vpr(
-            &[
-                "sequence",
-                "--dataset",
-                dataset.to_str().unwrap(),
-                "--similarity",
-                "hog.npy",
-                "--method",
-                method,
-                "--json",
-            ],
-            tmp.path(),
-        );
+    let printed = |extra: &[&str]| -> Value {
+        let dataset = dataset.to_str().unwrap();
+        let args = [
+            "sequence",
+            "--dataset",
+            dataset,
+            "--similarity",
+            "hog.npy",
+            "--json",
+        ];
+        let out = run_vpr(&[&args[..], extra].concat(), tmp.path());
         serde_json::from_slice(&out.stdout).unwrap()
     };
-    let seqslam = printed("seqslam");
+    let seqslam = printed(&["--method", "seqslam"]);
     assert!(
         (seqslam["sequence"]["recall@1"].as_f64().unwrap() - recall_1(&expected)).abs() < 1e-12
     );
-    let hmm_printed = printed("hmm");
+    // The reference decodes with steps 0..=2 (the default is 1..=2).
+    let hmm_printed = printed(&["--method", "hmm", "--set", "step_min=0"]);
     assert!(
         (hmm_printed["sequence"]["recall@1"].as_f64().unwrap() - recall_1(&path)).abs() < 1e-12
     );

@@ -16,9 +16,12 @@
 //! max-marginals of the queries so far; it keeps `lag + 1` rows, and with `lag` at least the
 //! stream's length it decides every query as [`Hmm::run`] does.
 //!
-//! The defaults (steps `0..=2`, a lag of 5) are this toolkit's choice for routes traversed in
-//! the same direction at up to twice the reference's frame rate; the paper sets the window per
-//! dataset.
+//! The defaults (steps `1..=2`, a lag of 5) are this toolkit's choice, not the paper's (which
+//! sets its window per dataset): the queries move forward along the reference route at one to
+//! two references per query (equal frame rates, or the query's faster). A window that lets the
+//! path stop (`step_min = 0`) lets it park on a reference that resembles every query: on
+//! gardens-point-thumbs with `hog-128`, Recall@1 0.03 with steps `0..=2` and 1.00 with `1..=2`
+//! (0.27 frame by frame). Set `step_min = 0` or below for queries slower than the references.
 
 use std::collections::VecDeque;
 
@@ -36,7 +39,7 @@ const MAX_LAG: usize = 100_000;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HmmParams {
-    /// Smallest step of the reference from one query to the next (0: the robot may stop).
+    /// Smallest step of the reference from one query to the next (1; 0 lets the path stop).
     pub step_min: i64,
     /// Largest step (2).
     pub step_max: i64,
@@ -47,7 +50,7 @@ pub struct HmmParams {
 impl Default for HmmParams {
     fn default() -> Self {
         HmmParams {
-            step_min: 0,
+            step_min: 1,
             step_max: 2,
             lag: 5,
         }
@@ -476,13 +479,13 @@ mod tests {
         fn a_noisy_diagonal_is_recovered_exactly(
             n_queries in 2usize..60, offset in 0usize..20, speed in 0usize..3, seed in any::<u64>(),
         ) {
-            // Speeds 0, 1 and 2 references per query, inside the default steps.
+            // Speeds 0, 1 and 2 references per query, inside steps 0..=2.
             let n_refs = offset + speed * n_queries + 5;
             let mut s = noise(n_queries, n_refs, seed) * 0.5;
             for q in 0..n_queries {
                 s[[q, offset + speed * q]] += 1.0;
             }
-            let m = HmmParams::default().validate().unwrap().run(s.view()).unwrap();
+            let m = hmm(0, 2, 0).run(s.view()).unwrap();
             let truth: Vec<usize> = (0..n_queries).map(|q| offset + speed * q).collect();
             prop_assert_eq!(&m.matched, &truth);
             // So does the online decoding, a few queries late.
@@ -505,11 +508,13 @@ mod tests {
 
         #[test]
         fn reversing_queries_and_references_mirrors_the_path(
-            n_queries in 1usize..40, n_refs in 1usize..30, seed in any::<u64>(),
+            n_queries in 1usize..30, n_refs in 1usize..60, seed in any::<u64>(),
         ) {
             let h = HmmParams::default().validate().unwrap();
             let s = noise(n_queries, n_refs, seed);
             let m = h.run(s.view()).unwrap();
+            // Steps of one or two need as many references as queries, less one.
+            prop_assume!(m.scores.row(0).iter().any(|v| v.is_finite()));
             let mirrored = h.run(s.slice(s![..;-1, ..;-1])).unwrap();
             let back: Vec<usize> = mirrored.matched.iter().rev().map(|&c| n_refs - 1 - c).collect();
             prop_assert_eq!(back, m.matched);
