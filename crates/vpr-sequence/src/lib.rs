@@ -35,7 +35,8 @@
 //! # Ok::<(), vpr_sequence::SequenceError>(())
 //! ```
 
-use ndarray::{Array2, ArrayView1};
+use ndarray::{Array2, ArrayView1, ArrayView2};
+use serde::{Deserialize, Serialize};
 
 pub mod hmm;
 pub mod seqslam;
@@ -108,6 +109,76 @@ impl Matches {
     }
 }
 
+/// A sequence method with its parameters, as manifests and `--set` give them: `method` names
+/// it, the other fields are its parameters (defaults filled in).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "method", rename_all = "kebab-case")]
+pub enum SequenceParams {
+    /// SeqSLAM.
+    Seqslam(seqslam::SeqSlamParams),
+    /// The HMM decoded over the whole stream.
+    Hmm(hmm::HmmParams),
+    /// The HMM decoded online, each query `lag` queries late.
+    HmmOnline(hmm::HmmParams),
+}
+
+impl SequenceParams {
+    /// Checks the method's parameters.
+    pub fn validate(&self) -> Result<Sequence, SequenceError> {
+        Ok(match self {
+            SequenceParams::Seqslam(p) => Sequence::Seqslam(p.validate()?),
+            SequenceParams::Hmm(p) => Sequence::Hmm(p.validate()?),
+            SequenceParams::HmmOnline(p) => Sequence::HmmOnline(p.validate()?),
+        })
+    }
+
+    /// The method's name, as `method` gives it.
+    pub fn method(&self) -> &'static str {
+        match self {
+            SequenceParams::Seqslam(_) => "seqslam",
+            SequenceParams::Hmm(_) => "hmm",
+            SequenceParams::HmmOnline(_) => "hmm-online",
+        }
+    }
+}
+
+/// A sequence method with checked parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Sequence {
+    /// SeqSLAM.
+    Seqslam(seqslam::SeqSlam),
+    /// The HMM decoded over the whole stream.
+    Hmm(hmm::Hmm),
+    /// The HMM decoded online.
+    HmmOnline(hmm::Hmm),
+}
+
+impl Sequence {
+    /// The parameters it was made from.
+    pub fn params(&self) -> SequenceParams {
+        match self {
+            Sequence::Seqslam(s) => SequenceParams::Seqslam(s.params().clone()),
+            Sequence::Hmm(h) => SequenceParams::Hmm(h.params().clone()),
+            Sequence::HmmOnline(h) => SequenceParams::HmmOnline(h.params().clone()),
+        }
+    }
+
+    /// Matches every query of `scores` (queries × references, in the order they were taken;
+    /// for the HMM, min–max normalised observations such as `vpr_fusion::fuse` gives).
+    pub fn run(&self, scores: ArrayView2<'_, f32>) -> Result<Matches, SequenceError> {
+        match self {
+            Sequence::Seqslam(s) => s.run(scores),
+            Sequence::Hmm(h) => h.run(scores),
+            Sequence::HmmOnline(h) => {
+                let mut online = h.online();
+                let mut rows = online.push(scores)?;
+                rows.extend(online.finish());
+                Ok(Matches::from_rows(rows, scores.ncols()))
+            }
+        }
+    }
+}
+
 /// The index of the highest value, ties to the lowest index (`0` for an empty row).
 pub(crate) fn argmax(values: &[f64]) -> usize {
     let mut best = 0;
@@ -141,5 +212,36 @@ pub(crate) fn param(field: &'static str, reason: impl Into<String>) -> SequenceE
     SequenceError::Param {
         field,
         reason: reason.into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_method_deserialises_from_its_name_and_parameters() {
+        let p: SequenceParams =
+            serde_json::from_str(r#"{"method": "seqslam", "frames": 21}"#).unwrap();
+        let SequenceParams::Seqslam(s) = &p else {
+            panic!("{p:?}")
+        };
+        assert_eq!((s.frames, s.window), (21, 10));
+        assert_eq!(p.method(), "seqslam");
+        let p: SequenceParams =
+            serde_json::from_str(r#"{"method": "hmm-online", "lag": 2}"#).unwrap();
+        assert_eq!(
+            p,
+            SequenceParams::HmmOnline(hmm::HmmParams {
+                lag: 2,
+                ..Default::default()
+            })
+        );
+        assert_eq!(p.validate().unwrap().params(), p);
+        let err =
+            serde_json::from_str::<SequenceParams>(r#"{"method": "hmm", "steps": 3}"#).unwrap_err();
+        assert!(err.to_string().contains("unknown field `steps`"), "{err}");
+        let err = serde_json::from_str::<SequenceParams>(r#"{"method": "dtw"}"#).unwrap_err();
+        assert!(err.to_string().contains("unknown variant `dtw`"), "{err}");
     }
 }

@@ -9,9 +9,7 @@ use clap::{Args, ValueEnum};
 use serde::Serialize;
 use vpr_data::{Dataset, npy};
 use vpr_eval::RecallSummary;
-use vpr_sequence::Matches;
-use vpr_sequence::hmm::HmmParams;
-use vpr_sequence::seqslam::SeqSlamParams;
+use vpr_sequence::{Matches, SequenceParams};
 
 use crate::context::Context;
 
@@ -113,28 +111,19 @@ pub fn run(_ctx: &Context, args: SequenceArgs) -> Result<()> {
 /// The method's matches over `observations`, and its parameters as used.
 fn run_method(
     method: Method,
-    overrides: toml::Table,
+    mut overrides: toml::Table,
     observations: ndarray::ArrayView2<'_, f32>,
 ) -> Result<(Matches, serde_json::Value)> {
-    let bad = |e: toml::de::Error| anyhow::anyhow!("--set: {}", e.message());
-    Ok(match method {
-        Method::Seqslam => {
-            let params: SeqSlamParams = overrides.try_into().map_err(bad)?;
-            let m = params.validate()?.run(observations)?;
-            (m, serde_json::to_value(&params)?)
-        }
-        Method::Hmm | Method::HmmOnline => {
-            let params: HmmParams = overrides.try_into().map_err(bad)?;
-            let hmm = params.validate()?;
-            let m = if method == Method::Hmm {
-                hmm.run(observations)?
-            } else {
-                let mut online = hmm.online();
-                let mut rows = online.push(observations)?;
-                rows.extend(online.finish());
-                Matches::from_rows(rows, observations.ncols())
-            };
-            (m, serde_json::to_value(&params)?)
-        }
-    })
+    let name = serde_json::to_value(method)?;
+    let name = name.as_str().unwrap_or_default().to_owned();
+    overrides.insert("method".into(), toml::Value::String(name));
+    let params: SequenceParams = overrides
+        .try_into()
+        .map_err(|e: toml::de::Error| anyhow::anyhow!("--set: {}", e.message()))?;
+    let matches = params.validate()?.run(observations)?;
+    let mut shown = serde_json::to_value(&params)?;
+    if let Some(fields) = shown.as_object_mut() {
+        fields.remove("method");
+    }
+    Ok((matches, shown))
 }
