@@ -30,8 +30,12 @@ fn holds(interval: &Value, x: f64) -> Result<bool> {
     Ok(end("low")? <= x && x <= end("high")?)
 }
 
-/// Checks one row: its cells' intervals and its comparisons.
-fn check_row(table: &str, row: &Value) -> Result<()> {
+/// The strategies ours is compared with in the sequence rows (no dataset-specific pair).
+const SEQUENCE_COMPARED: [&str; 3] = ["base", "best-average-pair", "all-fused"];
+
+/// Checks a row's cells (each Recall@1 inside its interval) and its comparisons of ours (with
+/// `compared`, in order, each difference inside its interval, a p-value in [0, 1]).
+fn check_intervals(table: &str, row: &Value, compared: &[&str]) -> Result<()> {
     let name = row["name"].as_str().unwrap_or("?");
     let at = || format!("table `{table}`, row `{name}`");
     let cells = row["cells"]
@@ -57,8 +61,8 @@ fn check_row(table: &str, row: &Value) -> Result<()> {
         .filter_map(|c| c["against"].as_str())
         .collect();
     ensure!(
-        against == COMPARED,
-        "{}: ours compared with {against:?}, not {COMPARED:?}",
+        against == compared,
+        "{}: ours compared with {against:?}, not {compared:?}",
         at()
     );
     for c in comparisons {
@@ -77,6 +81,14 @@ fn check_row(table: &str, row: &Value) -> Result<()> {
             at()
         );
     }
+    Ok(())
+}
+
+/// Checks one row of Table II: its cells' intervals and comparisons, ours' seeds and the gate.
+fn check_row(table: &str, row: &Value) -> Result<()> {
+    check_intervals(table, row, &COMPARED)?;
+    let name = row["name"].as_str().unwrap_or("?");
+    let at = || format!("table `{table}`, row `{name}`");
     let seeds: Vec<f64> = row["ours_seeds"]["recall_at_1"]
         .as_array()
         .with_context(|| format!("{}: no seeds of ours", at()))?
@@ -137,6 +149,21 @@ pub fn check(results: &Path) -> Result<usize> {
     for (table, kind) in tables.iter().zip(&kinds) {
         for row in table["rows"].as_array().into_iter().flatten() {
             check_row(kind, row).with_context(|| path.display().to_string())?;
+            checked += row["cells"].as_array().map_or(0, Vec::len)
+                + row["comparisons"].as_array().map_or(0, Vec::len);
+        }
+    }
+    // Sequence rows, when the experiment asks for them, hold their estimates the same way.
+    if let Some(sequence) = report["table_two"].get("sequence") {
+        let rows = sequence["rows"].as_array().map_or(&[][..], Vec::as_slice);
+        ensure!(
+            rows.iter().any(|r| r["name"] == "mean") && rows.len() > 1,
+            "{}: sequence rows without a dataset or the mean row",
+            path.display()
+        );
+        for row in rows {
+            check_intervals("sequence", row, &SEQUENCE_COMPARED)
+                .with_context(|| path.display().to_string())?;
             checked += row["cells"].as_array().map_or(0, Vec::len)
                 + row["comparisons"].as_array().map_or(0, Vec::len);
         }

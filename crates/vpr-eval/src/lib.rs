@@ -119,6 +119,15 @@ pub enum EvalError {
         #[source]
         source: vpr_fusion::FusionError,
     },
+    /// Sequence matching failed on a dataset's test queries.
+    #[error("dataset {dataset}: sequence matching")]
+    Sequence {
+        /// The dataset.
+        dataset: String,
+        /// Why.
+        #[source]
+        source: vpr_sequence::SequenceError,
+    },
     /// A per-query input has a different length from the scores.
     #[error("{what} has {len} entries but scores has {expected}")]
     LengthMismatch {

@@ -11,7 +11,7 @@ use vpr_labels::TableOne;
 use crate::cost::{SharedPass, StrategyCost, TechniqueCost};
 use crate::gate::Fallback;
 use crate::stats::PairedDifference;
-use crate::strategies::{COMPARED, Comparison, Row, RowKind, Strategy, TableTwo};
+use crate::strategies::{COMPARED, Comparison, Row, RowKind, SequenceTable, Strategy, TableTwo};
 
 /// One dataset of the experiment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -251,6 +251,128 @@ fn p_value(p: f64) -> String {
         "p < 0.001".into()
     } else {
         format!("p = {p:.3}")
+    }
+}
+
+/// Table II's strategies with sequence matching on top: each cell the single-frame Recall@1 of
+/// the same test queries (from the table over all of them), an arrow, and the sequence's with
+/// its interval; then ours against the others.
+fn sequence_section(out: &mut String, t: &TableTwo, sequence: &SequenceTable) {
+    let params = serde_json::to_value(&sequence.params).unwrap_or_default();
+    let settings: Vec<String> = params
+        .as_object()
+        .into_iter()
+        .flatten()
+        .filter(|(k, _)| *k != "method")
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect();
+    let _ = writeln!(
+        out,
+        "\n## Sequence matching on top: `{}` ({})\n",
+        sequence.params.method(),
+        settings.join(", ")
+    );
+    let _ = writeln!(
+        out,
+        "Each sequential dataset's test queries matched as one stream, in order, after fusing as the strategy fuses (ours with the pair it chose for each query). Recall@1 over all test queries, frame by frame → with sequence matching [95 % interval]; the mean row is the mean of the dataset rows.\n"
+    );
+    let headings: Vec<String> = sequence
+        .strategies
+        .iter()
+        .map(|s| match s {
+            Strategy::BestAveragePair => format!("{} ({})", s.heading(), t.best_average_pair),
+            _ => s.heading().to_owned(),
+        })
+        .collect();
+    let _ = writeln!(out, "| dataset | test queries | {} |", headings.join(" | "));
+    let _ = writeln!(out, "|---|---:|{}", "---:|".repeat(headings.len()));
+    let single = |row: &Row, strategy: Strategy| -> Option<f64> {
+        let frames = t.all_rows().iter().find(|r| r.name == row.name)?;
+        if row.kind == RowKind::Mean {
+            // The mean of the sequential datasets' single-frame figures.
+            let names: Vec<&str> = sequence
+                .rows
+                .iter()
+                .filter(|r| r.kind != RowKind::Mean)
+                .map(|r| r.name.as_str())
+                .collect();
+            let values: Vec<f64> = t
+                .all_rows()
+                .iter()
+                .filter(|r| names.contains(&r.name.as_str()))
+                .filter_map(|r| r.cells.iter().find(|c| c.strategy == strategy))
+                .map(|c| c.recall[0])
+                .collect();
+            return (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64);
+        }
+        frames
+            .cells
+            .iter()
+            .find(|c| c.strategy == strategy)
+            .map(|c| c.recall[0])
+    };
+    for row in &sequence.rows {
+        let cells: Vec<String> = row
+            .cells
+            .iter()
+            .map(|c| {
+                let before =
+                    single(row, c.strategy).map_or_else(|| "–".to_owned(), |v| format!("{v:.4}"));
+                match c.recall_at_1_interval {
+                    Some(i) => format!(
+                        "{before} → {:.4} [{:.3}, {:.3}]",
+                        c.recall[0], i.low, i.high
+                    ),
+                    None => format!("{before} → {:.4}", c.recall[0]),
+                }
+            })
+            .collect();
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} |",
+            row.name,
+            row.test_queries,
+            cells.join(" | ")
+        );
+    }
+    let compared: Vec<Strategy> = sequence
+        .rows
+        .iter()
+        .find_map(|r| {
+            (!r.comparisons.is_empty()).then(|| r.comparisons.iter().map(|c| c.against).collect())
+        })
+        .unwrap_or_default();
+    if compared.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        out,
+        "\nOurs with sequence matching against the others with it: the difference of Recall@1 [95 % interval], its p-value and the queries only ours / only the other localises.\n"
+    );
+    let headings: Vec<String> = compared
+        .iter()
+        .map(|s| format!("ours − {}", s.heading()))
+        .collect();
+    let _ = writeln!(out, "| dataset | {} |", headings.join(" | "));
+    let _ = writeln!(out, "|---|{}", "---:|".repeat(headings.len()));
+    for row in &sequence.rows {
+        let cells: Vec<String> = row
+            .comparisons
+            .iter()
+            .map(|c| {
+                let d = &c.difference;
+                format!(
+                    "{} {} ({}:{})",
+                    signed(d),
+                    p_value(d.p_value),
+                    d.only_a,
+                    d.only_b
+                )
+            })
+            .collect();
+        if !cells.is_empty() {
+            let _ = writeln!(out, "| {} | {} |", row.name, cells.join(" | "));
+        }
     }
 }
 
@@ -557,6 +679,10 @@ pub fn markdown(
             let _ = writeln!(out, "\n### Recall@{n} ({})\n", table.queries.title());
             recall_table(&mut out, t, &table.rows, i);
         }
+    }
+
+    if let Some(sequence) = &t.sequence {
+        sequence_section(&mut out, t, sequence);
     }
 
     let _ = writeln!(out, "\n## Precision–recall of the top-1 retrievals\n");
@@ -877,6 +1003,7 @@ mod tests {
                     best_average_pair: vec![false, false],
                     chosen_share: vec![0.5, 0.5],
                 }],
+                sequence: None,
             },
         }
     }

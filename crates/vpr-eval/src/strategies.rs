@@ -123,6 +123,9 @@ pub struct DatasetInput<'a> {
     /// The choices of the models trained with the other seeds, one list per seed, each with a
     /// choice per query (empty with one seed).
     pub seed_choices: Vec<Vec<usize>>,
+    /// Whether its queries and references are routes in the order taken (sequence matching
+    /// runs on these only).
+    pub sequential: bool,
 }
 
 /// The outcomes of every query of one dataset under the base, each pair and all fused.
@@ -434,7 +437,33 @@ pub struct TableTwo {
     pub tables: Vec<RecallTable>,
     /// Per dataset, what ours chose and how it fared on every test query.
     pub traces: Vec<QueryTrace>,
+    /// The strategies again with sequence matching on top, on the sequential datasets; `None`
+    /// when the experiment asks for none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sequence: Option<SequenceTable>,
 }
+
+/// Table II's rows with sequence matching on top: each sequential dataset's test queries
+/// matched as one stream, in order, after fusing as the strategy fuses (ours with the pair it
+/// chose for each query), then the mean row over those datasets. Over all test queries (the
+/// curation is defined by single frames).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SequenceTable {
+    /// The method and its parameters.
+    pub params: vpr_sequence::SequenceParams,
+    /// The strategies of every row's cells, in order.
+    pub strategies: Vec<Strategy>,
+    /// One row per sequential dataset, then `mean`.
+    pub rows: Vec<Row>,
+}
+
+/// The strategies sequence matching runs on top of.
+pub const SEQUENCE_STRATEGIES: [Strategy; 4] = [
+    Strategy::Base,
+    Strategy::BestAveragePair,
+    Strategy::Ours,
+    Strategy::AllFused,
+];
 
 impl TableTwo {
     /// The table over `queries`.
@@ -449,7 +478,7 @@ impl TableTwo {
 }
 
 /// How Table II is evaluated.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct TableOptions {
     /// The bootstrap of every interval.
     pub bootstrap: BootstrapSpec,
@@ -457,6 +486,8 @@ pub struct TableOptions {
     pub first: TestQueries,
     /// Whether to calibrate the gated selector and report its column.
     pub gate: bool,
+    /// Sequence matching on top of the strategies, on the sequential datasets.
+    pub sequence: Option<vpr_sequence::Sequence>,
 }
 
 /// One dataset's outcomes on one set of test queries: `strategies[s][i]` is the `s`-th
@@ -720,6 +751,11 @@ pub fn table_two(
         })
         .collect::<Result<_, EvalError>>()?;
     let outside_top_three = outside_top_three(&datasets, &traces, candidates);
+    let sequence = options
+        .sequence
+        .as_ref()
+        .map(|method| sequence_table(&datasets, average, method, options.bootstrap))
+        .transpose()?;
     Ok(TableTwo {
         recall_at: RECALL_AT.to_vec(),
         candidates: candidates.to_vec(),
@@ -730,7 +766,126 @@ pub fn table_two(
         outside_top_three,
         tables,
         traces,
+        sequence,
     })
+}
+
+/// [`SequenceTable`] of the sequential datasets among `datasets`.
+fn sequence_table(
+    datasets: &[Evaluated<'_, '_>],
+    average: usize,
+    method: &vpr_sequence::Sequence,
+    bootstrap: BootstrapSpec,
+) -> Result<SequenceTable, EvalError> {
+    let strategies = SEQUENCE_STRATEGIES.to_vec();
+    let columns = datasets
+        .iter()
+        .filter(|d| d.input.sequential && !d.input.splits.test.is_empty())
+        .map(|d| Ok((d, sequence_columns(d.input, average, method)?)))
+        .collect::<Result<Vec<_>, EvalError>>()?;
+    let mut rows = columns
+        .iter()
+        .map(|(d, c)| {
+            row(
+                d.input.name.clone(),
+                RowKind::Dataset(d.input.role),
+                None,
+                &strategies,
+                &[c],
+                false,
+                bootstrap,
+            )
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let all: Vec<&Columns> = columns.iter().map(|(_, c)| c).collect();
+    rows.push(row(
+        "mean".into(),
+        RowKind::Mean,
+        None,
+        &strategies,
+        &all,
+        false,
+        bootstrap,
+    )?);
+    Ok(SequenceTable {
+        params: method.params(),
+        strategies,
+        rows,
+    })
+}
+
+/// The outcomes of [`SEQUENCE_STRATEGIES`] (and of ours with every other seed's choices) on
+/// one dataset's test queries, each strategy's fused scores matched as one stream.
+fn sequence_columns(
+    input: &DatasetInput<'_>,
+    average: usize,
+    method: &vpr_sequence::Sequence,
+) -> Result<Columns, EvalError> {
+    let test = input.splits.test.clone();
+    let window = |m| rows_of(m, test.clone());
+    let fusion_error = |source| EvalError::Fusion {
+        dataset: input.name.clone(),
+        source,
+    };
+    let run = |scores: ArrayView2<'_, f32>| -> Result<Vec<Outcome>, EvalError> {
+        let matches = method.run(scores).map_err(|source| EvalError::Sequence {
+            dataset: input.name.clone(),
+            source,
+        })?;
+        Ok(matches
+            .scores
+            .outer_iter()
+            .zip(test.clone())
+            .map(|(row, q)| Outcome {
+                rank: rank_of_first_correct(row, input.ground_truth.correct(q)),
+                top1_score: argmax(row).map_or(f32::NEG_INFINITY, |r| row[r]),
+            })
+            .collect())
+    };
+    // Per query, the base fused with the candidate `chosen` names.
+    let chosen_pairs = |chosen: &[usize]| -> Result<Array2<f32>, EvalError> {
+        let mut out = Array2::<f32>::zeros((test.len(), input.base.ncols()));
+        for (i, q) in test.clone().enumerate() {
+            let rows = [input.base.row(q), input.candidates[chosen[q]].row(q)];
+            vpr_fusion::fuse_row_into(&rows, out.row_mut(i)).map_err(|t| {
+                fusion_error(vpr_fusion::FusionError::NonFinite {
+                    technique: t,
+                    query: q,
+                    ref_idx: 0,
+                })
+            })?;
+        }
+        Ok(out)
+    };
+    let base_rows = window(input.base);
+    let candidate_rows: Vec<ArrayView2<'_, f32>> =
+        input.candidates.iter().map(|&c| window(c)).collect();
+    let base = fuse(&[base_rows]).map_err(fusion_error)?;
+    let pair = fuse(&[base_rows, candidate_rows[average]]).map_err(fusion_error)?;
+    let mut everything = vec![base_rows];
+    everything.extend(candidate_rows.iter().copied());
+    let all = fuse(&everything).map_err(fusion_error)?;
+    let strategies = vec![
+        run(base.view())?,
+        run(pair.view())?,
+        run(chosen_pairs(&input.chosen)?.view())?,
+        run(all.view())?,
+    ];
+    let seeds = input
+        .seed_choices
+        .iter()
+        .map(|chosen| run(chosen_pairs(chosen)?.view()))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Columns {
+        strategies,
+        seeds,
+        abstained: vec![false; test.len()],
+    })
+}
+
+/// Rows `rows` of `m`, every column.
+fn rows_of(m: ArrayView2<'_, f32>, rows: std::ops::Range<usize>) -> ArrayView2<'_, f32> {
+    m.slice_move(ndarray::s![rows, ..])
 }
 
 /// What ours chose on each test query of one dataset and whether it and the best average pair
@@ -928,6 +1083,95 @@ mod tests {
         }
     }
 
+    /// A route of `n` places traversed twice: every matrix scores the right reference 1 and
+    /// noise below it, except that `wrong` queries put a decoy higher (different decoys for
+    /// the base and the candidates, so no single frame recovers them).
+    fn route(n: usize, wrong: &[usize], decoy: usize, seed: u64) -> Array2<f32> {
+        let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        Array2::from_shape_fn((n, n), |(q, r)| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let noise = (state % 1000) as f32 / 2000.0;
+            if wrong.contains(&q) && r == (q + decoy) % n {
+                1.5
+            } else if r == q {
+                1.0
+            } else {
+                noise
+            }
+        })
+    }
+
+    #[test]
+    fn sequence_rows_match_each_strategys_fusion_as_a_stream() {
+        let n = 60;
+        let gt = GroundTruth::from_rows("gt", (0..n).map(|q| vec![q]).collect());
+        let wrong: Vec<usize> = (20..60).step_by(3).collect();
+        let base = route(n, &wrong, 17, 1);
+        let candidates = [route(n, &wrong, 29, 2), route(n, &wrong, 41, 3)];
+        let input = |name: &str, sequential: bool| DatasetInput {
+            name: name.into(),
+            role: DatasetRole::Combined,
+            base: base.view(),
+            candidates: candidates.iter().map(|c| c.view()).collect(),
+            ground_truth: &gt,
+            splits: splits(20, 0, n),
+            chosen: (0..n).map(|q| q % 2).collect(),
+            confidence: vec![0.9; n],
+            seed_choices: vec![vec![1; n]],
+            sequential,
+        };
+        let names = vec!["a".to_string(), "b".to_string()];
+        let hmm = vpr_sequence::SequenceParams::Hmm(Default::default());
+        let options = TableOptions {
+            sequence: Some(hmm.validate().unwrap()),
+            ..TableOptions::default()
+        };
+        let inputs = [input("route", true), input("shuffled", false)];
+        let table = table_two(&inputs, &names, &options).unwrap();
+        let sequence = table.sequence.as_ref().unwrap();
+        assert_eq!(sequence.params, hmm);
+        assert_eq!(sequence.strategies, SEQUENCE_STRATEGIES);
+        // The sequential dataset and the mean; the other dataset has no sequence row.
+        let names: Vec<&str> = sequence.rows.iter().map(|r| r.name.as_str()).collect();
+        assert_eq!(names, ["route", "mean"]);
+        let row = &sequence.rows[0];
+        assert_eq!(row.test_queries, 40);
+        // The base frame by frame misses the 14 decoyed test queries; the HMM, stepping one
+        // or two references a query, recovers every query under every strategy.
+        let base_frames = &table.all_rows()[0].cells[0];
+        assert_eq!(base_frames.strategy, Strategy::Base);
+        assert_eq!(base_frames.recall[0], 26.0 / 40.0);
+        for cell in &row.cells {
+            assert_eq!(cell.recall[0], 1.0, "{:?}", cell.strategy);
+            let i = cell.recall_at_1_interval.unwrap();
+            assert!(i.low <= 1.0 && 1.0 <= i.high);
+        }
+        let against: Vec<Strategy> = row.comparisons.iter().map(|c| c.against).collect();
+        assert_eq!(
+            against,
+            [
+                Strategy::Base,
+                Strategy::BestAveragePair,
+                Strategy::AllFused
+            ]
+        );
+        assert!(
+            row.comparisons
+                .iter()
+                .all(|c| c.difference.difference == 0.0)
+        );
+        // Ours with the other seed's choices is decoded too.
+        assert_eq!(row.ours_seeds.as_ref().unwrap().recall_at_1, vec![1.0, 1.0]);
+        assert_eq!(sequence.rows[1].cells, row.cells);
+        // Without a sequence method there is no table, and report.json has no field for it.
+        let plain =
+            table_two(&inputs, &["a".into(), "b".into()], &TableOptions::default()).unwrap();
+        assert!(plain.sequence.is_none());
+        assert!(!serde_json::to_string(&plain).unwrap().contains("sequence"));
+    }
+
     #[test]
     fn strategies_pick_their_pairs_and_rows_add_up() {
         // Four queries, three refs, ground truth: query q matches ref q % 3; query 3 has none.
@@ -964,6 +1208,7 @@ mod tests {
             chosen: vec![0, 0, 1, 0],
             confidence: vec![0.9; 4],
             seed_choices: Vec::new(),
+            sequential: false,
         };
         let names = vec!["good".to_string(), "bad".to_string()];
         let table = table_two(&[input], &names, &TableOptions::default()).unwrap();
@@ -1056,6 +1301,7 @@ mod tests {
                     chosen: (0..n).map(|q| q % 3).collect(),
                     confidence: (0..n).map(|q| (q % 7) as f32 / 7.0).collect(),
                     seed_choices: vec![(0..n).map(|q| (q + 1) % 3).collect()],
+                    sequential: false,
                 }
             })
             .collect();
@@ -1133,6 +1379,7 @@ mod tests {
             chosen: vec![0],
             confidence: vec![0.9],
             seed_choices: Vec::new(),
+            sequential: false,
         };
         let o = DatasetOutcomes::compute(&input).unwrap();
         assert_eq!(o.pairs[0][0].rank, Some(1));
@@ -1155,6 +1402,7 @@ mod tests {
             chosen: vec![0],
             confidence: vec![0.9],
             seed_choices: Vec::new(),
+            sequential: false,
         };
         let names = vec!["c".to_string()];
         assert_eq!(

@@ -104,6 +104,14 @@ pub enum PipelineError {
         /// The experiment.
         experiment: String,
     },
+    /// An experiment's sequence method has bad parameters.
+    #[error("experiment `{experiment}`: {error}")]
+    Sequence {
+        /// The experiment.
+        experiment: String,
+        /// What is wrong.
+        error: vpr_sequence::SequenceError,
+    },
     /// Learning a technique's state failed.
     #[error("technique `{technique}`: {what}: {error}")]
     Learning {

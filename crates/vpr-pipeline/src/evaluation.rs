@@ -80,11 +80,13 @@ pub(crate) fn table_options(protocol: Protocol) -> TableOptions {
             bootstrap: BootstrapSpec::default(),
             first: TestQueries::All,
             gate: true,
+            sequence: None,
         },
         Protocol::Paper => TableOptions {
             bootstrap: BootstrapSpec::default(),
             first: TestQueries::Curated,
             gate: false,
+            sequence: None,
         },
     }
 }
@@ -310,9 +312,24 @@ impl ExperimentRun<'_> {
                 chosen: c.chosen.clone(),
                 confidence: c.confidence.clone(),
                 seed_choices: seed_choices.get(i).cloned().unwrap_or_default(),
+                sequential: exp
+                    .datasets
+                    .iter()
+                    .any(|(entry, _)| entry.name == d.name && entry.sequential),
             })
             .collect();
-        let options = table_options(exp.params.protocol);
+        let mut options = table_options(exp.params.protocol);
+        // Checked when the experiment was read; an error here names the parameter again.
+        options.sequence = exp
+            .params
+            .sequence
+            .as_ref()
+            .map(vpr_sequence::SequenceParams::validate)
+            .transpose()
+            .map_err(|e| PipelineError::Sequence {
+                experiment: exp.params.name.clone(),
+                error: e,
+            })?;
         Ok(table_two(&inputs, &self.candidate_names(), &options)?)
     }
 

@@ -52,6 +52,10 @@ pub struct DatasetEntry {
     pub licence: String,
     /// The condition change between queries and references.
     pub condition: String,
+    /// Whether its queries and references are each a route in the order they were taken, so
+    /// that sequence matching applies (an experiment's `sequence` runs on these only).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub sequential: bool,
     /// Number of query images (required when pinned; checked when given).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub n_queries: Option<usize>,
@@ -276,6 +280,11 @@ pub struct ExperimentParams {
     /// Classifier settings.
     #[serde(default)]
     pub classifier: ClassifierParams,
+    /// Sequence matching on top of the base, the best average pair, ours and MPF of all, on
+    /// the experiment's sequential datasets (`sequence = { method = "seqslam", frames = 11 }`);
+    /// none when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sequence: Option<vpr_sequence::SequenceParams>,
 }
 
 /// A validated experiment: every dataset and technique it names exists.
@@ -713,6 +722,11 @@ impl Manifests {
             .classifier
             .validate()
             .map_err(|e| invalid(e.to_string()))?;
+        // The sequence method's parameters are checked here, so that a run fails before it
+        // computes anything.
+        if let Some(sequence) = &params.sequence {
+            sequence.validate().map_err(|e| invalid(e.to_string()))?;
+        }
         let split = match params.protocol {
             Protocol::Toolkit => params
                 .split
@@ -818,6 +832,41 @@ mod tests {
         .to_string();
         assert!(
             msg.ends_with("dataset `u`: checksum is not 64 hex digits"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn an_experiments_sequence_method_is_checked_with_it() {
+        let m = repo();
+        let default = m.experiment("default").unwrap();
+        assert_eq!(
+            default.params.sequence.as_ref().map(|s| s.method()),
+            Some("seqslam")
+        );
+        let sequential: Vec<&str> = default
+            .datasets
+            .iter()
+            .filter(|(d, _)| d.sequential)
+            .map(|(d, _)| d.name.as_str())
+            .collect();
+        assert_eq!(
+            sequential,
+            ["corridor", "gardens-point-thumbs", "nordland-trimmed"]
+        );
+        let mut params = default.params.clone();
+        params.sequence = Some(vpr_sequence::SequenceParams::Seqslam(
+            vpr_sequence::seqslam::SeqSlamParams {
+                frames: 4,
+                ..Default::default()
+            },
+        ));
+        let msg = m
+            .validate(PathBuf::from("x.toml"), params)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("x.toml") && msg.contains("`frames` is 4, not an odd number"),
             "{msg}"
         );
     }

@@ -58,6 +58,7 @@ fn entry(checksum: String, url: Option<String>) -> DatasetEntry {
         provenance: String::new(),
         licence: String::new(),
         condition: String::new(),
+        sequential: false,
         n_queries: Some(2),
         n_refs: Some(2),
         source: Default::default(),
