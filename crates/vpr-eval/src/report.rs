@@ -287,7 +287,6 @@ fn sequence_section(out: &mut String, t: &TableTwo, sequence: &SequenceTable) {
     let _ = writeln!(out, "| dataset | test queries | {} |", headings.join(" | "));
     let _ = writeln!(out, "|---|---:|{}", "---:|".repeat(headings.len()));
     let single = |row: &Row, strategy: Strategy| -> Option<f64> {
-        let frames = t.all_rows().iter().find(|r| r.name == row.name)?;
         if row.kind == RowKind::Mean {
             // The mean of the sequential datasets' single-frame figures.
             let names: Vec<&str> = sequence
@@ -305,6 +304,7 @@ fn sequence_section(out: &mut String, t: &TableTwo, sequence: &SequenceTable) {
                 .collect();
             return (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64);
         }
+        let frames = t.all_rows().iter().find(|r| r.name == row.name)?;
         frames
             .cells
             .iter()

@@ -751,11 +751,10 @@ pub fn table_two(
         })
         .collect::<Result<_, EvalError>>()?;
     let outside_top_three = outside_top_three(&datasets, &traces, candidates);
-    let sequence = options
-        .sequence
-        .as_ref()
-        .map(|method| sequence_table(&datasets, average, method, options.bootstrap))
-        .transpose()?;
+    let sequence = match &options.sequence {
+        Some(method) => sequence_table(&datasets, average, method, options.bootstrap)?,
+        None => None,
+    };
     Ok(TableTwo {
         recall_at: RECALL_AT.to_vec(),
         candidates: candidates.to_vec(),
@@ -770,19 +769,23 @@ pub fn table_two(
     })
 }
 
-/// [`SequenceTable`] of the sequential datasets among `datasets`.
+/// [`SequenceTable`] of the sequential datasets among `datasets`; `None` when none of them has
+/// test queries.
 fn sequence_table(
     datasets: &[Evaluated<'_, '_>],
     average: usize,
     method: &vpr_sequence::Sequence,
     bootstrap: BootstrapSpec,
-) -> Result<SequenceTable, EvalError> {
+) -> Result<Option<SequenceTable>, EvalError> {
     let strategies = SEQUENCE_STRATEGIES.to_vec();
     let columns = datasets
         .iter()
         .filter(|d| d.input.sequential && !d.input.splits.test.is_empty())
         .map(|d| Ok((d, sequence_columns(d.input, average, method)?)))
         .collect::<Result<Vec<_>, EvalError>>()?;
+    if columns.is_empty() {
+        return Ok(None);
+    }
     let mut rows = columns
         .iter()
         .map(|(d, c)| {
@@ -807,11 +810,16 @@ fn sequence_table(
         false,
         bootstrap,
     )?);
-    Ok(SequenceTable {
+    // A sequence method's scores are not similarities (the HMM's top score is 0 by
+    // construction), so the rows carry no precision–recall summary.
+    for cell in rows.iter_mut().flat_map(|r| r.cells.iter_mut()) {
+        cell.pr = None;
+    }
+    Ok(Some(SequenceTable {
         params: method.params(),
         strategies,
         rows,
-    })
+    }))
 }
 
 /// The outcomes of [`SEQUENCE_STRATEGIES`] (and of ours with every other seed's choices) on
@@ -848,10 +856,19 @@ fn sequence_columns(
         for (i, q) in test.clone().enumerate() {
             let rows = [input.base.row(q), input.candidates[chosen[q]].row(q)];
             vpr_fusion::fuse_row_into(&rows, out.row_mut(i)).map_err(|t| {
+                let technique = if t == 0 {
+                    input.base
+                } else {
+                    input.candidates[chosen[q]]
+                };
                 fusion_error(vpr_fusion::FusionError::NonFinite {
                     technique: t,
                     query: q,
-                    ref_idx: 0,
+                    ref_idx: technique
+                        .row(q)
+                        .iter()
+                        .position(|v| !v.is_finite())
+                        .unwrap_or(0),
                 })
             })?;
         }

@@ -14,7 +14,11 @@
 //!
 //! The online variant ([`OnlineHmm`]) decides query `t − lag` when query `t` arrives, by the
 //! max-marginals of the queries so far; it keeps `lag + 1` rows, and with `lag` at least the
-//! stream's length it decides every query as [`Hmm::run`] does.
+//! stream's length it gives [`Hmm::run`]'s scores, and its matches wherever the best path is
+//! unique (it takes each row's best max-marginal, the offline decoding backtraces).
+//!
+//! A stream no allowed path fits (more queries than the steps can cross the references in)
+//! falls back to single frames: each query's scores are its observations less their maximum.
 //!
 //! The defaults (steps `1..=2`, a lag of 5) are this toolkit's choice, not the paper's (which
 //! sets its window per dataset): the queries move forward along the reference route at one to
@@ -25,10 +29,10 @@
 
 use std::collections::VecDeque;
 
-use ndarray::{ArrayView2, Axis};
+use ndarray::ArrayView2;
 use serde::{Deserialize, Serialize};
 
-use crate::{MatchRow, Matches, SequenceError, argmax, finite_row, param};
+use crate::{MatchRow, Matches, SequenceError, argmax, finite_block, param};
 
 /// Widest window of steps accepted.
 const MAX_WINDOW: i64 = 10_000;
@@ -67,8 +71,13 @@ impl HmmParams {
                 format!("is {}, above step_max {}", self.step_min, self.step_max),
             ));
         }
+        if self.step_min.abs() > MAX_WINDOW * 100 {
+            return Err(param(
+                "step_min",
+                format!("is {}, beyond ±{}", self.step_min, MAX_WINDOW * 100),
+            ));
+        }
         if self.step_max.saturating_sub(self.step_min) >= MAX_WINDOW
-            || self.step_min.abs() > MAX_WINDOW * 100
             || self.step_max.abs() > MAX_WINDOW * 100
         {
             return Err(param(
@@ -202,7 +211,7 @@ impl Hmm {
                 std::mem::swap(&mut beta, &mut next);
             }
             if !first_only || k == 0 {
-                rows.push(marginal_row(first + k, &window[k].1, &beta));
+                rows.push(marginal_row(first + k, &window[k].1, &beta, &window[k].0));
             }
         }
         rows.reverse();
@@ -210,14 +219,20 @@ impl Hmm {
     }
 }
 
-/// Query `query`'s [`MatchRow`] from its forward and backward scores.
-fn marginal_row(query: usize, alpha: &[f64], beta: &[f64]) -> MatchRow {
+/// Query `query`'s [`MatchRow`] from its forward and backward scores, or from its
+/// observations when no allowed path passes it at all.
+fn marginal_row(query: usize, alpha: &[f64], beta: &[f64], obs: &[f64]) -> MatchRow {
     let mu: Vec<f64> = alpha.iter().zip(beta).map(|(a, b)| a + b).collect();
     let best = mu.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let (values, best) = if best == f64::NEG_INFINITY {
+        (obs, obs.iter().copied().fold(f64::NEG_INFINITY, f64::max))
+    } else {
+        (mu.as_slice(), best)
+    };
     MatchRow {
         query,
-        matched: argmax(&mu),
-        scores: mu.iter().map(|&m| (m - best) as f32).collect(),
+        matched: argmax(values),
+        scores: values.iter().map(|&m| (m - best) as f32).collect(),
     }
 }
 
@@ -243,8 +258,7 @@ impl HmmStream<'_> {
                 expected,
             });
         }
-        for row in block.axis_iter(Axis(0)) {
-            let obs = finite_row(row, self.observations.len())?;
+        for obs in finite_block(block, self.observations.len())? {
             let (alpha, from) = match self.alpha.last() {
                 None => (obs.clone(), Vec::new()),
                 Some(prev) => {
@@ -274,11 +288,19 @@ impl HmmStream<'_> {
                     .backward_step(&beta, &self.observations[t + 1], &mut next);
                 beta = next;
             }
-            rows.push(marginal_row(t, &self.alpha[t], &beta));
+            rows.push(marginal_row(
+                t,
+                &self.alpha[t],
+                &beta,
+                &self.observations[t],
+            ));
         }
         rows.reverse();
-        // The path by back-pointers from the best last state, ties to the lower reference.
-        if let Some(last) = self.alpha.last() {
+        // The path by back-pointers from the best last state, ties to the lower reference;
+        // without an allowed path the single-frame matches stand.
+        if let Some(last) = self.alpha.last()
+            && last.iter().any(|a| a.is_finite())
+        {
             let mut state = argmax(last);
             for t in (0..n).rev() {
                 rows[t].matched = state;
@@ -317,8 +339,7 @@ impl OnlineHmm<'_> {
             });
         }
         let mut out = Vec::new();
-        for row in block.axis_iter(Axis(0)) {
-            let obs = finite_row(row, self.pushed)?;
+        for obs in finite_block(block, self.pushed)? {
             let alpha = match &self.last_alpha {
                 None => obs.clone(),
                 Some(prev) => {
@@ -470,6 +491,36 @@ mod tests {
         );
         let empty = h.run(Array2::<f32>::zeros((0, 3)).view()).unwrap();
         assert!(empty.matched.is_empty());
+        assert_eq!(
+            h.run(Array2::<f32>::zeros((2, 0)).view()).unwrap_err(),
+            SequenceError::NoReferences { queries: 2 }
+        );
+        // A failed block changes nothing: the next one carries on from the last good one.
+        let h = hmm(-1, 1, 0);
+        let mut online = h.online();
+        let mut bad = noise(3, 5, 4);
+        bad[[2, 0]] = f32::NAN;
+        assert!(online.push(bad.view()).is_err());
+        assert_eq!(online.push(noise(1, 5, 5).view()).unwrap()[0].query, 0);
+    }
+
+    #[test]
+    fn a_stream_no_allowed_path_fits_falls_back_to_single_frames() {
+        // Steps of one or two cannot cross three references in six queries.
+        let s = noise(6, 3, 6);
+        for m in [
+            HmmParams::default()
+                .validate()
+                .unwrap()
+                .run(s.view())
+                .unwrap(),
+            online(&HmmParams::default().validate().unwrap(), s.view(), 2),
+        ] {
+            for q in 0..6 {
+                assert_eq!(Some(m.matched[q]), vpr_fusion::argmax(s.row(q)));
+                assert!(m.scores.row(q).iter().all(|v| v.is_finite() && *v <= 0.0));
+            }
+        }
     }
 
     proptest! {

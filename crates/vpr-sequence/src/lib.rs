@@ -60,6 +60,12 @@ pub enum SequenceError {
         /// References in the earlier blocks.
         expected: usize,
     },
+    /// Queries came with no reference to match them to.
+    #[error("{queries} queries have no reference to match")]
+    NoReferences {
+        /// Queries in the block.
+        queries: usize,
+    },
     /// A score is NaN or infinite.
     #[error("query {query} has a non-finite score for reference {ref_idx}")]
     NonFinite {
@@ -204,6 +210,24 @@ pub(crate) fn finite_row(
                 Err(SequenceError::NonFinite { query, ref_idx })
             }
         })
+        .collect()
+}
+
+/// Every row of `block` (queries `first..`) as f64, checked before any is used: a block with a
+/// non-finite score changes nothing; so is one of queries without references.
+pub(crate) fn finite_block(
+    block: ArrayView2<'_, f32>,
+    first: usize,
+) -> Result<Vec<Vec<f64>>, SequenceError> {
+    if block.ncols() == 0 && block.nrows() > 0 {
+        return Err(SequenceError::NoReferences {
+            queries: block.nrows(),
+        });
+    }
+    block
+        .outer_iter()
+        .enumerate()
+        .map(|(k, row)| finite_row(row, first + k))
         .collect()
 }
 

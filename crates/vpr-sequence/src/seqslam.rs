@@ -30,13 +30,15 @@
 
 use std::collections::VecDeque;
 
-use ndarray::{ArrayView2, Axis};
+use ndarray::ArrayView2;
 use serde::{Deserialize, Serialize};
 
-use crate::{MatchRow, Matches, SequenceError, finite_row, param};
+use crate::{MatchRow, Matches, SequenceError, finite_block, param};
 
 /// Most speeds a search may try: each costs a line per reference and query.
 const MAX_SPEEDS: usize = 1000;
+/// Widest contrast-enhancement window accepted (references): each costs a pass per difference.
+const MAX_WINDOW: usize = 10_000;
 /// Longest sequence accepted (frames).
 const MAX_FRAMES: usize = 10_001;
 
@@ -74,6 +76,12 @@ impl SeqSlamParams {
     /// Checks the parameters: `frames` odd and at most 10,001, the speeds finite with
     /// `v_min ≤ v_max`, a positive step when they differ, at most 1,000 speeds.
     pub fn validate(&self) -> Result<SeqSlam, SequenceError> {
+        if self.window > MAX_WINDOW {
+            return Err(param(
+                "window",
+                format!("is {}, more than {MAX_WINDOW} references", self.window),
+            ));
+        }
         if self.frames.is_multiple_of(2) || self.frames > MAX_FRAMES {
             return Err(param(
                 "frames",
@@ -277,8 +285,7 @@ impl SeqSlamStream<'_> {
                 expected,
             });
         }
-        for (k, row) in block.axis_iter(Axis(0)).enumerate() {
-            let row = finite_row(row, self.pushed + k)?;
+        for row in finite_block(block, self.pushed)? {
             self.rows.push_back(self.spec.enhance(&row));
         }
         self.pushed += block.nrows();

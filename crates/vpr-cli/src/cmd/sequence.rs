@@ -114,6 +114,9 @@ fn run_method(
     mut overrides: toml::Table,
     observations: ndarray::ArrayView2<'_, f32>,
 ) -> Result<(Matches, serde_json::Value)> {
+    if overrides.contains_key("method") {
+        anyhow::bail!("--set method=…: the method is --method's");
+    }
     let name = serde_json::to_value(method)?;
     let name = name.as_str().unwrap_or_default().to_owned();
     overrides.insert("method".into(), toml::Value::String(name));
