@@ -217,8 +217,8 @@ fn signed(d: &PairedDifference) -> String {
 /// Ours against each compared strategy in every row: the difference of Recall@1, its
 /// paired-bootstrap interval and its p-value (McNemar's; for the mean row, the stratified
 /// sign-flip test of the mean).
-fn comparison_table(out: &mut String, rows: &[Row]) {
-    let headings: Vec<String> = COMPARED
+fn comparison_table(out: &mut String, rows: &[Row], compared: &[Strategy]) {
+    let headings: Vec<String> = compared
         .iter()
         .map(|s| format!("ours − {}", s.heading()))
         .collect();
@@ -349,31 +349,7 @@ fn sequence_section(out: &mut String, t: &TableTwo, sequence: &SequenceTable) {
         out,
         "\nOurs with sequence matching against the others with it: the difference of Recall@1 [95 % interval], its p-value and the queries only ours / only the other localises.\n"
     );
-    let headings: Vec<String> = compared
-        .iter()
-        .map(|s| format!("ours − {}", s.heading()))
-        .collect();
-    let _ = writeln!(out, "| dataset | {} |", headings.join(" | "));
-    let _ = writeln!(out, "|---|{}", "---:|".repeat(headings.len()));
-    for row in &sequence.rows {
-        let cells: Vec<String> = row
-            .comparisons
-            .iter()
-            .map(|c| {
-                let d = &c.difference;
-                format!(
-                    "{} {} ({}:{})",
-                    signed(d),
-                    p_value(d.p_value),
-                    d.only_a,
-                    d.only_b
-                )
-            })
-            .collect();
-        if !cells.is_empty() {
-            let _ = writeln!(out, "| {} | {} |", row.name, cells.join(" | "));
-        }
-    }
+    comparison_table(out, &sequence.rows, &compared);
 }
 
 /// The plain sentence under Table II: which of ours' differences are significant at
@@ -670,7 +646,7 @@ pub fn markdown(
             100.0 * level,
             t.bootstrap.resamples
         );
-        comparison_table(&mut out, &table.rows);
+        comparison_table(&mut out, &table.rows, &COMPARED);
         let _ = writeln!(out, "\n{}", significance_sentence(&table.rows, 1.0 - level));
         if k == 0 {
             selector_notes(&mut out, t);

@@ -371,15 +371,9 @@ impl OnlineHmm<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::noise;
     use ndarray::{Array2, s};
     use proptest::prelude::*;
-    use rand::{RngExt, SeedableRng};
-    use rand_chacha::ChaCha8Rng;
-
-    fn noise(n_queries: usize, n_refs: usize, seed: u64) -> Array2<f32> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        Array2::from_shape_fn((n_queries, n_refs), |_| rng.random::<f32>())
-    }
 
     fn hmm(step_min: i64, step_max: i64, lag: usize) -> Hmm {
         HmmParams {

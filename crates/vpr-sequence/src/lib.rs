@@ -239,6 +239,14 @@ pub(crate) fn param(field: &'static str, reason: impl Into<String>) -> SequenceE
     }
 }
 
+/// Seeded noise for the tests of both methods.
+#[cfg(test)]
+pub(crate) fn noise(n_queries: usize, n_refs: usize, seed: u64) -> Array2<f32> {
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    Array2::from_shape_fn((n_queries, n_refs), |_| rng.random::<f32>())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

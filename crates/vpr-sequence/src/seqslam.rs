@@ -320,6 +320,7 @@ impl SeqSlamStream<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::noise;
     use ndarray::{Array2, s};
     use proptest::prelude::*;
     use rand::{RngExt, SeedableRng};
@@ -338,11 +339,6 @@ mod tests {
         Array2::from_shape_fn((n_queries, n_refs), |(q, r)| {
             rng.random::<f32>() * noise + if r == offset + q { 1.0 } else { 0.0 }
         })
-    }
-
-    fn noise(n_queries: usize, n_refs: usize, seed: u64) -> Array2<f32> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        Array2::from_shape_fn((n_queries, n_refs), |_| rng.random::<f32>())
     }
 
     #[test]

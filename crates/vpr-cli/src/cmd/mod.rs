@@ -98,3 +98,18 @@ pub(crate) fn parse_overrides(sets: &[String]) -> anyhow::Result<toml::Table> {
     }
     Ok(table)
 }
+
+/// The similarity matrices at `paths`, each checked against `ds`'s queries and references.
+pub(crate) fn read_matrices(
+    ds: &vpr_data::Dataset,
+    paths: &[std::path::PathBuf],
+) -> anyhow::Result<Vec<ndarray::Array2<f32>>> {
+    paths
+        .iter()
+        .map(|p| {
+            let m = vpr_data::npy::read_matrix_f32(p)?;
+            ds.check_matrix(p, m.nrows(), m.ncols())?;
+            Ok(m)
+        })
+        .collect()
+}

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context as _, Result};
 use clap::Args;
-use vpr_data::{Dataset, npy};
+use vpr_data::Dataset;
 
 use crate::context::Context;
 
@@ -28,15 +28,7 @@ pub struct RecallArgs {
 /// Runs `vpr recall`.
 pub fn run(_ctx: &Context, args: RecallArgs) -> Result<()> {
     let ds = Dataset::open_with(&args.dataset, args.gaps.gaps())?;
-    let matrices = args
-        .similarities
-        .iter()
-        .map(|p| {
-            let m = npy::read_matrix_f32(p)?;
-            ds.check_matrix(p, m.nrows(), m.ncols())?;
-            Ok(m)
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let matrices = super::read_matrices(&ds, &args.similarities)?;
     let views: Vec<_> = matrices.iter().map(|m| m.view()).collect();
     let fused;
     let scores = if let [only] = views.as_slice() {

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context as _, Result};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
-use vpr_data::{Dataset, npy};
+use vpr_data::Dataset;
 use vpr_eval::RecallSummary;
 use vpr_sequence::{Matches, SequenceParams};
 
@@ -66,15 +66,7 @@ struct Output {
 /// Runs `vpr sequence`.
 pub fn run(_ctx: &Context, args: SequenceArgs) -> Result<()> {
     let ds = Dataset::open_with(&args.dataset, args.gaps.gaps())?;
-    let matrices = args
-        .similarities
-        .iter()
-        .map(|p| {
-            let m = npy::read_matrix_f32(p)?;
-            ds.check_matrix(p, m.nrows(), m.ncols())?;
-            Ok(m)
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let matrices = super::read_matrices(&ds, &args.similarities)?;
     let views: Vec<_> = matrices.iter().map(|m| m.view()).collect();
     let fused = vpr_fusion::fuse(&views).context("cannot fuse the similarity matrices")?;
     let overrides = super::parse_overrides(&args.sets)?;
