@@ -258,25 +258,33 @@ const PIP_TARGET_FLAGS: &[&str] = &[
     "manylinux2014_x86_64",
 ];
 
-/// Programs the build needs beyond cargo and a C compiler, with the Debian package of each:
-/// libjpeg-turbo (the JPEG decoder OpenCV and Pillow use) is built from the `turbojpeg-sys`
-/// crate's bundled source with cmake, and its SIMD code with nasm.
-const BUILD_TOOLS: &[(&str, &str, &str)] =
-    &[("cmake", "--version", "cmake"), ("nasm", "-v", "nasm")];
+/// What the build and the tests need beyond cargo and a C compiler: the Debian package of each
+/// and the command that succeeds when it is present. libjpeg-turbo (the JPEG decoder OpenCV
+/// and Pillow use) is built from the `turbojpeg-sys` crate's bundled source with cmake, and its
+/// SIMD code with nasm; hloc's HDF5 files are read and written through Debian's libhdf5 (found
+/// by pkg-config); the gallery's test renders it in headless Chromium.
+const BUILD_TOOLS: &[(&str, &[&str])] = &[
+    ("cmake", &["cmake", "--version"]),
+    ("nasm", &["nasm", "-v"]),
+    ("pkg-config", &["pkg-config", "--version"]),
+    ("libhdf5-dev", &["pkg-config", "--exists", "hdf5"]),
+    ("chromium", &["chromium", "--version"]),
+];
 
 /// Installs the missing [`BUILD_TOOLS`] with apt-get when running as root on a Debian-like
 /// system; otherwise fails naming what to install.
 fn ensure_build_tools() -> Result<()> {
-    let present = |(tool, flag, _): &&(&str, &str, &str)| {
-        Command::new(tool)
-            .arg(flag)
+    // `pkg-config --exists hdf5` fails while pkg-config itself is missing, so both install.
+    let present = |(_, check): &&(&str, &[&str])| {
+        Command::new(check[0])
+            .args(&check[1..])
             .output()
             .is_ok_and(|o| o.status.success())
     };
     let missing: Vec<&str> = BUILD_TOOLS
         .iter()
         .filter(|t| !present(t))
-        .map(|(_, _, package)| *package)
+        .map(|(package, _)| *package)
         .collect();
     if missing.is_empty() {
         return Ok(());
@@ -288,7 +296,7 @@ fn ensure_build_tools() -> Result<()> {
     let has_apt = Command::new("apt-get").arg("--version").output().is_ok();
     if !(is_root && has_apt) {
         bail!(
-            "the build needs {} (libjpeg-turbo is built from source): install them, e.g. `apt-get install {}`",
+            "the build and tests need {}: install them, e.g. `apt-get install {}`",
             missing.join(" and "),
             missing.join(" ")
         );

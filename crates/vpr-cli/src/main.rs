@@ -26,10 +26,13 @@ enum Command {
     /// Check that an experiment has everything it needs.
     #[command(subcommand)]
     Experiment(cmd::experiment::ExperimentCommand),
+    /// Ground truth from positions: UTM coordinates in file names, or CSV positions and frames.
+    #[command(subcommand)]
+    Gt(cmd::gt::GtCommand),
     /// Import other tools' outputs.
     #[command(subcommand)]
     Import(cmd::import::ImportCommand),
-    /// Recall@1/5/10 of a similarity matrix, or of several fused.
+    /// Recall@N, AUC-PR, R@100P and extended precision of a similarity matrix, or of several fused.
     Recall(cmd::recall::RecallArgs),
     /// A technique's similarity matrix on a dataset.
     Similarity(cmd::similarity::SimilarityArgs),
@@ -64,6 +67,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Data(c) => cmd::data::run(&ctx, c),
         Command::Experiment(c) => cmd::experiment::run(&ctx, c),
+        Command::Gt(c) => cmd::gt::run(&ctx, c),
         Command::Import(c) => cmd::import::run(&ctx, c),
         Command::Recall(a) => cmd::recall::run(&ctx, a),
         Command::Fuse(a) => cmd::fuse::run(&ctx, a),

@@ -96,7 +96,9 @@ fn tiny_dataset_is_valid() {
     );
     assert_eq!(
         String::from_utf8_lossy(&out.stdout).trim(),
-        r#"{"recall@1":0.6666666666666666,"recall@5":1.0,"recall@10":1.0,"queries":3}"#
+        // Every top-1 score is 1, one threshold: precision 2/3 at recall 1, so AUC-PR is
+        // (2/3 + 1) / 2, no recall at full precision and extended precision (2/3 + 0) / 2.
+        r#"{"recall@1":0.6666666666666666,"recall@5":1.0,"recall@10":1.0,"pr_auc":0.8333333333333333,"recall@100p":0.0,"extended_precision":0.3333333333333333,"queries":3,"queries_with_match":3,"soft_only":0}"#
     );
 }
 

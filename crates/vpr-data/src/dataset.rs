@@ -1,7 +1,9 @@
-//! Datasets in VPR-Bench's layout: `DIR/query/*`, `DIR/ref/*` and `DIR/ground_truth_new.npy`.
+//! Datasets in VPR-Bench's layout: `DIR/query/*`, `DIR/ref/*` and `DIR/ground_truth_new.npy`
+//! (VPR-methods-evaluation's `DIR/queries/*` and `DIR/database/*` are read the same way).
 //!
-//! Images are ordered by the integer in their file name (`2.png` before `10.png`), listed when
-//! the dataset is opened and decoded only when asked for.
+//! Images are ordered by the integer in their file name (`2.png` before `10.png`), or by file
+//! name where every name starts with UTM coordinates (`@EAST@NORTH@…`, VPR-methods-evaluation's
+//! convention), listed when the dataset is opened and decoded only when asked for.
 
 use std::fs;
 use std::io::Read;
@@ -96,8 +98,8 @@ impl Dataset {
             ));
         }
         let mut sides = Vec::new();
-        for what in ["query", "ref"] {
-            let indexed = list_indexed(&root.join(what), what)?;
+        for (what, dir) in [("query", query_dir(root)), ("ref", ref_dir(root))] {
+            let indexed = list_indexed(&dir, what)?;
             if gaps == Gaps::Refuse
                 && let Some(w) = indexed.windows(2).find(|w| w[1].0 != w[0].0 + 1)
             {
@@ -275,7 +277,30 @@ pub fn load_image(path: &Path) -> Result<DynamicImage> {
         })
 }
 
-/// Lists the images of one folder, ordered by the integer in each file name.
+/// The queries' folder of a dataset: `query` (VPR-Bench), else `queries` where only that exists
+/// (VPR-methods-evaluation's layout).
+pub fn query_dir(root: &Path) -> PathBuf {
+    side_dir(root, "query", "queries")
+}
+
+/// The references' folder of a dataset: `ref` (VPR-Bench), else `database` where only that
+/// exists (VPR-methods-evaluation's layout).
+pub fn ref_dir(root: &Path) -> PathBuf {
+    side_dir(root, "ref", "database")
+}
+
+/// `root/name`, or `root/alias` when only the alias exists.
+fn side_dir(root: &Path, name: &str, alias: &str) -> PathBuf {
+    let (dir, other) = (root.join(name), root.join(alias));
+    if !dir.exists() && other.is_dir() {
+        other
+    } else {
+        dir
+    }
+}
+
+/// Lists the images of one folder, ordered by the integer in each file name, or by file name
+/// when every name starts with UTM coordinates (`@EAST@NORTH@…`).
 ///
 /// Hidden files (names starting with `.`) are passed over; any other file that is not an image
 /// by its extension is an error, since a stray file would shift every later index.
@@ -288,6 +313,50 @@ pub fn list_images(dir: &Path, what: &'static str) -> Result<Vec<PathBuf>> {
 
 /// [`list_images`] with each file's index.
 fn list_indexed(dir: &Path, what: &'static str) -> Result<Vec<(u64, PathBuf)>> {
+    let mut images = list_files(dir, what)?;
+    // Images named by their UTM coordinates (VPR-methods-evaluation's `@EAST@NORTH@…`) carry
+    // no frame number; such folders are ordered by file name, as that toolkit sorts them.
+    if images.iter().all(|p| utm_name(p).is_some()) {
+        images.sort_by(|a, b| a.file_name().cmp(&b.file_name()));
+        return Ok((0..).zip(images).collect());
+    }
+    let mut indexed = Vec::with_capacity(images.len());
+    for path in images {
+        let index =
+            index_in_name(&path).ok_or_else(|| DataError::NoIndexInName { path: path.clone() })?;
+        indexed.push((index, path));
+    }
+    indexed.sort();
+    if let Some(w) = indexed.windows(2).find(|w| w[0].0 == w[1].0) {
+        return Err(DataError::DuplicateIndex {
+            path: w[1].1.clone(),
+            other: w[0].1.clone(),
+            index: w[0].0,
+        });
+    }
+    Ok(indexed)
+}
+
+/// The UTM coordinates at the start of a path's file name, if any.
+fn utm_name(path: &Path) -> Option<[f64; 2]> {
+    path.file_name()
+        .and_then(|n| n.to_str())
+        .and_then(crate::positions::utm_of_name)
+}
+
+/// Lists the images of a folder whose every file name starts with UTM coordinates, ordered by
+/// file name; the first (in name order) that does not is an error naming it.
+pub fn list_utm_images(dir: &Path, what: &'static str) -> Result<Vec<PathBuf>> {
+    let mut images = list_files(dir, what)?;
+    images.sort_by(|a, b| a.file_name().cmp(&b.file_name()));
+    match images.iter().find(|p| utm_name(p).is_none()) {
+        Some(path) => Err(DataError::NoCoordinates { path: path.clone() }),
+        None => Ok(images),
+    }
+}
+
+/// The image files of one folder, in no order; anything else but hidden files is an error.
+fn list_files(dir: &Path, what: &'static str) -> Result<Vec<PathBuf>> {
     if !dir.is_dir() {
         let root = dir.parent().unwrap_or(dir);
         return Err(DataError::MissingFolder {
@@ -295,7 +364,7 @@ fn list_indexed(dir: &Path, what: &'static str) -> Result<Vec<(u64, PathBuf)>> {
             what,
         });
     }
-    let mut indexed = Vec::new();
+    let mut images = Vec::new();
     for entry in fs::read_dir(dir).map_err(|e| DataError::io(dir, e))? {
         let entry = entry.map_err(|e| DataError::io(dir, e))?;
         let path = entry.path();
@@ -316,24 +385,14 @@ fn list_indexed(dir: &Path, what: &'static str) -> Result<Vec<(u64, PathBuf)>> {
                 expected: "png, jpg, bmp, tif, ppm, webp",
             });
         }
-        let index =
-            index_in_name(&path).ok_or_else(|| DataError::NoIndexInName { path: path.clone() })?;
-        indexed.push((index, path));
+        images.push(path);
     }
-    if indexed.is_empty() {
+    if images.is_empty() {
         return Err(DataError::EmptyFolder {
             path: dir.to_owned(),
         });
     }
-    indexed.sort();
-    if let Some(w) = indexed.windows(2).find(|w| w[0].0 == w[1].0) {
-        return Err(DataError::DuplicateIndex {
-            path: w[1].1.clone(),
-            other: w[0].1.clone(),
-            index: w[0].0,
-        });
-    }
-    Ok(indexed)
+    Ok(images)
 }
 
 /// The last run of digits in a file's stem: `Image012.jpg` → 12.
@@ -364,8 +423,8 @@ pub const CONTENT_CHECKSUM_VERSION: &str = "vpr-dataset-content 1";
 /// `\n`. JPEGs are decoded by libjpeg-turbo ([`load_image`]), so the identity is that of the
 /// pixels OpenCV and Pillow see; other files in the folder (a `ReadMe.txt`) are not part of it.
 pub fn content_checksum(root: &Path) -> Result<String> {
-    let queries = list_images(&root.join("query"), "query")?;
-    let refs = list_images(&root.join("ref"), "ref")?;
+    let queries = list_images(&query_dir(root), "query")?;
+    let refs = list_images(&ref_dir(root), "ref")?;
     let ground_truth = GroundTruth::read(&ground_truth_path(root)?)?;
     let (text, _) = content_text(&queries, &refs, &ground_truth, &|| {})?;
     Ok(sha256_hex(text.as_bytes()))

@@ -45,6 +45,22 @@ pub enum DataError {
         /// The accepted extensions.
         expected: &'static str,
     },
+    /// An image's name cannot be written in another tool's format.
+    #[error("{path}: the image name {reason}")]
+    BadName {
+        /// The image.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// An HDF5 file cannot be read or written, or does not hold what it should.
+    #[error("{path}: hdf5: {reason}")]
+    Hdf5 {
+        /// The file.
+        path: PathBuf,
+        /// What libhdf5 or the check said.
+        reason: String,
+    },
     /// An image's file name carries no integer to order it by.
     #[error("{path}: file name has no integer index to order it by")]
     NoIndexInName {
@@ -113,6 +129,14 @@ pub enum DataError {
     #[error("{path}: not a valid .npy file: {reason}")]
     Npy {
         /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A `.npz` archive is malformed or lacks an array.
+    #[error("{path}: not a usable .npz archive: {reason}")]
+    Npz {
+        /// The archive, or `ARCHIVE:MEMBER`.
         path: PathBuf,
         /// What is wrong with it.
         reason: String,
@@ -242,6 +266,36 @@ pub enum DataError {
         line: usize,
         /// What is wrong.
         reason: String,
+    },
+    /// An image's file name carries no `@UTM_east@UTM_north@` coordinates.
+    #[error(
+        "{path}: the file name has no coordinates, expected @UTM_east@UTM_north@… (VPR-methods-evaluation's convention)"
+    )]
+    NoCoordinates {
+        /// The image.
+        path: PathBuf,
+    },
+    /// A radius or frame tolerance out of range.
+    #[error("{path}: radius {radius} is not a finite number above 0 (a frame tolerance may be 0)")]
+    BadRadius {
+        /// The ground truth being made.
+        path: PathBuf,
+        /// The radius given.
+        radius: f64,
+    },
+    /// One side has no positions.
+    #[error("{path}: no positions of the {side}")]
+    NoPositions {
+        /// The ground truth being made.
+        path: PathBuf,
+        /// `queries` or `references`.
+        side: &'static str,
+    },
+    /// Queries in metres and references in frames, or the other way round.
+    #[error("{path}: queries and references give positions of different kinds (metres and frames)")]
+    PositionKinds {
+        /// The ground truth being made.
+        path: PathBuf,
     },
     /// Split fractions or counts are invalid.
     #[error("invalid split: {reason}")]

@@ -41,10 +41,14 @@ pub mod atomic;
 pub mod dataset;
 mod error;
 pub mod ground_truth;
+pub mod hloc;
 pub mod jpeg;
 pub mod npy;
+#[cfg(feature = "npz")]
+pub mod npz;
 mod pickle;
 mod pickle_bounds;
+pub mod positions;
 pub mod split;
 pub mod testing;
 pub mod vpr_bench;

@@ -28,6 +28,7 @@ pub mod cost;
 #[cfg(feature = "figures")]
 pub mod figures;
 pub mod gate;
+pub mod metrics;
 pub mod pr;
 pub mod report;
 pub mod stats;
@@ -158,6 +159,16 @@ pub enum EvalError {
     NoCorrectRetrieval {
         /// The number of queries.
         queries: usize,
+    },
+    /// Every reference of a query is a soft-only match, so it has nothing left to retrieve.
+    #[error(
+        "query {query}: every reference is a soft-only match in {path}, nothing is left to retrieve"
+    )]
+    AllSoft {
+        /// The query.
+        query: usize,
+        /// The soft ground-truth file.
+        path: String,
     },
     /// Bootstrap settings out of range.
     #[error("invalid bootstrap setting: {reason}")]

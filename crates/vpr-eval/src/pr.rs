@@ -16,6 +16,8 @@
 //!   checked against `correct`.
 //! - [`PrCurve::auc`] mirrors `compute_auc_PR`, scikit-learn's `auc(recall, precision)`: the
 //!   trapezoidal rule over the curve's points in scikit-learn's order.
+//! - [`PrCurve::extended_precision`] is `compute_extendedprecision`: the mean of the precision
+//!   at the highest threshold (`precision[-2]`) and the recall at 100 % precision.
 //! - [`PrCurve::recall_at_full_precision`] mirrors `recall_at_precision_one` inside
 //!   `compute_extendedprecision`: 0 when the precision at the highest threshold is below 1, else
 //!   the recall of the first point (in scikit-learn's order) whose precision is exactly 1, which
@@ -85,6 +87,24 @@ impl PrCurve {
             .iter()
             .find(|p| p.precision == 1.0)
             .map_or(0.0, |p| p.recall)
+    }
+
+    /// The precision at the highest threshold, where recall is lowest (`P_R0`, VPR-Bench's
+    /// `precision[-2]`): the share of correct retrievals among the best-scored ones.
+    pub fn precision_at_lowest_recall(&self) -> f64 {
+        let n = self.points.len();
+        if n < 2 {
+            1.0
+        } else {
+            self.points[n - 2].precision
+        }
+    }
+
+    /// Extended precision, `(P_R0 + R_P100) / 2`, as VPR-Bench's `compute_extendedprecision`
+    /// (Ferrarini et al., "Exploring performance bounds of visual place recognition using
+    /// extended precision").
+    pub fn extended_precision(&self) -> f64 {
+        (self.precision_at_lowest_recall() + self.recall_at_full_precision()) / 2.0
     }
 
     /// Both numbers VPR-Bench reports.

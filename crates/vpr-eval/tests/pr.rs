@@ -25,6 +25,7 @@ struct Case {
     has_match: Vec<bool>,
     auc: f64,
     recall_at_full_precision: f64,
+    extended_precision: f64,
     recall: Vec<f64>,
     precision: Vec<f64>,
     thresholds: Vec<f64>,
@@ -38,6 +39,7 @@ struct Real {
     queries: usize,
     auc: f64,
     recall_at_full_precision: f64,
+    extended_precision: f64,
 }
 
 fn fixture() -> Fixture {
@@ -83,6 +85,12 @@ fn synthetic_cases_match_scikit_learn_and_vpr_bench() {
             s.recall_at_full_precision,
             case.recall_at_full_precision
         );
+        assert!(
+            (curve.extended_precision() - case.extended_precision).abs() <= 1e-9,
+            "{name}: extended precision {} vs {}",
+            curve.extended_precision(),
+            case.extended_precision
+        );
     }
 }
 
@@ -113,6 +121,8 @@ fn netvlad_on_spedtest_matches_vpr_bench() {
         .map(|q| !gt.correct(q).is_empty())
         .collect();
     let s = pr_summary(&pre.best_scores, &correct, &has_match).unwrap();
+    let curve = precision_recall_curve(&pre.best_scores, &correct, &has_match).unwrap();
+    assert!((curve.extended_precision() - real.extended_precision).abs() <= 1e-9);
     assert!(
         (s.auc - real.auc).abs() <= 1e-9,
         "auc {} vs {}",

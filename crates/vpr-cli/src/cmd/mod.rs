@@ -4,6 +4,7 @@ pub mod data;
 pub mod evaluate;
 pub mod experiment;
 pub mod fuse;
+pub mod gt;
 pub mod import;
 pub mod index;
 pub mod labels;
