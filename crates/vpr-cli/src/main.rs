@@ -29,6 +29,9 @@ enum Command {
     /// Ground truth from positions: UTM coordinates in file names, or CSV positions and frames.
     #[command(subcommand)]
     Gt(cmd::gt::GtCommand),
+    /// Write descriptors in other tools' formats.
+    #[command(subcommand)]
+    Export(cmd::export::ExportCommand),
     /// Import other tools' outputs.
     #[command(subcommand)]
     Import(cmd::import::ImportCommand),
@@ -67,6 +70,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Data(c) => cmd::data::run(&ctx, c),
         Command::Experiment(c) => cmd::experiment::run(&ctx, c),
+        Command::Export(c) => cmd::export::run(&ctx, c),
         Command::Gt(c) => cmd::gt::run(&ctx, c),
         Command::Import(c) => cmd::import::run(&ctx, c),
         Command::Recall(a) => cmd::recall::run(&ctx, a),

@@ -22,9 +22,17 @@ pub struct FuseArgs {
     /// query's best references, best first.
     #[arg(long)]
     out: PathBuf,
-    /// Keep only each query's K best references.
+    /// Keep only each query's K best references (one matrix is then enough: its own ranking).
     #[arg(long)]
     top_k: Option<usize>,
+    /// With `--top-k`, also write the pairs as hloc's `pairs-*.txt` (`QUERY REF` per line,
+    /// images named relative to `--dataset`'s folder, each query's best first).
+    #[arg(long, requires_all = ["top_k", "dataset"])]
+    pairs: Option<PathBuf>,
+    /// The dataset the matrices belong to (their shapes are checked against it), which names
+    /// the images of `--pairs`.
+    #[arg(long)]
+    dataset: Option<PathBuf>,
     /// Queries fused at a time.
     #[arg(long, default_value_t = 512)]
     block: usize,
@@ -57,10 +65,14 @@ impl RowSource for NpySource {
 
 /// Runs `vpr fuse`.
 pub fn run(ctx: &Context, args: FuseArgs) -> Result<()> {
-    if args.similarities.len() < 2 {
-        bail!("fusion needs at least two --similarity matrices");
+    if args.similarities.len() < 2 && args.top_k.is_none() {
+        bail!("fusion needs at least two --similarity matrices (or --top-k to rank one)");
     }
-    super::refuse_input_as_output(&args.out, args.similarities.iter().map(|p| p.as_path()))?;
+    let inputs = || args.similarities.iter().map(|p| p.as_path());
+    super::refuse_input_as_output(&args.out, inputs())?;
+    if let Some(pairs) = &args.pairs {
+        super::refuse_input_as_output(pairs, inputs())?;
+    }
     if args.top_k == Some(0) {
         bail!("--top-k must be at least 1");
     }
@@ -70,9 +82,25 @@ pub fn run(ctx: &Context, args: FuseArgs) -> Result<()> {
         .map(|p| Ok(NpySource(MatrixReader::open(p)?)))
         .collect::<Result<Vec<_>>>()?;
     let (rows, cols) = (sources[0].n_rows(), sources[0].n_cols());
+    let dataset = args
+        .dataset
+        .as_deref()
+        .map(|d| vpr_data::Dataset::open(d))
+        .transpose()?;
+    if let Some(ds) = &dataset {
+        for (path, source) in args.similarities.iter().zip(&sources) {
+            ds.check_matrix(path, source.n_rows(), source.n_cols())?;
+        }
+    }
     let name = |e: SourceError| named(&args.similarities, e);
     match args.top_k {
-        Some(k) => write_top_k(&mut sources, &args, k.min(cols)).map_err(name)?,
+        Some(k) => {
+            let best = write_top_k(&mut sources, &args, k.min(cols)).map_err(name)?;
+            if let (Some(path), Some(ds)) = (&args.pairs, &dataset) {
+                write_pairs(path, ds, &best)?;
+                ctx.say(format!("wrote {} pairs to {}", best.len(), path.display()));
+            }
+        }
         None => write_fused(&mut sources, &args).map_err(|e| match e {
             Failure::Source(e) => name(e),
             Failure::Write(e) => e.into(),
@@ -112,8 +140,22 @@ fn named(paths: &[PathBuf], e: SourceError) -> anyhow::Error {
     }
 }
 
-/// Fuses the sources and writes each query's `k` best references, best first.
-fn write_top_k(sources: &mut [NpySource], args: &FuseArgs, k: usize) -> Result<(), SourceError> {
+/// Writes hloc's pairs: for each query, a line per reference of its row of `best`.
+fn write_pairs(path: &std::path::Path, ds: &vpr_data::Dataset, best: &Array2<i64>) -> Result<()> {
+    let (queries, refs) = vpr_data::hloc::image_names(ds)?;
+    let pairs = best
+        .indexed_iter()
+        .map(|((q, _), &r)| (queries[q].as_str(), refs[r as usize].as_str()));
+    Ok(vpr_data::hloc::write_pairs(path, pairs)?)
+}
+
+/// Fuses the sources (one source is its own min–max normalised ranking) and writes each
+/// query's `k` best references, best first; returns them.
+fn write_top_k(
+    sources: &mut [NpySource],
+    args: &FuseArgs,
+    k: usize,
+) -> Result<Array2<i64>, SourceError> {
     let mut best = Array2::<i64>::zeros((sources[0].n_rows(), k));
     fuse_streamed(sources, args.block, |start, block| {
         for (q, row) in block.axis_iter(Axis(0)).enumerate() {
@@ -123,7 +165,8 @@ fn write_top_k(sources: &mut [NpySource], args: &FuseArgs, k: usize) -> Result<(
         }
         Ok(())
     })?;
-    Ok(write_array(&args.out, &best)?)
+    write_array(&args.out, &best)?;
+    Ok(best)
 }
 
 /// Why writing the fused matrix failed: a source, or the output itself.

@@ -3,6 +3,7 @@
 pub mod data;
 pub mod evaluate;
 pub mod experiment;
+pub mod export;
 pub mod fuse;
 pub mod gt;
 pub mod import;
