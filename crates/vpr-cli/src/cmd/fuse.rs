@@ -85,7 +85,7 @@ pub fn run(ctx: &Context, args: FuseArgs) -> Result<()> {
     let dataset = args
         .dataset
         .as_deref()
-        .map(|d| vpr_data::Dataset::open(d))
+        .map(vpr_data::Dataset::open)
         .transpose()?;
     if let Some(ds) = &dataset {
         for (path, source) in args.similarities.iter().zip(&sources) {
