@@ -59,6 +59,9 @@ enum Command {
     /// Reference databases for the online path.
     #[command(subcommand)]
     Index(cmd::index::IndexCommand),
+    /// Pictures of results: match galleries, precision-recall curves, similarity heatmaps.
+    #[command(subcommand)]
+    Viz(cmd::viz::VizCommand),
     /// Localise query images against a database: the base, the predicted complement, fused.
     Localize(cmd::localize::LocalizeArgs),
 }
@@ -84,6 +87,7 @@ fn main() -> ExitCode {
         Command::Report(a) => cmd::report::run(&ctx, a),
         Command::Index(c) => cmd::index::run(&ctx, c),
         Command::Localize(a) => cmd::localize::run(&ctx, a),
+        Command::Viz(c) => cmd::viz::run(&ctx, c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

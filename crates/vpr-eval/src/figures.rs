@@ -20,6 +20,9 @@ use vpr_data::atomic::write_atomic;
 
 use crate::EvalError;
 
+pub mod curves;
+pub mod gallery;
+
 /// Width and height in pixels of every figure (the SVG's user units are the same pixels).
 pub const SIZE: (u32, u32) = (1200, 600);
 
@@ -284,6 +287,11 @@ fn register_font() -> Result<(), String> {
 /// A figure that draws itself on any plotters backend, so one drawing makes both files.
 trait Figure {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB>;
+
+    /// Width and height in pixels.
+    fn size(&self) -> (u32, u32) {
+        SIZE
+    }
 }
 
 type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
@@ -292,18 +300,19 @@ type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::Er
 fn render(stem: &Path, figure: &impl Figure) -> Result<(), EvalError> {
     register_font().map_err(|reason| figure_error(stem, reason))?;
     let (svg_path, png_path) = (with_ext(stem, "svg"), with_ext(stem, "png"));
+    let size = figure.size();
     let mut svg = String::new();
     {
-        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
         figure
             .draw(&root)
             .and_then(|()| root.present())
             .map_err(|e| figure_error(&svg_path, e.to_string()))?;
     }
-    let (w, h) = SIZE;
+    let (w, h) = size;
     let mut pixels = vec![0u8; w as usize * h as usize * 3];
     {
-        let root = BitMapBackend::with_buffer(&mut pixels, SIZE).into_drawing_area();
+        let root = BitMapBackend::with_buffer(&mut pixels, size).into_drawing_area();
         figure
             .draw(&root)
             .and_then(|()| root.present())

@@ -126,13 +126,7 @@ pub fn evaluate(
             })
         })
         .collect();
-    let ranked: Vec<Ranked> = similarity
-        .outer_iter()
-        .into_par_iter()
-        .enumerate()
-        .map(|(q, row)| rank_query(row, hard.correct(q), &soft_only[q]).ok_or(q))
-        .collect::<Result<_, usize>>()
-        .map_err(|query| EvalError::NonFiniteScore { query })?;
+    let ranked = rank_all(similarity, hard, &soft_only)?;
     if let Some(query) = ranked.iter().position(|r| r.top1_score.is_none()) {
         return Err(EvalError::AllSoft {
             query,
@@ -157,11 +151,7 @@ pub fn evaluate(
             )
         })
         .collect();
-    let scores: Vec<f32> = ranked.iter().filter_map(|r| r.top1_score).collect();
-    let correct: Vec<bool> = ranked.iter().map(|r| r.rank == Some(0)).collect();
-    let has_match: Vec<bool> = (0..n_queries)
-        .map(|q| !hard.correct(q).is_empty())
-        .collect();
+    let (scores, correct, has_match) = curve_inputs(&ranked, hard);
     let pr = match precision_recall_curve(&scores, &correct, &has_match) {
         Ok(curve) => Some(PrMetrics {
             auc: curve.auc(),
@@ -178,6 +168,52 @@ pub fn evaluate(
         queries_with_match: has_match.iter().filter(|&&m| m).count(),
         soft_only: soft_only.iter().map(Vec::len).sum(),
     })
+}
+
+/// The precision–recall curve of `similarity`'s top-1 retrievals against `ground_truth`
+/// (VPR-Bench's definition). Errors as [`crate::precision_recall_curve`] does (no correct
+/// retrieval, a score not finite) and when the query counts differ.
+pub fn top1_curve(
+    similarity: ArrayView2<'_, f32>,
+    ground_truth: &GroundTruth,
+) -> Result<crate::PrCurve, EvalError> {
+    if ground_truth.n_queries() != similarity.nrows() {
+        return Err(EvalError::QueryCount {
+            rows: similarity.nrows(),
+            n_queries: ground_truth.n_queries(),
+            path: ground_truth.path().display().to_string(),
+        });
+    }
+    let none = vec![Vec::new(); similarity.nrows()];
+    let ranked = rank_all(similarity, ground_truth, &none)?;
+    let (scores, correct, has_match) = curve_inputs(&ranked, ground_truth);
+    precision_recall_curve(&scores, &correct, &has_match)
+}
+
+/// Every query ranked, its `left_out` references excluded.
+fn rank_all(
+    similarity: ArrayView2<'_, f32>,
+    hard: &GroundTruth,
+    left_out: &[Vec<usize>],
+) -> Result<Vec<Ranked>, EvalError> {
+    similarity
+        .outer_iter()
+        .into_par_iter()
+        .enumerate()
+        .map(|(q, row)| rank_query(row, hard.correct(q), &left_out[q]).ok_or(q))
+        .collect::<Result<_, usize>>()
+        .map_err(|query| EvalError::NonFiniteScore { query })
+}
+
+/// Each query's top-1 score, whether it is correct and whether the query has a match: the
+/// inputs of the precision–recall curve.
+fn curve_inputs(ranked: &[Ranked], hard: &GroundTruth) -> (Vec<f32>, Vec<bool>, Vec<bool>) {
+    let scores = ranked.iter().filter_map(|r| r.top1_score).collect();
+    let correct = ranked.iter().map(|r| r.rank == Some(0)).collect();
+    let has_match = (0..ranked.len())
+        .map(|q| !hard.correct(q).is_empty())
+        .collect();
+    (scores, correct, has_match)
 }
 
 /// Ranks one query's references with `left_out` (sorted) excluded; `None` when a score is not

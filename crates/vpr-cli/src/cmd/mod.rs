@@ -16,6 +16,7 @@ pub mod report;
 pub mod sequence;
 pub mod similarity;
 pub mod train;
+pub mod viz;
 
 /// Refuses an output path that names one of the command's own inputs (the same file, through
 /// any path or hard or symbolic link): writing it would replace what the command reads, and the input is not the
