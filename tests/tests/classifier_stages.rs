@@ -364,8 +364,59 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
         assert!(ms[0] > 0.0 && ms[6] > ms[0] && ms[4] > ms[0], "{d}");
     }
 
-    run_vpr(&["--quiet", "report", "--results", "results"], tmp.path());
+    run_vpr(
+        &[
+            "--quiet",
+            "--data-root",
+            data_root.to_str().unwrap(),
+            "report",
+            "--results",
+            "results",
+        ],
+        tmp.path(),
+    );
     let md = fs::read_to_string(tmp.path().join("results/report.md")).unwrap();
+    // The match panels: three test queries per dataset, their verdicts those of the ground truth.
+    let report: serde_json::Value =
+        serde_json::from_slice(&fs::read(tmp.path().join("results/report.json")).unwrap()).unwrap();
+    let examples = report["examples"].as_array().unwrap();
+    assert_eq!(
+        examples.len(),
+        3 * report["datasets"].as_array().unwrap().len()
+    );
+    for e in examples {
+        let name = e["dataset"].as_str().unwrap();
+        let gt = vpr_data::Dataset::open_with(&data_root.join(name), vpr_data::Gaps::Allow)
+            .unwrap()
+            .ground_truth()
+            .clone();
+        let q = e["query"].as_u64().unwrap() as usize;
+        for (top1, ok) in [("base_top1", "base_correct"), ("ours_top1", "ours_correct")] {
+            let r = e[top1].as_u64().unwrap() as usize;
+            assert_eq!(e[ok].as_bool().unwrap(), gt.is_correct(q, r), "{e}");
+        }
+    }
+    assert!(md.contains("## What matched"), "{md}");
+    assert!(tmp.path().join("results/fig1-matches.png").is_file());
+    // The strategies side by side, over a dataset's test queries.
+    run(&[
+        "viz",
+        "strategies",
+        "--dataset",
+        "essex3in1-thumbs",
+        "--out",
+        "strategies",
+        "--k",
+        "2",
+        "--limit",
+        "3",
+    ]);
+    let pages = fs::read_dir(tmp.path().join("strategies/pages"))
+        .unwrap()
+        .count();
+    assert_eq!(pages, 3);
+    let html = fs::read_to_string(tmp.path().join("strategies/index.html")).unwrap();
+    assert!(html.contains("hog-128 | ours | best pair ("), "{html}");
     assert!(
         md.contains("## Table II: Recall@1 on the test splits, all test queries")
             && md.contains("## Table II again: Recall@1 on the test splits, curated test queries")

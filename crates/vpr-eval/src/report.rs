@@ -45,6 +45,32 @@ pub struct Report {
     pub datasets: Vec<DatasetInfo>,
     /// Table II and the comparisons beside it.
     pub table_two: TableTwo,
+    /// A few test queries per dataset with what the base and ours matched, for the report's
+    /// match panels (the paper's Figs. 1 and 3).
+    #[serde(default)]
+    pub examples: Vec<ExampleQuery>,
+}
+
+/// One test query of the report's match panels: query | base's match | ours' match | a correct
+/// reference, with the technique ours chose.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ExampleQuery {
+    /// The dataset.
+    pub dataset: String,
+    /// The query's index.
+    pub query: usize,
+    /// The candidate ours fused with the base for it.
+    pub chosen: String,
+    /// The base's top-1 reference.
+    pub base_top1: usize,
+    /// Ours' top-1 reference (the base fused with the chosen candidate).
+    pub ours_top1: usize,
+    /// The correct reference ours ranks highest; `None` when the query has no true match.
+    pub correct: Option<usize>,
+    /// Whether the base's top-1 is correct.
+    pub base_correct: bool,
+    /// Whether ours' top-1 is correct.
+    pub ours_correct: bool,
 }
 
 /// One dataset's measured costs.
@@ -111,6 +137,46 @@ pub struct Online {
     pub failed: usize,
     /// Ours, then the static pair and brute force when compared.
     pub strategies: Vec<OnlineStrategy>,
+}
+
+/// The file stem of the match panels `vpr report` draws from [`Report::examples`] (PNG only:
+/// they are photographs).
+pub const EXAMPLES_FIGURE: &str = "fig1-matches";
+
+/// The match panels' table and picture: per example query, what the base and ours matched.
+fn examples_section(out: &mut String, report: &Report) {
+    if report.examples.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        out,
+        "\n## What matched\n\nA few test queries per dataset (where ours is right and {base} wrong \
+         first, then one where ours is wrong): the query, {base}'s top-1 reference, ours' (the \
+         base fused with the technique it chose) and the correct reference ours ranks highest.\n\n\
+         | dataset | query | ours chose | {base}'s match | ours' match | correct |\n|---|---:|---|---:|---:|---:|",
+        base = report.base
+    );
+    let verdict = |r: usize, ok: bool| format!("{r} {}", if ok { "✓" } else { "✗" });
+    for e in &report.examples {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} |",
+            e.dataset,
+            e.query,
+            e.chosen,
+            verdict(e.base_top1, e.base_correct),
+            verdict(e.ours_top1, e.ours_correct),
+            e.correct
+                .map_or_else(|| "none".to_owned(), |r| r.to_string())
+        );
+    }
+    let _ = writeln!(
+        out,
+        "\n![query | {base}'s match | ours' match | correct]({EXAMPLES_FIGURE}.png)\n\n\
+         Green frames are correct matches, red wrong ones (drawn by `vpr report` when the \
+         datasets are in the data root).",
+        base = report.base
+    );
 }
 
 /// The figures the report links to, by file stem inside the results folder.
@@ -735,6 +801,7 @@ pub fn markdown(
             "\n![{caption}]({stem}.svg)\n\n{caption} ([PNG]({stem}.png))"
         );
     }
+    examples_section(&mut out, report);
 
     if !stages.is_empty() {
         let _ = writeln!(out, "\n## Stage times\n");
@@ -981,6 +1048,7 @@ mod tests {
                 }],
                 sequence: None,
             },
+            examples: Vec::new(),
         }
     }
 

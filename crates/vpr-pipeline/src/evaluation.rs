@@ -7,7 +7,7 @@ use ndarray::Array1;
 use vpr_classifier::Classifier;
 use vpr_classifier::features::difference_features;
 use vpr_data::DatasetRole;
-use vpr_eval::report::{DatasetInfo, Report};
+use vpr_eval::report::{DatasetInfo, ExampleQuery, Report};
 use vpr_eval::stats::BootstrapSpec;
 use vpr_eval::strategies::{
     DatasetInput, TableOptions, TableTwo, TestQueries, best_pair, table_two,
@@ -333,8 +333,14 @@ impl ExperimentRun<'_> {
         Ok(table_two(&inputs, &self.candidate_names(), &options)?)
     }
 
-    /// What `report.json` holds: the experiment, its datasets' Table I and Table II.
-    pub fn report(&self, data: &[DatasetData<'_>], table: TableTwo) -> Report {
+    /// What `report.json` holds: the experiment, its datasets' Table I, Table II and the match
+    /// panels' example queries.
+    pub fn report(
+        &self,
+        data: &[DatasetData<'_>],
+        table: TableTwo,
+        examples: Vec<ExampleQuery>,
+    ) -> Report {
         let exp = &self.experiment;
         Report {
             experiment: exp.params.name.clone(),
@@ -353,6 +359,7 @@ impl ExperimentRun<'_> {
                 })
                 .collect(),
             table_two: table,
+            examples,
         }
     }
 }

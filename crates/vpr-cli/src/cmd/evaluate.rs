@@ -34,7 +34,8 @@ pub fn run(ctx: &Context, args: EvaluateArgs) -> Result<()> {
     let others = run.seed_choices(&data, usize::from(args.seeds.seeds), &args.exp.experiment)?;
     let table = run.table(&data, &choices, &others)?;
     let costs = run.costs(&data, &table, &model)?;
-    let report = run.report(&data, table);
+    let examples = run.examples(&data, &choices, vpr_pipeline::EXAMPLES_PER_DATASET)?;
+    let report = run.report(&data, table, examples);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     write_json(ctx, &args.out.join("report.json"), &report)?;

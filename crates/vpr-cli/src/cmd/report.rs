@@ -64,7 +64,85 @@ pub fn run(ctx: &Context, args: ReportArgs) -> Result<()> {
         write_atomic(&path, |w| w.write_all(text.as_bytes()))?;
         ctx.say(format!("wrote {}", path.display()));
     }
-    figures(ctx, dir, &report)
+    figures(ctx, dir, &report)?;
+    match_panels(ctx, dir, &report)
+}
+
+/// The match panels of `report.json`'s example queries, drawn from the datasets' images under
+/// the data root; when a dataset is not there the table in report.md still names every match,
+/// and this says why the picture is missing.
+fn match_panels(ctx: &Context, dir: &Path, report: &Report) -> Result<()> {
+    use vpr_eval::figures::gallery::{ExampleRow, ExampleTile, example_panels};
+    if report.examples.is_empty() {
+        return Ok(());
+    }
+    let manifests = ctx.manifests()?;
+    let root = ctx.pipeline(None).data_root().to_owned();
+    let mut datasets: Vec<(String, vpr_data::Dataset)> = Vec::new();
+    for name in report.examples.iter().map(|e| &e.dataset) {
+        if datasets.iter().any(|(n, _)| n == name) {
+            continue;
+        }
+        let entry = manifests.dataset(name)?;
+        match vpr_data::Dataset::open_with(&root.join(&entry.folder), entry.gaps()) {
+            Ok(ds) => datasets.push((name.clone(), ds)),
+            Err(e) => {
+                ctx.say(format!(
+                    "match panels not drawn: dataset {name} cannot be opened under {} ({e})",
+                    root.display()
+                ));
+                return Ok(());
+            }
+        }
+    }
+    let find = |name: &str| {
+        &datasets
+            .iter()
+            .find(|(n, _)| n == name)
+            .expect("opened above")
+            .1
+    };
+    let mut rows = Vec::new();
+    for e in &report.examples {
+        let ds = find(&e.dataset);
+        let reference = |r: usize, ok: bool, who: &str| ExampleTile {
+            image: ds.refs().get(r).map(PathBuf::as_path),
+            caption: [
+                format!("{who}: ref {r}"),
+                if ok { "correct" } else { "wrong" }.into(),
+            ],
+            correct: Some(ok),
+        };
+        let mut tiles = vec![
+            ExampleTile {
+                image: ds.queries().get(e.query).map(PathBuf::as_path),
+                caption: [format!("query {}", e.query), String::new()],
+                correct: None,
+            },
+            reference(e.base_top1, e.base_correct, &report.base),
+            reference(e.ours_top1, e.ours_correct, "ours"),
+        ];
+        tiles.push(match e.correct {
+            Some(r) => reference(r, true, "correct"),
+            None => ExampleTile {
+                image: None,
+                caption: ["no correct reference".into(), String::new()],
+                correct: Some(false),
+            },
+        });
+        rows.push(ExampleRow {
+            label: format!("{}\nours chose {}", e.dataset, e.chosen),
+            tiles,
+        });
+    }
+    let path = dir.join(format!("{}.png", report::EXAMPLES_FIGURE));
+    let title = format!(
+        "What matched: query | {}'s match | ours' match | correct",
+        report.base
+    );
+    example_panels(&path, &title, &rows)?;
+    ctx.say(format!("wrote {}", path.display()));
+    Ok(())
 }
 
 /// Figs. 2–4 over every dataset's test split, in the experiment's order.

@@ -20,6 +20,10 @@ pub enum VizCommand {
     /// framed green when correct and red when wrong, with indices and scores, and the first
     /// correct reference) and a static `index.html` of thumbnails, opened from disk.
     Matches(MatchesArgs),
+    /// The gallery of an experiment's strategies side by side on one of its datasets: the
+    /// base | ours (the base fused with the technique chosen per query, named on each page) |
+    /// the best average pair, over the dataset's test queries by default.
+    Strategies(StrategiesArgs),
     /// Precision–recall curves (VPR-Bench's: top-1 retrievals over their scores) of several
     /// techniques and fusions on one plot, as STEM.png and STEM.svg.
     Pr(PrArgs),
@@ -50,6 +54,13 @@ pub struct MatchesArgs {
     /// strategies side by side.
     #[arg(long = "panel", value_name = "NAME=FILES")]
     panels: Vec<String>,
+    #[command(flatten)]
+    gallery: GalleryArgs,
+}
+
+/// What a gallery shows and where it goes.
+#[derive(Debug, Args)]
+pub struct GalleryArgs {
     /// The gallery's folder (new, empty, or a gallery written before).
     #[arg(long)]
     out: PathBuf,
@@ -65,6 +76,18 @@ pub struct MatchesArgs {
     /// The most pages drawn.
     #[arg(long, default_value_t = 200)]
     limit: usize,
+}
+
+/// Arguments of `vpr viz strategies`.
+#[derive(Debug, Args)]
+pub struct StrategiesArgs {
+    #[command(flatten)]
+    exp: crate::experiment::ExperimentArgs,
+    /// The experiment's dataset, by name.
+    #[arg(long)]
+    dataset: String,
+    #[command(flatten)]
+    gallery: GalleryArgs,
 }
 
 /// Arguments of `vpr viz pr`.
@@ -103,6 +126,7 @@ pub struct MatrixArgs {
 pub fn run(ctx: &Context, command: VizCommand) -> Result<()> {
     match command {
         VizCommand::Matches(args) => matches(ctx, args),
+        VizCommand::Strategies(args) => strategies(ctx, args),
         VizCommand::Pr(args) => pr(ctx, args),
         VizCommand::Matrix(args) => matrix(ctx, args),
     }
@@ -199,13 +223,28 @@ fn matches(ctx: &Context, args: MatchesArgs) -> Result<()> {
             note: None,
         })
         .collect();
+    gallery(ctx, &ds, &panels, &args.gallery, None)
+}
+
+/// Writes a gallery of `panels` with the options given, over `default_queries` when no
+/// `--queries` is given (all queries when `None`).
+fn gallery(
+    ctx: &Context,
+    ds: &Dataset,
+    panels: &[Panel<'_>],
+    args: &GalleryArgs,
+    default_queries: Option<Vec<usize>>,
+) -> Result<()> {
     let params = GalleryParams {
         k: args.k,
         only_wrong: args.only_wrong,
-        queries: args.queries.as_deref().map(parse_queries).transpose()?,
+        queries: match args.queries.as_deref() {
+            Some(spec) => Some(parse_queries(spec)?),
+            None => default_queries,
+        },
         limit: args.limit,
     };
-    let summary = write_gallery(&args.out, &ds, &panels, &params)?;
+    let summary = write_gallery(&args.out, ds, panels, &params)?;
     ctx.say(format!(
         "wrote {} pages and {}{}",
         summary.pages.len(),
@@ -220,6 +259,46 @@ fn matches(ctx: &Context, args: MatchesArgs) -> Result<()> {
         }
     ));
     Ok(())
+}
+
+/// `vpr viz strategies`.
+fn strategies(ctx: &Context, args: StrategiesArgs) -> Result<()> {
+    let pipeline = args.exp.pipeline(ctx);
+    let run = vpr_pipeline::ExperimentRun::open(&pipeline, args.exp.read(ctx)?)?;
+    let data = run.load()?;
+    let Some(index) = data.iter().position(|d| d.name == args.dataset) else {
+        let names: Vec<&str> = data.iter().map(|d| d.name.as_str()).collect();
+        bail!(
+            "experiment {} has no dataset {} (it has {})",
+            args.exp.experiment,
+            args.dataset,
+            names.join(", ")
+        );
+    };
+    let model = run.model(&args.exp.experiment)?;
+    let choices = run.load_predictions(&model, &data, &args.exp.experiment)?;
+    let scores = run.strategy_scores(&data, &choices, index)?;
+    let notes: Vec<String> = scores.chosen.iter().map(|c| format!("chose {c}")).collect();
+    let best = format!("best pair ({})", scores.best_pair_name);
+    let panels = [
+        Panel {
+            name: &run.experiment().base.name,
+            scores: scores.base.view(),
+            note: None,
+        },
+        Panel {
+            name: "ours",
+            scores: scores.ours.view(),
+            note: Some(&notes),
+        },
+        Panel {
+            name: &best,
+            scores: scores.best_pair.view(),
+            note: None,
+        },
+    ];
+    let test = data[index].splits.test.clone().collect();
+    gallery(ctx, &data[index].sd.ds, &panels, &args.gallery, Some(test))
 }
 
 /// `vpr viz pr`.

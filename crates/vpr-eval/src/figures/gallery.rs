@@ -471,3 +471,64 @@ fn index_html(
     );
     html
 }
+
+/// One tile of [`example_panels`].
+#[derive(Debug, Clone)]
+pub struct ExampleTile<'a> {
+    /// The image, or `None` for an empty tile (a query without a true match).
+    pub image: Option<&'a Path>,
+    /// Two caption lines.
+    pub caption: [String; 2],
+    /// Framed green when `Some(true)`, red when `Some(false)`, blue (a query) when `None`.
+    pub correct: Option<bool>,
+}
+
+/// One labelled row of tiles of [`example_panels`].
+#[derive(Debug, Clone)]
+pub struct ExampleRow<'a> {
+    /// The label on the left (may hold a second line after a newline).
+    pub label: String,
+    /// The tiles, left to right.
+    pub tiles: Vec<ExampleTile<'a>>,
+}
+
+/// Draws rows of framed image tiles with captions into one PNG at `path`: the report's match
+/// panels (query | base's match | ours' match | correct reference per row). Errors when there
+/// is no row, an image cannot be read, or the file cannot be written.
+pub fn example_panels(path: &Path, title: &str, rows: &[ExampleRow<'_>]) -> Result<(), EvalError> {
+    if rows.is_empty() {
+        return Err(figure_error(path, "no example to draw".into()));
+    }
+    register_font().map_err(|reason| figure_error(path, reason))?;
+    let tiles = rows
+        .iter()
+        .map(|row| {
+            let tiles = row
+                .tiles
+                .iter()
+                .map(|t| {
+                    let image = match t.image {
+                        Some(p) => vpr_data::dataset::load_image(p)
+                            .map_err(|e| figure_error(p, e.to_string()))?
+                            .resize(TILE.0, TILE.1, FilterType::Triangle)
+                            .to_rgb8(),
+                        None => RgbImage::from_pixel(TILE.0, TILE.1, Rgb([235, 235, 235])),
+                    };
+                    let frame = match t.correct {
+                        None => QUERY,
+                        Some(true) => CORRECT,
+                        Some(false) => WRONG,
+                    };
+                    Ok(Tile {
+                        image,
+                        frame,
+                        caption: t.caption.clone(),
+                    })
+                })
+                .collect::<Result<Vec<_>, EvalError>>()?;
+            Ok((row.label.clone(), tiles))
+        })
+        .collect::<Result<Vec<_>, EvalError>>()?;
+    let page = draw_page(title, &tiles).map_err(|reason| figure_error(path, reason))?;
+    write_png(path, &page)
+}
