@@ -347,3 +347,47 @@ database_with("model-changed", lambda d: (d / "model.safetensors").write_bytes(g
 (HERE / "stores" / "blocked").mkdir()
 (HERE / "stores" / "blocked" / "good").write_text("a file where a folder should be")
 print("corpus written to", HERE)
+
+# --- Third round (issue #20): VPR_Tutorial's .npz, hloc's HDF5, positions. ---
+import zipfile
+
+
+def npz(path, members, compression=zipfile.ZIP_STORED):
+    """A numpy .npz: a zip of NAME.npy members, as np.savez writes them (bytes given)."""
+    with zipfile.ZipFile(path, "w", compression) as z:
+        for name, data in members.items():
+            # A fixed date, so that the archive's bytes do not change from run to run.
+            z.writestr(zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0)), data,
+                       compress_type=compression)
+
+
+gt_dir = HERE / "ground-truth"
+# A GThard whose header claims 65,536 x 65,536 bools (4 GiB) over 9 bytes of data.
+npz(gt_dir / "npz-claims-huge.npz", {"GThard": npy("|b1", (65536, 65536), b"\x01" * 9)},
+    zipfile.ZIP_DEFLATED)
+npz(gt_dir / "npz-no-gthard.npz", {"S": npy("<f4", (3, 3), f4([0.0] * 9))})
+npz(gt_dir / "npz-three-dims.npz", {"GThard": npy("|b1", (3, 3, 1), b"\x01" * 9)})
+npz(gt_dir / "npz-soft-other-shape.npz", {"GThard": npy("|b1", (3, 3), b"\x01\0\0\0\x01\0\0\0\x01"),
+                                          "GTsoft": npy("|b1", (3, 2), b"\x01" * 6)})
+(gt_dir / "npz-not-zip.npz").write_bytes(b"PK\x03\x04 but not a zip archive")
+# Positions for `vpr gt from-csv`.
+(gt_dir / "positions-bad-number.csv").write_text("x,y\n0,0\n1,north\n")
+(gt_dir / "positions-no-columns.csv").write_text("lat,lon\n1,2\n")
+(gt_dir / "positions-good.csv").write_text("x,y\n0,0\n10,0\n20,0\n")
+
+imports_dir = HERE / "imports"
+(imports_dir / "not-hdf5.h5").write_bytes(b"\x89HDF\r\n\x1a\n but nothing after the signature")
+try:
+    import h5py
+
+    # hloc's layout with one descriptor declared 2^31 floats long but never written (a fill
+    # value, no data): 8 GiB to read from a file of a few kilobytes.
+    with h5py.File(imports_dir / "hdf5-claims-huge.h5", "w", libver="latest") as fd:
+        fd.create_group("query/0.png").create_dataset(
+            "global_descriptor", shape=(1 << 31,), dtype="f4", chunks=(1 << 20,), track_times=False)
+    with h5py.File(imports_dir / "hdf5-lengths-differ.h5", "w", libver="latest") as fd:
+        fd.create_group("query/0.png").create_dataset("global_descriptor", data=np.ones(4, "f4"), track_times=False)
+        fd.create_group("ref/0.png").create_dataset("global_descriptor", data=np.ones(5, "f4"), track_times=False)
+except ImportError:
+    raise SystemExit("the HDF5 cases need h5py (pip install h5py)")
+print("third-round cases written")

@@ -300,7 +300,7 @@ fn ground_truth_from_utm_names_is_exactly_the_references_within_the_radius() {
             ],
             tmp.path(),
         );
-        assert!(e.contains("is not a finite number above 0"), "{e}");
+        assert!(e.contains("not a finite number above 0"), "{e}");
     }
     let plain = root.join("queries/0000001.jpg");
     std::fs::copy(corridor_image(&shared), &plain).unwrap();

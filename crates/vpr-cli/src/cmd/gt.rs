@@ -68,8 +68,22 @@ pub struct FromCsvArgs {
     out: OutArgs,
 }
 
+/// Refuses a radius that is not a finite number above 0 (at least 0 for frames, which only the
+/// files reveal and the library checks again), naming the flag.
+fn check_radius(radius: f64) -> Result<()> {
+    if !(radius.is_finite() && radius >= 0.0) {
+        bail!("--radius {radius}: not a finite number above 0 (a frame tolerance may be 0)");
+    }
+    Ok(())
+}
+
 /// Runs a ground-truth command.
 pub fn run(ctx: &Context, command: GtCommand) -> Result<()> {
+    let radius = match &command {
+        GtCommand::FromUtm(a) => a.radius,
+        GtCommand::FromCsv(a) => a.radius,
+    };
+    check_radius(radius)?;
     let (gt, out) = match command {
         GtCommand::FromUtm(args) => {
             let queries = list_utm_images(&query_dir(&args.dataset), "query")?;
