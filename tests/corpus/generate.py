@@ -365,6 +365,7 @@ gt_dir = HERE / "ground-truth"
 # A GThard whose header claims 65,536 x 65,536 bools (4 GiB) over 9 bytes of data.
 npz(gt_dir / "npz-claims-huge.npz", {"GThard": npy("|b1", (65536, 65536), b"\x01" * 9)},
     zipfile.ZIP_DEFLATED)
+npz(gt_dir / "npz-truncated.npz", {"GThard": npy("|b1", (3, 3), b"\x01" * 5)})
 npz(gt_dir / "npz-no-gthard.npz", {"S": npy("<f4", (3, 3), f4([0.0] * 9))})
 npz(gt_dir / "npz-three-dims.npz", {"GThard": npy("|b1", (3, 3, 1), b"\x01" * 9)})
 npz(gt_dir / "npz-soft-other-shape.npz", {"GThard": npy("|b1", (3, 3), b"\x01\0\0\0\x01\0\0\0\x01"),
@@ -385,6 +386,11 @@ try:
     with h5py.File(imports_dir / "hdf5-claims-huge.h5", "w", libver="latest") as fd:
         fd.create_group("query/0.png").create_dataset(
             "global_descriptor", shape=(1 << 31,), dtype="f4", chunks=(1 << 20,), track_times=False)
+    # A group holding a hard link to itself: a walk that follows it never ends.
+    with h5py.File(imports_dir / "hdf5-loop.h5", "w", libver="latest") as fd:
+        fd.create_group("query/0.png").create_dataset(
+            "global_descriptor", data=np.ones(4, "f4"), track_times=False)
+        fd["query/again"] = fd["query"]
     with h5py.File(imports_dir / "hdf5-lengths-differ.h5", "w", libver="latest") as fd:
         fd.create_group("query/0.png").create_dataset("global_descriptor", data=np.ones(4, "f4"), track_times=False)
         fd.create_group("ref/0.png").create_dataset("global_descriptor", data=np.ones(5, "f4"), track_times=False)

@@ -57,6 +57,7 @@ fn features_written_by_h5py_import_as_hloc_s_dot_products() {
             tmp.path(),
         );
         let m = vpr_data::npy::read_matrix_f32(&out).unwrap();
+        assert_eq!(m.dim(), (3, 4), "{stem}");
         let want = &expected[stem]["similarity"];
         for ((q, r), &v) in m.indexed_iter() {
             let w = want[q][r].as_f64().unwrap();

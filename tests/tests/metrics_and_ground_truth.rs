@@ -33,7 +33,7 @@ fn check(got: &serde_json::Value, want: &serde_json::Value) {
 }
 
 #[test]
-fn recall_on_vpr_tutorial_ground_truth_equals_numpy() {
+fn recall_with_vpr_tutorial_s_hard_and_soft_ground_truth_equals_the_numpy_reference() {
     let tmp = tempfile::tempdir().unwrap();
     let f = fixtures();
     let expected: serde_json::Value =
@@ -78,7 +78,8 @@ fn recall_on_vpr_tutorial_ground_truth_equals_numpy() {
     );
     assert!(
         e.contains(&format!(
-            "{}: GThard is 40 references × 30 queries but the similarity matrix is 30 queries × 39 references",
+            "{}:GThard: array of shape [40, 30], expected 39 references × 30 queries, the \
+             similarity matrix's (transposed)",
             npz.display()
         )),
         "{e}"
@@ -410,7 +411,10 @@ fn ground_truth_from_csv_positions_and_frames() {
         ],
         dir,
     );
-    assert!(e.contains("positions of different kinds"), "{e}");
+    assert!(
+        e.contains("q.csv and rf.csv: one gives positions in metres, the other frames"),
+        "{e}"
+    );
     let e = fails(
         &[
             "gt",

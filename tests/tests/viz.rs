@@ -151,7 +151,7 @@ fn gallery_pages_frame_matches_and_chromium_loads_every_image() {
         tmp.path(),
     );
     assert!(
-        e.contains("query 700 is out of range: sped-thumbs has 607"),
+        e.contains("--queries `3,700`: query 700 is out of range (there are 607)"),
         "{e}"
     );
 

@@ -258,59 +258,76 @@ const PIP_TARGET_FLAGS: &[&str] = &[
     "manylinux2014_x86_64",
 ];
 
-/// What the build and the tests need beyond cargo and a C compiler: the Debian package of each
-/// and the command that succeeds when it is present. libjpeg-turbo (the JPEG decoder OpenCV
-/// and Pillow use) is built from the `turbojpeg-sys` crate's bundled source with cmake, and its
-/// SIMD code with nasm; hloc's HDF5 files are read and written through Debian's libhdf5 (found
-/// by pkg-config); the gallery's test renders it in headless Chromium.
-const BUILD_TOOLS: &[(&str, &[&str])] = &[
-    ("cmake", &["cmake", "--version"]),
-    ("nasm", &["nasm", "-v"]),
-    ("pkg-config", &["pkg-config", "--version"]),
-    ("libhdf5-dev", &["pkg-config", "--exists", "hdf5"]),
-    ("chromium", &["chromium", "--version"]),
+/// What the build and the tests need beyond cargo and a C compiler: the Debian package of each,
+/// the command that succeeds when it is present, and whether only the tests need it. libjpeg-turbo
+/// (the JPEG decoder OpenCV and Pillow use) is built from the `turbojpeg-sys` crate's bundled
+/// source with cmake, and its SIMD code with nasm; hloc's HDF5 files are read and written
+/// through Debian's libhdf5 (found by pkg-config); the gallery's test renders it in headless
+/// Chromium, which nothing else needs.
+const BUILD_TOOLS: &[(&str, &[&str], bool)] = &[
+    ("cmake", &["cmake", "--version"], false),
+    ("nasm", &["nasm", "-v"], false),
+    ("pkg-config", &["pkg-config", "--version"], false),
+    ("libhdf5-dev", &["pkg-config", "--exists", "hdf5"], false),
+    ("chromium", &["chromium", "--version"], true),
 ];
 
 /// Installs the missing [`BUILD_TOOLS`] with apt-get when running as root on a Debian-like
-/// system; otherwise fails naming what to install.
+/// system; otherwise fails naming what the build needs, and only warns about what the tests
+/// alone need (their browser check then fails under CI and is skipped outside it).
 fn ensure_build_tools() -> Result<()> {
     // `pkg-config --exists hdf5` fails while pkg-config itself is missing, so both install.
-    let present = |(_, check): &&(&str, &[&str])| {
+    let present = |(_, check, _): &&(&str, &[&str], bool)| {
         Command::new(check[0])
             .args(&check[1..])
             .output()
             .is_ok_and(|o| o.status.success())
     };
-    let missing: Vec<&str> = BUILD_TOOLS
-        .iter()
-        .filter(|t| !present(t))
-        .map(|(package, _)| *package)
-        .collect();
+    let missing: Vec<&(&str, &[&str], bool)> = BUILD_TOOLS.iter().filter(|t| !present(t)).collect();
     if missing.is_empty() {
         return Ok(());
     }
+    let names = |tests_only: bool| -> Vec<&str> {
+        missing
+            .iter()
+            .filter(|t| t.2 == tests_only)
+            .map(|t| t.0)
+            .collect()
+    };
     let is_root = Command::new("id")
         .arg("-u")
         .output()
         .is_ok_and(|o| o.stdout.trim_ascii() == b"0");
     let has_apt = Command::new("apt-get").arg("--version").output().is_ok();
     if !(is_root && has_apt) {
+        let (build, tests) = (names(false), names(true));
+        if !tests.is_empty() {
+            println!(
+                "setup: the tests also need {} (e.g. `apt-get install {}`)",
+                tests.join(" and "),
+                tests.join(" ")
+            );
+        }
+        if build.is_empty() {
+            return Ok(());
+        }
         bail!(
-            "the build and tests need {}: install them, e.g. `apt-get install {}`",
-            missing.join(" and "),
-            missing.join(" ")
+            "the build needs {}: install them, e.g. `apt-get install {}`",
+            build.join(" and "),
+            build.join(" ")
         );
     }
-    println!("setup: installing {} with apt-get", missing.join(", "));
+    let packages: Vec<&str> = missing.iter().map(|t| t.0).collect();
+    println!("setup: installing {} with apt-get", packages.join(", "));
     crate::cmd::run(Command::new("apt-get").arg("update").arg("-q"))
         .context("apt-get update failed")?;
     crate::cmd::run(
         Command::new("apt-get")
             .args(["install", "-y", "-q", "--no-install-recommends"])
-            .args(&missing)
+            .args(&packages)
             .env("DEBIAN_FRONTEND", "noninteractive"),
     )
-    .with_context(|| format!("cannot install {}", missing.join(" ")))
+    .with_context(|| format!("cannot install {}", packages.join(" ")))
 }
 
 /// Runs setup and returns the environment it provides (the variables of [`ENV_VARS`]).

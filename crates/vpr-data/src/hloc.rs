@@ -36,19 +36,12 @@ pub fn image_names(ds: &Dataset) -> Result<(Vec<String>, Vec<String>)> {
     let name = |path: &PathBuf| -> Result<String> {
         let rel = path.strip_prefix(ds.root()).unwrap_or(path);
         let parts: Option<Vec<&str>> = rel.components().map(|c| c.as_os_str().to_str()).collect();
-        let name = parts
+        parts
             .map(|p| p.join("/"))
             .ok_or_else(|| DataError::BadName {
                 path: path.clone(),
                 reason: "is not valid UTF-8".into(),
-            })?;
-        if name.chars().any(char::is_whitespace) {
-            return Err(DataError::BadName {
-                path: path.clone(),
-                reason: "contains white space, which hloc's pairs files cannot hold".into(),
-            });
-        }
-        Ok(name)
+            })
     };
     Ok((
         ds.queries().iter().map(name).collect::<Result<_>>()?,
@@ -56,16 +49,26 @@ pub fn image_names(ds: &Dataset) -> Result<(Vec<String>, Vec<String>)> {
     ))
 }
 
-/// Writes a pairs file atomically, one `QUERY REF` line per pair, as hloc writes it.
+/// Writes a pairs file atomically, one `QUERY REF` line per pair, as hloc writes it. A name
+/// holding white space is refused: the format separates the two names by it.
 pub fn write_pairs<'a>(
     path: &Path,
     pairs: impl IntoIterator<Item = (&'a str, &'a str)>,
 ) -> Result<()> {
-    let text = pairs
-        .into_iter()
-        .map(|(q, r)| format!("{q} {r}"))
-        .collect::<Vec<_>>()
-        .join("\n");
+    let mut lines = Vec::new();
+    for (q, r) in pairs {
+        if let Some(bad) = [q, r]
+            .into_iter()
+            .find(|n| n.chars().any(char::is_whitespace))
+        {
+            return Err(DataError::BadName {
+                path: path.to_owned(),
+                reason: format!("`{bad}` contains white space, which a pairs file cannot hold"),
+            });
+        }
+        lines.push(format!("{q} {r}"));
+    }
+    let text = lines.join("\n");
     write_atomic(path, |w| w.write_all(text.as_bytes()))
 }
 
@@ -98,7 +101,7 @@ mod features {
 
     use std::path::Path;
 
-    use hdf5::{File, Group, LocationType};
+    use hdf5::{File, Group, LinkType, LocationType};
     use ndarray::{Array2, ArrayView2};
 
     use crate::{DataError, Result};
@@ -158,7 +161,7 @@ mod features {
             .len();
         let file = File::open(path).map_err(h5_err(path))?;
         let mut names = Vec::new();
-        walk(&file, "", &mut names).map_err(h5_err(path))?;
+        walk(&file, "", &mut names, 0).map_err(h5_err(path))?;
         names.sort();
         let err = |reason: String| DataError::Hdf5 {
             path: path.to_owned(),
@@ -203,17 +206,41 @@ mod features {
         }
     }
 
+    /// How deep groups may nest: hloc's names are paths of a few folders.
+    const MAX_DEPTH: usize = 64;
+
     /// Collects the names of the groups under `group` that hold a `global_descriptor`, as
-    /// hloc's `list_h5_names` does (the parent of each dataset).
-    fn walk(group: &Group, prefix: &str, out: &mut Vec<String>) -> hdf5::Result<()> {
-        for member in group.member_names()? {
+    /// hloc's `list_h5_names` does (the parent of each dataset). Only hard links are followed
+    /// (a soft or external link could point anywhere, another file included), and a group
+    /// linked from more than one place is refused: hloc writes each group once, and a group
+    /// that links back to its parent would otherwise be walked for ever.
+    fn walk(group: &Group, prefix: &str, out: &mut Vec<String>, depth: usize) -> hdf5::Result<()> {
+        if depth > MAX_DEPTH {
+            return Err(format!("{prefix}: groups nest deeper than {MAX_DEPTH} levels").into());
+        }
+        let mut members = Vec::new();
+        group.iter_visit_default(|name, info| {
+            if info.link_type == LinkType::Hard {
+                members.push(name.to_owned());
+            }
+            Ok(())
+        })?;
+        for member in members {
             let full = if prefix.is_empty() {
                 member.clone()
             } else {
                 format!("{prefix}/{member}")
             };
-            match group.loc_type_by_name(&member)? {
-                LocationType::Group => walk(&group.group(&member)?, &full, out)?,
+            let info = group.loc_info_by_name(&member)?;
+            match info.loc_type {
+                LocationType::Group if info.num_links > 1 => {
+                    return Err(format!(
+                        "group {full} is linked from {} places; hloc writes each group once",
+                        info.num_links
+                    )
+                    .into());
+                }
+                LocationType::Group => walk(&group.group(&member)?, &full, out, depth + 1)?,
                 LocationType::Dataset if member == KEY && !prefix.is_empty() => {
                     out.push(prefix.to_owned());
                 }

@@ -169,45 +169,22 @@ impl NpyFile {
     /// section is exactly as long as the header claims (object arrays excepted); `path` names
     /// the file in errors.
     pub(crate) fn parse(path: &Path, bytes: Vec<u8>) -> Result<Self> {
+        let mut cursor = &bytes[..];
+        let (dtype, descr, header_shape) = read_checked_header(path, &mut cursor)?;
+        let data_offset = bytes.len() - cursor.len();
         let npy_err = |reason: String| DataError::Npy {
             path: path.to_owned(),
             reason,
         };
-        let mut cursor = &bytes[..];
-        let header = read_header(&mut cursor).map_err(npy_err)?;
-        let data_offset = bytes.len() - cursor.len();
-        let descr = match &header.type_descriptor {
-            PyValue::String(s) => s.clone(),
-            other => return Err(npy_err(format!("unsupported structured dtype {other}"))),
-        };
-        let (dtype, big_endian) = DType::from_descr(&descr).ok_or_else(|| DataError::DType {
-            path: path.to_owned(),
-            found: descr.clone(),
-            expected: "f4, f8, i4, i8, u1, b1 or O",
-        })?;
-        if big_endian && dtype.size() > 1 {
-            return Err(DataError::DType {
-                path: path.to_owned(),
-                found: descr,
-                expected: "a little-endian dtype",
-            });
-        }
-        if header.layout == Layout::Fortran {
-            return Err(npy_err(
-                "Fortran-ordered arrays are not supported; save in C order".into(),
-            ));
-        }
         if dtype != DType::Object {
-            let claimed = header
-                .shape
+            let claimed = header_shape
                 .iter()
                 .try_fold(dtype.size(), |acc, &d| acc.checked_mul(d))
-                .ok_or_else(|| npy_err(format!("shape {:?} overflows", header.shape)))?;
+                .ok_or_else(|| npy_err(format!("shape {header_shape:?} overflows")))?;
             let actual = bytes.len() - data_offset;
             if claimed != actual {
                 return Err(npy_err(format!(
-                    "header claims {claimed} data bytes for shape {:?} but the file holds {actual}{}",
-                    header.shape,
+                    "header claims {claimed} data bytes for shape {header_shape:?} but the file holds {actual}{}",
                     if actual < claimed { " (truncated)" } else { "" }
                 )));
             }
@@ -217,9 +194,45 @@ impl NpyFile {
             data_offset,
             dtype,
             descr,
-            shape: header.shape,
+            shape: header_shape,
         })
     }
+}
+
+/// Reads a `.npy` preamble and header from `reader` (consuming exactly those bytes) and checks
+/// them: a supported dtype, little-endian, C order; `path` names the file in errors. Returns
+/// the dtype, its descriptor as written and the shape.
+pub(crate) fn read_checked_header(
+    path: &Path,
+    reader: &mut impl std::io::Read,
+) -> Result<(DType, String, Vec<usize>)> {
+    let npy_err = |reason: String| DataError::Npy {
+        path: path.to_owned(),
+        reason,
+    };
+    let header = read_header(reader).map_err(npy_err)?;
+    let descr = match &header.type_descriptor {
+        PyValue::String(s) => s.clone(),
+        other => return Err(npy_err(format!("unsupported structured dtype {other}"))),
+    };
+    let (dtype, big_endian) = DType::from_descr(&descr).ok_or_else(|| DataError::DType {
+        path: path.to_owned(),
+        found: descr.clone(),
+        expected: "f4, f8, i4, i8, u1, b1 or O",
+    })?;
+    if big_endian && dtype.size() > 1 {
+        return Err(DataError::DType {
+            path: path.to_owned(),
+            found: descr,
+            expected: "a little-endian dtype",
+        });
+    }
+    if header.layout == Layout::Fortran {
+        return Err(npy_err(
+            "Fortran-ordered arrays are not supported; save in C order".into(),
+        ));
+    }
+    Ok((dtype, descr, header.shape))
 }
 
 /// Reads an array whose element type is exactly `A`.

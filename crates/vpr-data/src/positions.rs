@@ -190,7 +190,7 @@ pub fn positions_from_csv(path: &Path, text: &str) -> Result<Positions> {
             )
         })
     };
-    match (x, y, frame) {
+    let positions = match (x, y, frame) {
         (Some(x), Some(y), _) => lines
             .map(|(line, text)| {
                 let cells: Vec<&str> = text.split(',').collect();
@@ -222,5 +222,9 @@ pub fn positions_from_csv(path: &Path, text: &str) -> Result<Positions> {
             0,
             format!("header `{header}` has neither x and y nor frame columns"),
         )),
+    }?;
+    if positions.is_empty() {
+        return Err(line_err(0, "no positions after the header".into()));
     }
+    Ok(positions)
 }

@@ -160,6 +160,12 @@ pub enum EvalError {
         /// The number of queries.
         queries: usize,
     },
+    /// A similarity matrix without a single reference.
+    #[error("similarity matrix of {queries} queries has no references")]
+    NoReferences {
+        /// Its rows.
+        queries: usize,
+    },
     /// Every reference of a query is a soft-only match, so it has nothing left to retrieve.
     #[error(
         "query {query}: every reference is a soft-only match in {path}, nothing is left to retrieve"

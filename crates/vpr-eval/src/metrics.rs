@@ -126,11 +126,16 @@ pub fn evaluate(
             })
         })
         .collect();
+    if similarity.ncols() == 0 {
+        return Err(EvalError::NoReferences {
+            queries: similarity.nrows(),
+        });
+    }
     let ranked = rank_all(similarity, hard, &soft_only)?;
-    if let Some(query) = ranked.iter().position(|r| r.top1_score.is_none()) {
+    if let (Some(query), Some(soft)) = (ranked.iter().position(|r| r.top1_score.is_none()), soft) {
         return Err(EvalError::AllSoft {
             query,
-            path: soft.map_or_else(String::new, |s| s.path().display().to_string()),
+            path: soft.path().display().to_string(),
         });
     }
     let n_queries = similarity.nrows();
@@ -223,19 +228,20 @@ fn rank_query(row: ArrayView1<'_, f32>, correct: &[usize], left_out: &[usize]) -
     if row.iter().any(|s| !s.is_finite()) {
         return None;
     }
-    // Strictly better, or equal and lower: the order `rank_of_first_correct` uses.
-    let ahead = |j: usize, s: f32, c: usize, sc: f32| s > sc || (s == sc && j < c);
-    let rank = correct
+    // The best-ranked hard match is the highest-scored one, the lowest index among equals
+    // (the order `rank_of_first_correct` uses); its rank is the kept references ahead of it.
+    let best = correct
         .iter()
-        .filter(|&&c| c < row.len())
-        .map(|&c| {
-            let sc = row[c];
-            row.iter()
-                .enumerate()
-                .filter(|&(j, &s)| kept(j) && ahead(j, s, c, sc))
-                .count()
-        })
-        .min();
+        .copied()
+        .filter(|&c| c < row.len())
+        .reduce(|a, b| if row[b] > row[a] { b } else { a });
+    let rank = best.map(|c| {
+        let sc = row[c];
+        row.iter()
+            .enumerate()
+            .filter(|&(j, &s)| (s > sc || (s == sc && j < c)) && kept(j))
+            .count()
+    });
     let top1_score = row
         .iter()
         .enumerate()

@@ -150,9 +150,10 @@ fn examples_section(out: &mut String, report: &Report) {
     }
     let _ = writeln!(
         out,
-        "\n## What matched\n\nA few test queries per dataset (where ours is right and {base} wrong \
-         first, then one where ours is wrong): the query, {base}'s top-1 reference, ours' (the \
-         base fused with the technique it chose) and the correct reference ours ranks highest.\n\n\
+        "\n## What matched\n\nA few test queries per dataset, in query order (where ours is right and \
+         {base} wrong, and one where ours is wrong): the query, {base}'s top-1 reference, ours' \
+         (the base fused with the technique it chose) and the correct reference ours ranks \
+         highest.\n\n\
          | dataset | query | ours chose | {base}'s match | ours' match | correct |\n|---|---:|---|---:|---:|---:|",
         base = report.base
     );

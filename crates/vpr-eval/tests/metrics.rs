@@ -32,8 +32,8 @@ fn check(got: &serde_json::Value, want: &serde_json::Value) {
 fn hard_and_soft_figures_equal_numpy_from_both_archives() {
     let similarity = vpr_data::npy::read_matrix_f32(&fixtures().join("similarity.npy")).unwrap();
     for archive in ["gt.npz", "gt_compressed.npz"] {
-        let gt = read_hard_soft(&fixtures().join(archive)).unwrap();
-        assert_eq!((gt.n_refs, gt.hard.n_queries()), (40, 30), "{archive}");
+        let gt = read_hard_soft(&fixtures().join(archive), 40, 30).unwrap();
+        assert_eq!(gt.hard.n_queries(), 30, "{archive}");
         let soft = gt.soft.as_ref().expect("the fixture has GTsoft");
         let ns = [1, 2, 5, 10];
         let hard = evaluate(similarity.view(), &gt.hard, None, &ns).unwrap();
@@ -55,7 +55,18 @@ fn hard_and_soft_figures_equal_numpy_from_both_archives() {
 
 #[test]
 fn rows_equal_the_generator_s() {
-    let gt = read_hard_soft(&fixtures().join("gt.npz")).unwrap();
+    let gt = read_hard_soft(&fixtures().join("gt.npz"), 40, 30).unwrap();
+    // Another shape than the matrix's is refused before any data is read.
+    let e = read_hard_soft(&fixtures().join("gt.npz"), 30, 40)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.ends_with(
+            "gt.npz:GThard: array of shape [40, 30], expected 30 references × 40 queries, \
+             the similarity matrix's (transposed)"
+        ),
+        "{e}"
+    );
     let rows = expected("hard_rows");
     for (q, row) in rows.as_array().unwrap().iter().enumerate() {
         let want: Vec<usize> = row
@@ -74,7 +85,7 @@ fn bad_archives_name_the_file_and_the_problem() {
     let dir = tempfile::tempdir().unwrap();
     let not_zip = dir.path().join("gt.npz");
     std::fs::write(&not_zip, b"not a zip").unwrap();
-    let e = read_hard_soft(&not_zip).unwrap_err().to_string();
+    let e = read_hard_soft(&not_zip, 3, 3).unwrap_err().to_string();
     assert!(
         e.starts_with(&format!("{}: not a usable .npz archive", not_zip.display())),
         "{e}"
@@ -86,6 +97,6 @@ fn bad_archives_name_the_file_and_the_problem() {
         .unwrap();
     std::io::Write::write_all(&mut zip, &vpr_data::npy::f32_matrix_header(0, 0)).unwrap();
     zip.finish().unwrap();
-    let e = read_hard_soft(&other).unwrap_err().to_string();
+    let e = read_hard_soft(&other, 3, 3).unwrap_err().to_string();
     assert!(e.ends_with("no GThard array (members: S.npy)"), "{e}");
 }

@@ -86,9 +86,10 @@ impl ExperimentRun<'_> {
         })
     }
 
-    /// Up to `per_dataset` test queries of every dataset for the report's match panels: where
-    /// ours is right and the base wrong first (spread evenly along the test split), then one
-    /// where ours is wrong, filled up with queries both get right; in test order within each kind.
+    /// Up to `per_dataset` test queries of every dataset for the report's match panels: all
+    /// but one where ours is right and the base wrong (spread evenly along the test split), one
+    /// where ours is wrong, and queries both get right where there are too few of those; listed
+    /// in query order.
     pub fn examples(
         &self,
         data: &[DatasetData<'_>],

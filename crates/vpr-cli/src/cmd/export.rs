@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand};
+#[cfg(feature = "hdf5")]
 use ndarray::{Array2, Axis, concatenate};
+#[cfg(feature = "hdf5")]
 use vpr_pipeline::{Side, Training};
 
 use crate::context::Context;
@@ -45,9 +47,17 @@ pub struct HlocArgs {
 /// The largest difference between hloc's dot product of the exported rows and the technique's
 /// own similarity that still counts as the same ranking (cosines lie in [-1, 1]; the two are
 /// summed in different orders).
+#[cfg(feature = "hdf5")]
 const TOLERANCE: f32 = 1e-4;
 
+/// Runs an export command, in a `vpr` built without HDF5.
+#[cfg(not(feature = "hdf5"))]
+pub fn run(_ctx: &Context, _command: ExportCommand) -> Result<()> {
+    bail!("this vpr was built without the hdf5 feature, which hloc's files need")
+}
+
 /// Runs an export command.
+#[cfg(feature = "hdf5")]
 pub fn run(ctx: &Context, command: ExportCommand) -> Result<()> {
     let ExportCommand::Hloc(args) = command;
     let manifests = ctx.manifests()?;
@@ -64,7 +74,12 @@ pub fn run(ctx: &Context, command: ExportCommand) -> Result<()> {
     // hloc ranks by the dot product; refuse a technique whose own similarity is something else.
     let own = pipeline.similarity(&sd, &entry.name, &built)?;
     let dot = vpr_descriptors::matching::similarity_dot("hloc", queries.view(), refs.view())?;
-    let worst = (&own - &dot).iter().fold(0.0f32, |m, d| m.max(d.abs()));
+    // A NaN difference must count as the worst, which `f32::max` would pass over.
+    let worst =
+        (&own - &dot).iter().fold(
+            0.0f32,
+            |m, d| if d.is_nan() { f32::NAN } else { m.max(d.abs()) },
+        );
     if worst.is_nan() || worst > TOLERANCE {
         bail!(
             "{}: does not score by the cosine of its descriptors (its similarity differs from their \
@@ -88,6 +103,7 @@ pub fn run(ctx: &Context, command: ExportCommand) -> Result<()> {
 }
 
 /// Each row divided by its L2 norm (a zero row stays zero).
+#[cfg(feature = "hdf5")]
 fn normalised(mut rows: Array2<f32>) -> Array2<f32> {
     for mut row in rows.rows_mut() {
         let norm = row.dot(&row).sqrt();

@@ -33,6 +33,8 @@ pub struct FuseArgs {
     /// the images of `--pairs`.
     #[arg(long)]
     dataset: Option<PathBuf>,
+    #[command(flatten)]
+    gaps: super::GapsArg,
     /// Queries fused at a time.
     #[arg(long, default_value_t = 512)]
     block: usize,
@@ -72,6 +74,9 @@ pub fn run(ctx: &Context, args: FuseArgs) -> Result<()> {
     super::refuse_input_as_output(&args.out, inputs())?;
     if let Some(pairs) = &args.pairs {
         super::refuse_input_as_output(pairs, inputs())?;
+        if *pairs == args.out {
+            bail!("{}: given as both --out and --pairs", pairs.display());
+        }
     }
     if args.top_k == Some(0) {
         bail!("--top-k must be at least 1");
@@ -85,7 +90,7 @@ pub fn run(ctx: &Context, args: FuseArgs) -> Result<()> {
     let dataset = args
         .dataset
         .as_deref()
-        .map(vpr_data::Dataset::open)
+        .map(|d| vpr_data::Dataset::open_with(d, args.gaps.gaps()))
         .transpose()?;
     if let Some(ds) = &dataset {
         for (path, source) in args.similarities.iter().zip(&sources) {
@@ -95,11 +100,18 @@ pub fn run(ctx: &Context, args: FuseArgs) -> Result<()> {
     let name = |e: SourceError| named(&args.similarities, e);
     match args.top_k {
         Some(k) => {
-            let best = write_top_k(&mut sources, &args, k.min(cols)).map_err(name)?;
+            let best = if let [only] = sources.as_mut_slice() {
+                rank_one(only, &args, k.min(cols))
+            } else {
+                fused_top_k(&mut sources, &args, k.min(cols))
+            }
+            .map_err(name)?;
+            // The pairs first: their names are checked there, before any output exists.
             if let (Some(path), Some(ds)) = (&args.pairs, &dataset) {
                 write_pairs(path, ds, &best)?;
                 ctx.say(format!("wrote {} pairs to {}", best.len(), path.display()));
             }
+            write_array(&args.out, &best)?;
         }
         None => write_fused(&mut sources, &args).map_err(|e| match e {
             Failure::Source(e) => name(e),
@@ -149,9 +161,8 @@ fn write_pairs(path: &std::path::Path, ds: &vpr_data::Dataset, best: &Array2<i64
     Ok(vpr_data::hloc::write_pairs(path, pairs)?)
 }
 
-/// Fuses the sources (one source is its own min–max normalised ranking) and writes each
-/// query's `k` best references, best first; returns them.
-fn write_top_k(
+/// Fuses the sources and returns each query's `k` best references, best first.
+fn fused_top_k(
     sources: &mut [NpySource],
     args: &FuseArgs,
     k: usize,
@@ -165,7 +176,32 @@ fn write_top_k(
         }
         Ok(())
     })?;
-    write_array(&args.out, &best)?;
+    Ok(best)
+}
+
+/// One matrix's own ranking, each query's `k` best references, best first: its raw scores, not
+/// min–max normalised ones (normalising could round near scores into ties).
+fn rank_one(source: &mut NpySource, args: &FuseArgs, k: usize) -> Result<Array2<i64>, SourceError> {
+    let (rows, cols) = (source.n_rows(), source.n_cols());
+    let mut best = Array2::<i64>::zeros((rows, k));
+    let block = args.block.max(1);
+    for start in (0..rows).step_by(block) {
+        let len = block.min(rows - start);
+        let scores = source.read_rows(start, len)?;
+        for (q, row) in scores.axis_iter(Axis(0)).enumerate() {
+            if let Some(ref_idx) = row.iter().position(|v| !v.is_finite()) {
+                return Err(FusionError::NonFinite {
+                    technique: 0,
+                    query: start + q,
+                    ref_idx,
+                }
+                .into());
+            }
+            for (j, r) in top_k(row, k.min(cols)).into_iter().enumerate() {
+                best[[start + q, j]] = r as i64;
+            }
+        }
+    }
     Ok(best)
 }
 

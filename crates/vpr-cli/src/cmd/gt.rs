@@ -7,7 +7,7 @@ use anyhow::{Result, bail};
 use clap::{Args, Subcommand};
 use vpr_data::GroundTruth;
 use vpr_data::dataset::{list_images, list_utm_images, query_dir, ref_dir};
-use vpr_data::positions::{read_positions_csv, utm_of_files, within_radius};
+use vpr_data::positions::{Positions, read_positions_csv, utm_of_files, within_radius};
 
 use crate::context::Context;
 
@@ -68,10 +68,10 @@ pub struct FromCsvArgs {
     out: OutArgs,
 }
 
-/// Refuses a radius that is not a finite number above 0 (at least 0 for frames, which only the
-/// files reveal and the library checks again), naming the flag.
-fn check_radius(radius: f64) -> Result<()> {
-    if !(radius.is_finite() && radius >= 0.0) {
+/// Refuses a radius that is not a finite number above 0 (a frame tolerance may be 0), naming
+/// the flag.
+fn check_radius(radius: f64, frames: bool) -> Result<()> {
+    if !(radius.is_finite() && (radius > 0.0 || frames && radius == 0.0)) {
         bail!("--radius {radius}: not a finite number above 0 (a frame tolerance may be 0)");
     }
     Ok(())
@@ -79,13 +79,9 @@ fn check_radius(radius: f64) -> Result<()> {
 
 /// Runs a ground-truth command.
 pub fn run(ctx: &Context, command: GtCommand) -> Result<()> {
-    let radius = match &command {
-        GtCommand::FromUtm(a) => a.radius,
-        GtCommand::FromCsv(a) => a.radius,
-    };
-    check_radius(radius)?;
     let (gt, out) = match command {
         GtCommand::FromUtm(args) => {
+            check_radius(args.radius, false)?;
             let queries = list_utm_images(&query_dir(&args.dataset), "query")?;
             let refs = list_utm_images(&ref_dir(&args.dataset), "ref")?;
             let gt = within_radius(
@@ -99,6 +95,15 @@ pub fn run(ctx: &Context, command: GtCommand) -> Result<()> {
         GtCommand::FromCsv(args) => {
             let queries = read_positions_csv(&args.queries)?;
             let refs = read_positions_csv(&args.refs)?;
+            let frames = matches!(queries, Positions::Frames(_));
+            if frames != matches!(refs, Positions::Frames(_)) {
+                bail!(
+                    "{} and {}: one gives positions in metres, the other frames",
+                    args.queries.display(),
+                    args.refs.display()
+                );
+            }
+            check_radius(args.radius, frames)?;
             if let Some(dir) = &args.dataset {
                 check_counts(
                     dir,

@@ -58,7 +58,14 @@ pub fn run(ctx: &Context, command: ImportCommand) -> Result<()> {
     }
 }
 
+/// `vpr import hloc`, in a `vpr` built without HDF5.
+#[cfg(not(feature = "hdf5"))]
+fn hloc(_ctx: &Context, _args: HlocArgs) -> Result<()> {
+    anyhow::bail!("this vpr was built without the hdf5 feature, which hloc's files need")
+}
+
 /// `vpr import hloc`.
+#[cfg(feature = "hdf5")]
 fn hloc(ctx: &Context, args: HlocArgs) -> Result<()> {
     super::refuse_input_as_output(&args.out, [args.input.as_path()])?;
     let ds = Dataset::open_with(&args.dataset, args.gaps.gaps())?;

@@ -115,11 +115,10 @@ fn read_inputs(args: &RecallArgs) -> Result<Inputs> {
         (None, None) => bail!("give --dataset or --ground-truth"),
     };
     if let Some(path) = &args.soft_ground_truth {
-        let (rows, npz_soft) = read_ground_truth(path, n_queries, n_refs, gaps)?;
-        soft = Some(match npz_soft {
-            Some(s) => s,
-            None if is_npz(path) => bail!("{}: has no GTsoft array", path.display()),
-            None => rows,
+        soft = Some(if is_npz(path) {
+            vpr_data::npz::read_soft(path, n_refs, n_queries)?
+        } else {
+            GroundTruth::read(path)?.bind(n_queries, n_refs, gaps)?.0
         });
     }
     let name = dataset.as_ref().map_or_else(
@@ -140,8 +139,9 @@ fn is_npz(path: &Path) -> bool {
         .is_some_and(|e| e.eq_ignore_ascii_case("npz"))
 }
 
-/// A ground-truth file fitted to a matrix of `n_queries` × `n_refs`: its hard rows and, from a
-/// `.npz` holding `GTsoft`, its soft rows.
+/// A ground-truth file fitted to a matrix of `n_queries` × `n_refs` (a `.npz`'s matrices must be
+/// its transpose, as VPR_Tutorial's are): its hard rows and, from a `.npz` holding `GTsoft`,
+/// its soft rows.
 fn read_ground_truth(
     path: &Path,
     n_queries: usize,
@@ -152,16 +152,7 @@ fn read_ground_truth(
         let (gt, _) = GroundTruth::read(path)?.bind(n_queries, n_refs, gaps)?;
         return Ok((gt, None));
     }
-    let read = vpr_data::npz::read_hard_soft(path)?;
-    if (read.n_refs, read.hard.n_queries()) != (n_refs, n_queries) {
-        bail!(
-            "{}: GThard is {} references × {} queries but the similarity matrix is {n_queries} \
-             queries × {n_refs} references",
-            path.display(),
-            read.n_refs,
-            read.hard.n_queries()
-        );
-    }
+    let read = vpr_data::npz::read_hard_soft(path, n_refs, n_queries)?;
     Ok((read.hard, read.soft))
 }
 

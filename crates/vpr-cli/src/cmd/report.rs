@@ -83,47 +83,65 @@ fn match_panels(ctx: &Context, dir: &Path, report: &Report) -> Result<()> {
         if datasets.iter().any(|(n, _)| n == name) {
             continue;
         }
-        let entry = manifests.dataset(name)?;
-        match vpr_data::Dataset::open_with(&root.join(&entry.folder), entry.gaps()) {
+        let opened = manifests
+            .dataset(name)
+            .map_err(anyhow::Error::from)
+            .and_then(|entry| {
+                Ok(vpr_data::Dataset::open_with(
+                    &root.join(&entry.folder),
+                    entry.gaps(),
+                )?)
+            });
+        match opened {
             Ok(ds) => datasets.push((name.clone(), ds)),
             Err(e) => {
                 ctx.say(format!(
-                    "match panels not drawn: dataset {name} cannot be opened under {} ({e})",
+                    "match panels not drawn: dataset {name} cannot be opened under {} ({e:#})",
                     root.display()
                 ));
                 return Ok(());
             }
         }
     }
-    let find = |name: &str| {
-        &datasets
-            .iter()
-            .find(|(n, _)| n == name)
-            .expect("opened above")
-            .1
-    };
     let mut rows = Vec::new();
     for e in &report.examples {
-        let ds = find(&e.dataset);
-        let reference = |r: usize, ok: bool, who: &str| ExampleTile {
-            image: ds.refs().get(r).map(PathBuf::as_path),
-            caption: [
-                format!("{who}: ref {r}"),
-                if ok { "correct" } else { "wrong" }.into(),
-            ],
-            correct: Some(ok),
+        let Some((_, ds)) = datasets.iter().find(|(n, _)| *n == e.dataset) else {
+            continue;
+        };
+        let stale = |what: &str, i: usize, n: usize| {
+            anyhow::anyhow!(
+                "{}: example of {} names {what} {i}, but the dataset has {n}; run `vpr evaluate` again",
+                dir.join("report.json").display(),
+                e.dataset
+            )
+        };
+        fn pick(paths: &[PathBuf], i: usize) -> Option<&Path> {
+            paths.get(i).map(PathBuf::as_path)
+        }
+        let reference = |r: usize, ok: bool, who: &str| -> Result<ExampleTile<'_>> {
+            Ok(ExampleTile {
+                image: Some(pick(ds.refs(), r).ok_or_else(|| stale("reference", r, ds.n_refs()))?),
+                caption: [
+                    format!("{who}: ref {r}"),
+                    if ok { "correct" } else { "wrong" }.into(),
+                ],
+                correct: Some(ok),
+            })
         };
         let mut tiles = vec![
             ExampleTile {
-                image: ds.queries().get(e.query).map(PathBuf::as_path),
+                image: Some(
+                    pick(ds.queries(), e.query)
+                        .ok_or_else(|| stale("query", e.query, ds.n_queries()))?,
+                ),
                 caption: [format!("query {}", e.query), String::new()],
                 correct: None,
             },
-            reference(e.base_top1, e.base_correct, &report.base),
-            reference(e.ours_top1, e.ours_correct, "ours"),
+            reference(e.base_top1, e.base_correct, &report.base)?,
+            reference(e.ours_top1, e.ours_correct, "ours")?,
         ];
         tiles.push(match e.correct {
-            Some(r) => reference(r, true, "correct"),
+            Some(r) => reference(r, true, "correct")?,
             None => ExampleTile {
                 image: None,
                 caption: ["no correct reference".into(), String::new()],

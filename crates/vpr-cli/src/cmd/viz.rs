@@ -170,14 +170,20 @@ fn named(ds: &Dataset, spec: &str) -> Result<Named> {
     ranking(ds, name.trim().to_owned(), &paths)
 }
 
-/// Parses `0,5,10-20` into query indices, in the order given.
-fn parse_queries(spec: &str) -> Result<Vec<usize>> {
+/// Parses `0,5,10-20` into query indices below `n_queries`, in the order given; an index or
+/// range end past the last query is refused before anything is listed.
+fn parse_queries(spec: &str, n_queries: usize) -> Result<Vec<usize>> {
     let mut out = Vec::new();
     for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let number = |s: &str| {
-            s.trim()
+        let number = |s: &str| -> Result<usize> {
+            let q = s
+                .trim()
                 .parse::<usize>()
-                .with_context(|| format!("--queries `{spec}`: `{s}` is not a query index"))
+                .with_context(|| format!("--queries `{spec}`: `{s}` is not a query index"))?;
+            if q >= n_queries {
+                bail!("--queries `{spec}`: query {q} is out of range (there are {n_queries})");
+            }
+            Ok(q)
         };
         match part.split_once('-') {
             Some((a, b)) => {
@@ -239,7 +245,7 @@ fn gallery(
         k: args.k,
         only_wrong: args.only_wrong,
         queries: match args.queries.as_deref() {
-            Some(spec) => Some(parse_queries(spec)?),
+            Some(spec) => Some(parse_queries(spec, ds.n_queries())?),
             None => default_queries,
         },
         limit: args.limit,
@@ -352,9 +358,9 @@ fn matrix(ctx: &Context, args: MatrixArgs) -> Result<()> {
     let (range, gt) = match args.queries.as_deref() {
         None => (0..ds.n_queries(), ds.ground_truth().clone()),
         Some(spec) => {
-            let qs = parse_queries(spec)?;
+            let qs = parse_queries(spec, ds.n_queries())?;
             let (a, b) = (qs[0], qs[qs.len() - 1] + 1);
-            if qs.windows(2).any(|w| w[1] != w[0] + 1) || b > ds.n_queries() {
+            if qs.windows(2).any(|w| w[1] != w[0] + 1) {
                 bail!(
                     "--queries `{spec}`: expected one range A-B within the {} queries",
                     ds.n_queries()

@@ -71,6 +71,9 @@ pub struct GallerySummary {
 /// The marker file that says a folder is a gallery this module wrote, and may be rewritten.
 const MARKER: &str = ".vpr-gallery";
 
+/// The most references a panel shows: a page is `K + 2` tiles wide.
+pub const MAX_K: usize = 50;
+
 /// Tile size: each image is scaled to fit this box, keeping its aspect.
 const TILE: (u32, u32) = (200, 150);
 /// Width of the label column, the gap between tiles, and the caption's height below a tile.
@@ -100,33 +103,48 @@ pub fn write_gallery(
 ) -> Result<GallerySummary, EvalError> {
     check(out, ds, panels, params)?;
     register_font().map_err(|reason| figure_error(out, reason))?;
+    let mut seen = vec![false; ds.n_queries()];
     let selected: Vec<usize> = params
         .queries
         .clone()
         .unwrap_or_else(|| (0..ds.n_queries()).collect())
         .into_iter()
+        .filter(|&q| !std::mem::replace(&mut seen[q], true))
         .filter(|&q| !params.only_wrong || !is_correct(ds, &panels[0], q))
         .collect();
     let pages: Vec<usize> = selected.iter().copied().take(params.limit).collect();
+    // Built whole in a temp folder beside `out`, then renamed over it: a failure half-way
+    // leaves the previous gallery as it was, and no page of an earlier run stays behind.
+    let io = |e: std::io::Error| figure_error(out, e.to_string());
+    let parent = vpr_data::atomic::parent_dir(out);
+    std::fs::create_dir_all(parent).map_err(io)?;
+    let tmp = tempfile::Builder::new()
+        .prefix(".tmp-gallery-")
+        .tempdir_in(parent)
+        .map_err(io)?;
     for dir in ["pages", "thumbs"] {
-        std::fs::create_dir_all(out.join(dir)).map_err(|e| figure_error(out, e.to_string()))?;
+        std::fs::create_dir_all(tmp.path().join(dir)).map_err(io)?;
     }
-    write_atomic(&out.join(MARKER), |w| {
-        w.write_all(b"written by vpr viz matches; the folder may be rewritten by it\n")
-    })
-    .map_err(|e| figure_error(out, e.to_string()))?;
+    std::fs::write(
+        tmp.path().join(MARKER),
+        "written by vpr viz; the folder may be rewritten by it\n",
+    )
+    .map_err(io)?;
     let sizes: Vec<(u32, u32)> = pages
         .par_iter()
-        .map(|&q| write_page(out, ds, panels, params.k, q))
+        .map(|&q| write_page(tmp.path(), ds, panels, params.k, q))
         .collect::<Result<_, _>>()?;
-    let index = out.join("index.html");
     let html = index_html(ds, panels, params, &pages, &sizes, selected.len());
-    write_atomic(&index, |w| w.write_all(html.as_bytes()))
-        .map_err(|e| figure_error(&index, e.to_string()))?;
+    std::fs::write(tmp.path().join("index.html"), html).map_err(io)?;
+    if out.exists() {
+        std::fs::remove_dir_all(out).map_err(io)?;
+    }
+    std::fs::rename(tmp.keep(), out).map_err(io)?;
+    vpr_data::atomic::sync_dir(parent);
     Ok(GallerySummary {
         left_out: selected.len() - pages.len(),
         pages,
-        index,
+        index: out.join("index.html"),
     })
 }
 
@@ -137,10 +155,13 @@ fn check(
     panels: &[Panel<'_>],
     params: &GalleryParams,
 ) -> Result<(), EvalError> {
-    if panels.is_empty() || params.k == 0 {
+    if panels.is_empty() || params.k == 0 || params.k > MAX_K {
         return Err(figure_error(
             out,
-            "a gallery needs a panel and K ≥ 1".into(),
+            format!(
+                "a gallery needs a panel and 1 ≤ K ≤ {MAX_K} (K is {})",
+                params.k
+            ),
         ));
     }
     for p in panels {
@@ -201,7 +222,9 @@ fn is_correct(ds: &Dataset, panel: &Panel<'_>, q: usize) -> bool {
 /// The `k` best references of a row, best first, ties to the lower index.
 fn top(scores: ndarray::ArrayView1<'_, f32>, k: usize) -> Vec<usize> {
     let mut order: Vec<usize> = (0..scores.len()).collect();
-    order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
+    // `+ 0.0` makes -0.0 equal to 0.0, as every other ranking here treats them.
+    let key = |i: usize| scores[i] + 0.0;
+    order.sort_by(|&a, &b| key(b).total_cmp(&key(a)).then(a.cmp(&b)));
     order.truncate(k);
     order
 }
@@ -315,8 +338,8 @@ fn draw_page(title: &str, rows: &[(String, Vec<Tile>)]) -> Result<RgbImage, Stri
     for (i, (_, tiles)) in rows.iter().enumerate() {
         for (j, tile) in tiles.iter().enumerate() {
             let (x, y) = origin(i, j);
-            let dx = (TILE.0 - tile.image.width()) / 2;
-            let dy = (TILE.1 - tile.image.height()) / 2;
+            let dx = TILE.0.saturating_sub(tile.image.width()) / 2;
+            let dy = TILE.1.saturating_sub(tile.image.height()) / 2;
             image::imageops::overlay(
                 &mut canvas,
                 &tile.image,
