@@ -102,14 +102,20 @@ pub fn run(root: &Path, shared: &Path) -> Result<()> {
         let path = ctx.results.join("report.json");
         std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))
     };
-    if report(&mirror)? != report(&upstream_run)? {
+    let bytes = report(&mirror)?;
+    if bytes != report(&upstream_run)? {
         bail!(
             "{} and {} differ",
             mirror.results.join("report.json").display(),
             upstream_run.results.join("report.json").display()
         );
     }
-    println!("upstream-check: report.json is byte-identical from the mirror and from upstream");
+    // The digest docs/benchmarks.md quotes, so that a change of report.json shows in the log.
+    let digest = hex::encode(<sha2::Sha256 as sha2::Digest>::digest(&bytes));
+    println!(
+        "upstream-check: report.json is byte-identical from the mirror and from upstream \
+         (sha256 {digest})"
+    );
     let checked = crate::report_check::check(&mirror.results)?;
     println!("upstream-check: default's report: {checked} intervals, each holding its estimate");
     // resnet-s1, -s2, -s3 and -s2-vlad are outputs of one network, described in one pass.
