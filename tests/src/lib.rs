@@ -69,6 +69,13 @@ pub fn run_vpr(args: &[&str], cwd: &Path) -> Output {
     out
 }
 
+/// Runs [`vpr_command`], which must fail (panics if it succeeds); its stderr.
+pub fn fails(args: &[&str], cwd: &Path) -> String {
+    let out = vpr_command(args, cwd).output().expect("vpr runs");
+    assert!(!out.status.success(), "vpr {args:?} succeeded");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 /// How [`serve`] answers a request for a file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Serving {

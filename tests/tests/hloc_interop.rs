@@ -6,17 +6,10 @@
 use std::path::{Path, PathBuf};
 
 use vpr_data::hloc::{read_global_features, read_pairs};
-use vpr_tests::{run_vpr, shared_dir, vpr_command};
+use vpr_tests::{fails, run_vpr, shared_dir};
 
 fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/hloc")
-}
-
-/// `vpr` with `args` in `cwd`, which must fail; its stderr.
-fn fails(args: &[&str], cwd: &Path) -> String {
-    let out = vpr_command(args, cwd).output().expect("vpr runs");
-    assert!(!out.status.success(), "vpr {args:?} succeeded");
-    String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
 /// The fixture's tiny dataset: 3 queries and 4 references named as its features file names them.

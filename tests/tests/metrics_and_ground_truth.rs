@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use vpr_data::{Dataset, GroundTruth};
-use vpr_tests::{run_vpr, shared_dir, vpr_command};
+use vpr_tests::{fails, run_vpr, shared_dir};
 
 fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/metrics")
@@ -13,13 +13,6 @@ fn fixtures() -> PathBuf {
 
 fn json_of(out: &std::process::Output) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).expect("vpr recall --json prints one object")
-}
-
-/// `vpr` with `args` in `cwd`, which must fail; its stderr.
-fn fails(args: &[&str], cwd: &Path) -> String {
-    let out = vpr_command(args, cwd).output().expect("vpr runs");
-    assert!(!out.status.success(), "vpr {args:?} succeeded");
-    String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
 fn check(got: &serde_json::Value, want: &serde_json::Value) {

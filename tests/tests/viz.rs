@@ -4,14 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use vpr_tests::{run_vpr, shared_dir, vpr_command};
-
-/// `vpr` with `args` in `cwd`, which must fail; its stderr.
-fn fails(args: &[&str], cwd: &Path) -> String {
-    let out = vpr_command(args, cwd).output().expect("vpr runs");
-    assert!(!out.status.success(), "vpr {args:?} succeeded");
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
+use vpr_tests::{fails, run_vpr, shared_dir};
 
 /// VPR-Bench's NetVLAD and HOG matrices on SPEDTEST, imported into `dir`.
 fn spedtest_matrices(shared: &Path, dir: &Path) -> [PathBuf; 2] {

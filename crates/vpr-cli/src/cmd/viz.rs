@@ -146,6 +146,11 @@ fn stem(path: &std::path::Path) -> String {
     )
 }
 
+/// The name of a fusion of files: their stems joined by `+`.
+fn joined_stems(paths: &[PathBuf]) -> String {
+    paths.iter().map(|p| stem(p)).collect::<Vec<_>>().join("+")
+}
+
 /// The matrices at `paths` (checked against `ds`), fused when there are several.
 fn ranking(ds: &Dataset, name: String, paths: &[PathBuf]) -> Result<Named> {
     let mut matrices = super::read_matrices(ds, paths)?;
@@ -207,12 +212,7 @@ fn matches(ctx: &Context, args: MatchesArgs) -> Result<()> {
     let ds = Dataset::open_with(&args.dataset.dataset, args.dataset.gaps.gaps())?;
     let mut rankings = Vec::new();
     if !args.similarities.is_empty() {
-        let name = args
-            .similarities
-            .iter()
-            .map(|p| stem(p))
-            .collect::<Vec<_>>()
-            .join("+");
+        let name = joined_stems(&args.similarities);
         rankings.push(ranking(&ds, name, &args.similarities)?);
     }
     for spec in &args.panels {
@@ -348,13 +348,7 @@ fn pr(ctx: &Context, args: PrArgs) -> Result<()> {
 /// `vpr viz matrix`.
 fn matrix(ctx: &Context, args: MatrixArgs) -> Result<()> {
     let ds = Dataset::open_with(&args.dataset.dataset, args.dataset.gaps.gaps())?;
-    let name = args
-        .similarities
-        .iter()
-        .map(|p| stem(p))
-        .collect::<Vec<_>>()
-        .join("+");
-    let all = ranking(&ds, name, &args.similarities)?;
+    let all = ranking(&ds, joined_stems(&args.similarities), &args.similarities)?;
     let (range, gt) = match args.queries.as_deref() {
         None => (0..ds.n_queries(), ds.ground_truth().clone()),
         Some(spec) => {
