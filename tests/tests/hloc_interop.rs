@@ -185,6 +185,33 @@ fn exported_descriptors_give_back_the_technique_s_similarity() {
         let bound = if half { 2e-3 } else { 1e-5 };
         assert!(worst < bound, "half {half}: {worst}");
     }
+    // The exported ranking as hloc's pairs on the shared data: each query's five best, best
+    // first, the first the argmax of HOG's own matrix.
+    let pairs = tmp.path().join("pairs-hog.txt");
+    let top = tmp.path().join("top.npy");
+    run_vpr(
+        &[
+            "fuse",
+            "--similarity",
+            tmp.path().join("back-false.npy").to_str().unwrap(),
+            "--top-k",
+            "5",
+            "--dataset",
+            corridor,
+            "--pairs",
+            pairs.to_str().unwrap(),
+            "--out",
+            top.to_str().unwrap(),
+        ],
+        tmp.path(),
+    );
+    let read = read_pairs(&pairs).unwrap();
+    assert_eq!(read.len(), 111 * 5);
+    for q in [0usize, 50, 110] {
+        let best = vpr_fusion::argmax(own.row(q)).unwrap();
+        assert_eq!(read[5 * q].0, format!("query/{q:07}.jpg"));
+        assert_eq!(read[5 * q].1, format!("ref/{best:07}.jpg"), "query {q}");
+    }
     // SAD scores by its own difference, not a cosine: refused, nothing written.
     let sad = tmp.path().join("sad.h5");
     let e = fails(
