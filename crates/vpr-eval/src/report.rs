@@ -205,18 +205,22 @@ fn role_name(kind: RowKind) -> &'static str {
     }
 }
 
-/// Table II (Recall@N for the `n_index`-th N) over `rows` as a Markdown table; Recall@1 cells
-/// carry their interval, and the Recall@1 table adds ours over every seed and the gated
-/// selector's abstention where the report has them.
-fn recall_table(out: &mut String, t: &TableTwo, rows: &[Row], n_index: usize) {
-    let mut headings: Vec<String> = t
-        .strategies
+/// The column headings of `strategies`, the best average pair's with its candidate named.
+fn strategy_headings(t: &TableTwo, strategies: &[Strategy]) -> Vec<String> {
+    strategies
         .iter()
         .map(|s| match s {
             Strategy::BestAveragePair => format!("{} ({})", s.heading(), t.best_average_pair),
             _ => s.heading().to_owned(),
         })
-        .collect();
+        .collect()
+}
+
+/// Table II (Recall@N for the `n_index`-th N) over `rows` as a Markdown table; Recall@1 cells
+/// carry their interval, and the Recall@1 table adds ours over every seed and the gated
+/// selector's abstention where the report has them.
+fn recall_table(out: &mut String, t: &TableTwo, rows: &[Row], n_index: usize) {
+    let mut headings = strategy_headings(t, &t.strategies);
     let seeds = rows
         .iter()
         .find_map(|r| r.ours_seeds.as_ref())
@@ -343,14 +347,7 @@ fn sequence_section(out: &mut String, t: &TableTwo, sequence: &SequenceTable) {
         out,
         "Each sequential dataset's test queries matched as one stream, in order, after fusing as the strategy fuses (ours with the pair it chose for each query). Recall@1 over all test queries, frame by frame → with sequence matching [95 % interval]; the mean row is the mean of the dataset rows.\n"
     );
-    let headings: Vec<String> = sequence
-        .strategies
-        .iter()
-        .map(|s| match s {
-            Strategy::BestAveragePair => format!("{} ({})", s.heading(), t.best_average_pair),
-            _ => s.heading().to_owned(),
-        })
-        .collect();
+    let headings = strategy_headings(t, &sequence.strategies);
     let _ = writeln!(out, "| dataset | test queries | {} |", headings.join(" | "));
     let _ = writeln!(out, "|---|---:|{}", "---:|".repeat(headings.len()));
     let single = |row: &Row, strategy: Strategy| -> Option<f64> {
