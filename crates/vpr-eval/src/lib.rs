@@ -246,7 +246,8 @@ pub fn recall_at(
         .collect())
 }
 
-/// Recall@1, @5 and @10 of one matrix, in the shape `vpr recall --json` prints.
+/// Recall@1, @5 and @10 of one matrix (`vpr recall --json` prints these keys among the others of
+/// [`metrics::Metrics`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct RecallSummary {
     /// Recall@1.
