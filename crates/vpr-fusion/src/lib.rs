@@ -362,11 +362,14 @@ pub fn argmax(scores: ArrayView1<'_, f32>) -> Option<usize> {
     Some(values.iter().position(|&v| v == max).unwrap_or(0))
 }
 
-/// The indices of the `k` highest scores, best first, ties going to the lower index.
+/// The indices of the `k` highest scores, best first, ties going to the lower index (`-0.0`
+/// ties `0.0`, as in [`argmax`]).
 pub fn top_k(scores: ArrayView1<'_, f32>, k: usize) -> Vec<usize> {
     let mut idx: Vec<usize> = (0..scores.len()).collect();
     let k = k.min(idx.len());
-    let cmp = |&a: &usize, &b: &usize| scores[b].total_cmp(&scores[a]).then(a.cmp(&b));
+    // `+ 0.0` makes -0.0 equal to 0.0, as `argmax` and every rank in the toolkit treat them.
+    let key = |i: usize| scores[i] + 0.0;
+    let cmp = |&a: &usize, &b: &usize| key(b).total_cmp(&key(a)).then(a.cmp(&b));
     if k < idx.len() && k > 0 {
         idx.select_nth_unstable_by(k - 1, cmp);
     }
@@ -426,5 +429,9 @@ mod tests {
         assert_eq!(top_k(v.view(), 3), vec![1, 2, 4]);
         assert_eq!(top_k(v.view(), 10), vec![1, 2, 4, 0, 3]);
         assert!(top_k(v.view(), 0).is_empty());
+        // Signed zeros tie, as in `argmax`: the lower index first.
+        let z = array![-1.0f32, -0.0, 0.0];
+        assert_eq!(argmax(z.view()), Some(1));
+        assert_eq!(top_k(z.view(), 2), vec![1, 2]);
     }
 }

@@ -219,16 +219,6 @@ fn is_correct(ds: &Dataset, panel: &Panel<'_>, q: usize) -> bool {
     rank_of_first_correct(panel.scores.row(q), ds.ground_truth().correct(q)) == Some(0)
 }
 
-/// The `k` best references of a row, best first, ties to the lower index.
-fn top(scores: ndarray::ArrayView1<'_, f32>, k: usize) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..scores.len()).collect();
-    // `+ 0.0` makes -0.0 equal to 0.0, as every other ranking here treats them.
-    let key = |i: usize| scores[i] + 0.0;
-    order.sort_by(|&a, &b| key(b).total_cmp(&key(a)).then(a.cmp(&b)));
-    order.truncate(k);
-    order
-}
-
 /// Where query `q`'s page and thumbnail go.
 fn page_paths(out: &Path, q: usize) -> (PathBuf, PathBuf) {
     let name = format!("query-{q:06}.png");
@@ -265,7 +255,7 @@ fn write_page(
             frame: QUERY,
             caption: [format!("query {q}"), String::new()],
         }];
-        for (rank, r) in top(row, k).into_iter().enumerate() {
+        for (rank, r) in vpr_fusion::top_k(row, k).into_iter().enumerate() {
             let ok = gt.binary_search(&r).is_ok();
             tiles.push(Tile {
                 image: load(&ds.refs()[r])?,
