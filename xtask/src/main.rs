@@ -4,6 +4,7 @@
 //! `cargo xtask reproduce`. It links no heavy crates, so it builds in seconds on a fresh clone.
 
 mod cmd;
+mod python;
 mod report_check;
 mod reproduce;
 mod setup;
@@ -38,6 +39,9 @@ enum Command {
     Setup(setup::SetupArgs),
     /// Run setup, then `cargo fmt --check`, `cargo clippy -D warnings` and `cargo test`.
     Test(test::TestArgs),
+    /// Build the Python module's wheel, install it into a fresh venv and run its tests, the
+    /// quickstart example and mypy (under `target/python/`).
+    Python(setup::SetupArgs),
     /// Reproduce an experiment end to end with the release `vpr` binary.
     Reproduce(reproduce::ReproduceArgs),
     /// Reproduce `default` from the shared mirror and from the public archives served on
@@ -64,6 +68,10 @@ fn run() -> Result<()> {
     match cli.command {
         Command::Setup(args) => setup::run(&args).map(|_| ()),
         Command::Test(args) => test::run(&root, &args),
+        Command::Python(args) => {
+            let env = setup::run(&args)?;
+            python::run(&root, &env)
+        }
         Command::Reproduce(args) => reproduce::run(&root, &args),
         Command::UpstreamCheck => match shared_dir(&root)? {
             Some(shared) => upstream::run(&root, &shared),

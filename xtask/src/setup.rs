@@ -263,12 +263,19 @@ const PIP_TARGET_FLAGS: &[&str] = &[
 /// (the JPEG decoder OpenCV and Pillow use) is built from the `turbojpeg-sys` crate's bundled
 /// source with cmake, and its SIMD code with nasm; hloc's HDF5 files are read and written
 /// through Debian's libhdf5 (found by pkg-config); the gallery's test renders it in headless
-/// Chromium, which nothing else needs.
+/// Chromium, which nothing else needs. The Python module's build script runs `python3` and links
+/// as CPython's headers say (`python3-dev`); its tests make venvs (`python3-venv`).
 const BUILD_TOOLS: &[(&str, &[&str], bool)] = &[
     ("cmake", &["cmake", "--version"], false),
     ("nasm", &["nasm", "-v"], false),
     ("pkg-config", &["pkg-config", "--version"], false),
     ("libhdf5-dev", &["pkg-config", "--exists", "hdf5"], false),
+    ("python3-dev", &["python3-config", "--includes"], false),
+    (
+        "python3-venv",
+        &["python3", "-c", "import ensurepip, venv"],
+        true,
+    ),
     ("chromium", &["chromium", "--version"], true),
 ];
 

@@ -1,5 +1,5 @@
-//! `cargo xtask test`: setup, then the checks CI runs (format, clippy, tests, the upstream
-//! check), stopping at the first failure.
+//! `cargo xtask test`: setup, then the checks CI runs (format, clippy, tests, the Python module's
+//! tests, the upstream check), stopping at the first failure.
 
 use anyhow::{Context as _, Result};
 
@@ -84,7 +84,8 @@ fn lacking(cpuinfo: &str) -> Vec<&'static str> {
 }
 
 /// Runs setup, then each step of [`steps`] through `$CARGO`, then (unless `--skip-torch`, which
-/// leaves out what `vpr train` needs) the upstream check of [`crate::upstream`].
+/// leaves out what `vpr train` needs) the Python module's tests ([`crate::python`]) and the
+/// upstream check of [`crate::upstream`].
 pub fn run(root: &std::path::Path, args: &TestArgs) -> Result<()> {
     println!("xtask test: step setup");
     let env = setup::run(&args.setup).context("step setup failed")?;
@@ -115,7 +116,13 @@ pub fn run(root: &std::path::Path, args: &TestArgs) -> Result<()> {
         cmd::run(&mut cmd::cargo(&cargo_args, &env))
             .with_context(|| format!("step {name} failed"))?;
     }
-    if !args.setup.skip_torch {
+    if args.setup.skip_torch {
+        println!(
+            "xtask test: --skip-torch: the Python step (its tests run `vpr train`) is not run"
+        );
+    } else {
+        println!("xtask test: step python");
+        crate::python::run(root, &env).context("step python failed")?;
         match crate::shared_dir(root)? {
             Some(shared) => {
                 println!("xtask test: step upstream-check");

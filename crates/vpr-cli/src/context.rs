@@ -22,14 +22,14 @@ pub struct Context {
 
 impl Context {
     /// Settings from the command line; names the ONNX Runtime library for the process (see
-    /// [`name_onnx_runtime`]).
+    /// [`vpr_pipeline::name_onnx_runtime`]).
     pub fn new(
         data_root: PathBuf,
         artifacts: PathBuf,
         manifests: Option<PathBuf>,
         quiet: bool,
     ) -> Self {
-        name_onnx_runtime();
+        vpr_pipeline::name_onnx_runtime();
         Context {
             data_root,
             store: vpr_project::ArtifactStore::new(artifacts),
@@ -107,23 +107,5 @@ impl Context {
         if !self.quiet {
             eprintln!("{}", line.as_ref());
         }
-    }
-}
-
-/// Names the ONNX Runtime library the ONNX techniques load when one first runs:
-/// `$ORT_DYLIB_PATH`, else where `cargo xtask setup` puts it in the toolkit's cache. Nothing is
-/// loaded here, and a missing file is reported, with what to run, only by a technique that
-/// needs it.
-pub fn name_onnx_runtime() {
-    let given = std::env::var_os("ORT_DYLIB_PATH")
-        .filter(|v| !v.is_empty())
-        .map(PathBuf::from);
-    let path = given.or_else(|| {
-        vpr_project::upstream::cache_dir()
-            .map(|cache| vpr_descriptors::onnx::runtime::in_cache(&cache))
-    });
-    if let Some(path) = path {
-        // One process names one library; a second Context names the same file, which is fine.
-        let _ = vpr_descriptors::onnx::runtime::use_library(path);
     }
 }

@@ -330,6 +330,24 @@ impl Techniques {
     }
 }
 
+/// Names the ONNX Runtime library the ONNX techniques load when one first runs:
+/// `$ORT_DYLIB_PATH`, else where `cargo xtask setup` puts it in the toolkit's cache. Nothing is
+/// loaded here, and a missing file is reported, with what to run, only by a technique that
+/// needs it. `vpr` and the Python module call it once at start.
+pub fn name_onnx_runtime() {
+    let given = std::env::var_os("ORT_DYLIB_PATH")
+        .filter(|v| !v.is_empty())
+        .map(PathBuf::from);
+    let path = given.or_else(|| {
+        vpr_project::upstream::cache_dir()
+            .map(|cache| vpr_descriptors::onnx::runtime::in_cache(&cache))
+    });
+    if let Some(path) = path {
+        // One process names one library; naming the same file again is fine.
+        let _ = vpr_descriptors::onnx::runtime::use_library(path);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use vpr_project::TechniqueKind;

@@ -1,0 +1,61 @@
+//! `vpr_toolkit`: the toolkit from Python. Techniques describe numpy images (or files) into
+//! float32 rows and score them, matrices fuse by multi-process fusion, VPR-Bench's metrics
+//! evaluate them, and the complementarity classifier and the online path run as in `vpr`; the
+//! same Rust code as the command line, so the numbers are the same bit for bit.
+//!
+//! Arrays pass as ndarray views of numpy's memory (float32 matrices of any layout, never
+//! copied); an image array's pixels are copied once, into the buffer the `image` crate owns.
+//! Every call that takes long releases the GIL, and the libraries' errors are raised as
+//! `ValueError`, or `OSError` for a file that cannot be read, with the libraries' messages.
+//!
+//! Built with maturin (`cargo xtask python`); `vpr_toolkit.pyi` beside `pyproject.toml` holds
+//! the types and is packed into the wheel.
+
+mod arrays;
+mod classifier;
+mod dataset;
+mod error;
+mod fusion;
+mod localize;
+mod manifests;
+mod metrics;
+mod technique;
+
+use std::path::PathBuf;
+
+use pyo3::prelude::*;
+
+/// The names of the technique entries in `manifests` (else `$VPR_MANIFESTS`, else the built-in
+/// entries), what `Technique.from_manifest` takes.
+#[pyfunction]
+#[pyo3(signature = (manifests = None))]
+fn technique_names(manifests: Option<PathBuf>) -> PyResult<Vec<String>> {
+    let manifests = manifests::read(manifests.as_deref())?;
+    Ok(manifests
+        .techniques()
+        .iter()
+        .map(|t| t.name.clone())
+        .collect())
+}
+
+#[pymodule]
+fn vpr_toolkit(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    // ONNX techniques load ONNX Runtime from $ORT_DYLIB_PATH or the toolkit's cache, as `vpr`.
+    vpr_pipeline::name_onnx_runtime();
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_class::<technique::PyTechnique>()?;
+    m.add_class::<dataset::PyDataset>()?;
+    m.add_class::<classifier::PyClassifier>()?;
+    m.add_class::<localize::PyDatabase>()?;
+    m.add_class::<localize::PyLocalizer>()?;
+    m.add_function(wrap_pyfunction!(technique_names, m)?)?;
+    m.add_function(wrap_pyfunction!(fusion::mpf, m)?)?;
+    m.add_function(wrap_pyfunction!(fusion::mpf_top_k, m)?)?;
+    m.add_function(wrap_pyfunction!(metrics::read_ground_truth, m)?)?;
+    m.add_function(wrap_pyfunction!(metrics::recall_at_n, m)?)?;
+    m.add_function(wrap_pyfunction!(metrics::pr_auc, m)?)?;
+    m.add_function(wrap_pyfunction!(metrics::recall_at_100p, m)?)?;
+    m.add_function(wrap_pyfunction!(metrics::evaluate, m)?)?;
+    m.add_function(wrap_pyfunction!(metrics::pair_labels, m)?)?;
+    Ok(())
+}

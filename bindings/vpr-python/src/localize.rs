@@ -1,0 +1,177 @@
+//! The online path: `Database.open(path)` of a database `vpr index build` wrote, and
+//! `Localizer(db).localize(image)`, one query as `vpr localize` prints it.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use vpr_descriptors::Technique;
+use vpr_localize::{Database, Localizer};
+use vpr_pipeline::{Pipeline, Techniques};
+use vpr_project::ArtifactStore;
+
+use crate::arrays;
+use crate::error::{Error, Result};
+
+/// A reference database: each technique's reference descriptors and the classifier.
+#[pyclass(frozen, module = "vpr_toolkit", name = "Database")]
+pub struct PyDatabase {
+    db: Arc<Database>,
+}
+
+#[pymethods]
+impl PyDatabase {
+    /// Opens the database folder `vpr index build --out` wrote, checking every file against
+    /// its index.
+    #[staticmethod]
+    fn open(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
+        let db = py.detach(|| Database::open(&path)).map_err(|e| {
+            // A folder that is not there is the operating system's error, as a missing file is.
+            let e = Error::from(e);
+            match path.try_exists() {
+                Ok(false) => e.into_os(std::io::ErrorKind::NotFound),
+                _ => e,
+            }
+        })?;
+        Ok(PyDatabase { db: Arc::new(db) })
+    }
+
+    /// The experiment it was built for.
+    #[getter]
+    fn experiment(&self) -> &str {
+        &self.db.index.experiment
+    }
+
+    /// The reference dataset's name.
+    #[getter]
+    fn dataset(&self) -> &str {
+        &self.db.index.dataset
+    }
+
+    /// The base technique.
+    #[getter]
+    fn base(&self) -> &str {
+        &self.db.index.base
+    }
+
+    /// The candidates, in the classifier's order.
+    #[getter]
+    fn candidates(&self) -> Vec<String> {
+        self.db.index.candidates.clone()
+    }
+
+    /// How many references it holds.
+    #[getter]
+    fn n_refs(&self) -> usize {
+        self.db.index.n_refs
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Database({:?}, experiment={:?}, n_refs={})",
+            self.db.dir.display().to_string(),
+            self.db.index.experiment,
+            self.db.index.n_refs
+        )
+    }
+}
+
+/// A database's techniques, built once, ready to localise query images.
+#[pyclass(frozen, module = "vpr_toolkit", name = "Localizer")]
+pub struct PyLocalizer {
+    db: Arc<Database>,
+    techniques: Techniques,
+}
+
+/// `given`, else the environment variable `var`, else `default`: how `vpr` finds its folders.
+fn folder(given: Option<PathBuf>, var: &str, default: &str) -> PathBuf {
+    given
+        .or_else(|| {
+            std::env::var_os(var)
+                .filter(|v| !v.is_empty())
+                .map(PathBuf::from)
+        })
+        .unwrap_or_else(|| PathBuf::from(default))
+}
+
+impl PyLocalizer {
+    /// The localizer of this call: the techniques bound to the database (cheap: lookups and
+    /// fingerprint checks).
+    fn bound(&self) -> Result<Localizer<'_>> {
+        let mut techniques: Vec<(&str, &dyn Technique)> = Vec::new();
+        for (name, built) in self.techniques.iter() {
+            techniques.push((name, built.technique(name)?));
+        }
+        Ok(Localizer::new(&self.db, |name| {
+            techniques.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
+        })?)
+    }
+}
+
+#[pymethods]
+impl PyLocalizer {
+    /// Builds the database's techniques from the manifests (`manifests`, else `$VPR_MANIFESTS`,
+    /// else the built-in entries), as `vpr localize` does. A technique that learned from the
+    /// experiment's training split finds its learned state in the artifact store (`artifacts`,
+    /// else `$VPR_ARTIFACTS`, else `./artifacts`), or learns it again from the datasets
+    /// (`data_root`, else `$VPR_DATA_ROOT`, else `./data`).
+    #[new]
+    #[pyo3(signature = (db, *, manifests = None, artifacts = None, data_root = None))]
+    fn new(
+        py: Python<'_>,
+        db: &PyDatabase,
+        manifests: Option<PathBuf>,
+        artifacts: Option<PathBuf>,
+        data_root: Option<PathBuf>,
+    ) -> PyResult<Self> {
+        let manifests = crate::manifests::read(manifests.as_deref())?;
+        let store = ArtifactStore::new(folder(artifacts, "VPR_ARTIFACTS", "artifacts"));
+        let pipeline = Pipeline::new(
+            folder(data_root, "VPR_DATA_ROOT", "data"),
+            store,
+            PathBuf::from("vpr-bench"),
+        );
+        let db = Arc::clone(&db.db);
+        let techniques = py.detach(|| {
+            pipeline
+                .database_techniques(&db, &manifests)
+                .map_err(Error::from)
+        })?;
+        let localizer = PyLocalizer { db, techniques };
+        // Binding checks every technique against the database once, here.
+        localizer.bound()?;
+        Ok(localizer)
+    }
+
+    /// Localises one query image (an `(H, W, 3)` uint8 array or a path): the base, its top-1,
+    /// the classifier's choice, the chosen technique, their fusion's `top` best references. A
+    /// dict like a line of `vpr localize`: `chosen`, `top` (`ref_idx`, `score`), `times` (ms per
+    /// step), and `query` for a path.
+    #[pyo3(signature = (image, top = 5))]
+    fn localize<'py>(
+        &self,
+        py: Python<'py>,
+        image: &Bound<'py, PyAny>,
+        top: usize,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        if top == 0 {
+            return Err(Error::value("top: at least one reference").into());
+        }
+        let list = pyo3::types::PyList::new(py, [image])?;
+        let args = arrays::image_args(list.as_any())?;
+        let sources = arrays::sources(&args);
+        let localization = py.detach(|| -> Result<_> {
+            let image = sources[0].load(0)?;
+            Ok(self.bound()?.localize(&image, top)?)
+        })?;
+        let out = PyDict::new(py);
+        if let Some(arrays::ImageArg::Path(p)) = args.first() {
+            out.set_item("query", p.display().to_string())?;
+        }
+        let line =
+            pythonize::pythonize(py, &localization).map_err(|e| Error::value(e.to_string()))?;
+        out.update(line.cast::<pyo3::types::PyMapping>()?)?;
+        Ok(out)
+    }
+}
