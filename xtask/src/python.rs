@@ -1,6 +1,6 @@
 //! `cargo xtask python`: the Python module built into a wheel with maturin, installed into a
-//! fresh venv, and tested there: pytest on the shared data, the quickstart example, and mypy
-//! over the example against the wheel's stubs. Everything lives under `target/python/` (git
+//! fresh venv, and tested there: pytest on the shared data, the quickstart example, mypy over
+//! the example against the wheel's stubs, and mypy's stubtest of the stubs against the module. Everything lives under `target/python/` (git
 //! ignored): a venv holding maturin, the wheel, and the test venv made anew each run.
 
 use std::path::{Path, PathBuf};
@@ -122,5 +122,11 @@ pub fn run(root: &Path, env: &Env) -> Result<()> {
     mypy.args(["-m", "mypy", "--strict", "--no-incremental"])
         .arg(&quickstart);
     cmd::run(&mut mypy)?;
+    println!("xtask python: mypy's stubtest: the stubs against the module itself");
+    let mut stubtest = in_venv(&python);
+    stubtest
+        .args(["-m", "mypy.stubtest", "vpr_toolkit", "--allowlist"])
+        .arg(root.join(PACKAGE).join("stubtest-allowlist.txt"));
+    cmd::run(&mut stubtest)?;
     Ok(())
 }

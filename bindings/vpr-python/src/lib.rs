@@ -25,6 +25,13 @@ use std::path::PathBuf;
 
 use pyo3::prelude::*;
 
+/// The module's Rust allocations go to mimalloc rather than the C library's malloc: inside a
+/// Python process glibc hands a freed large buffer (an image's pixels, a technique's working
+/// arrays) back to the system, so every call page-faulted its buffers in again, 0.4 ms of the
+/// 1.8 ms a 512×512 HOG description took; mimalloc keeps freed pages for the next call.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// The names of the technique entries in `manifests` (else `$VPR_MANIFESTS`, else the built-in
 /// entries), what `Technique.from_manifest` takes.
 #[pyfunction]

@@ -113,3 +113,29 @@ def test_bad_inputs_raise_the_library_s_errors(tmp_path: Path) -> None:
         vt.Technique.from_manifest("nope")
     with pytest.raises(FileNotFoundError, match="missing.onnx"):
         vt.Technique("onnx", model=str(tmp_path / "missing.onnx"), input="x", width=224, height=224, output="y")
+
+
+def test_describing_releases_the_gil(corridor: vt.Dataset) -> None:
+    import threading
+
+    cohog = vt.Technique("cohog")
+    started, done = threading.Event(), threading.Event()
+    result: list[np.ndarray] = []
+
+    def work() -> None:
+        started.set()
+        result.append(cohog.describe(corridor.refs[:40]))
+        done.set()
+
+    worker = threading.Thread(target=work)
+    worker.start()
+    started.wait()
+    # This thread runs Python while the other describes: were the GIL held through the call,
+    # the loop would not turn until it returned (the worker reaches the call long before its
+    # switch interval would hand the GIL over).
+    turns = 0
+    while not done.is_set():
+        turns += 1
+    worker.join()
+    assert turns > 10_000
+    assert result[0].tobytes() == cohog.describe(corridor.refs[:40]).tobytes()
