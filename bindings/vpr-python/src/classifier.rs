@@ -61,21 +61,11 @@ impl PyClassifier {
         query: ndarray::ArrayView2<'_, f32>,
         reference: ndarray::ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
-        let features = query
-            .outer_iter()
-            .zip(reference.outer_iter())
-            .map(|(q, r)| self.model.features(q, r))
-            .collect::<std::result::Result<Vec<Array1<f32>>, _>>()?;
-        let views: Vec<_> = features
-            .iter()
-            .map(|f| f.view().insert_axis(Axis(0)))
-            .collect();
-        let stacked = if views.is_empty() {
-            Array2::zeros((0, self.model.pca.output_dim()))
-        } else {
-            ndarray::concatenate(Axis(0), &views).map_err(|e| Error::value(e.to_string()))?
-        };
-        Ok(self.model.logits_batch(stacked.view()))
+        let mut features = Array2::zeros((query.nrows(), self.model.pca.output_dim()));
+        for (i, (q, r)) in query.outer_iter().zip(reference.outer_iter()).enumerate() {
+            features.row_mut(i).assign(&self.model.features(q, r)?);
+        }
+        Ok(self.model.logits_batch(features.view()))
     }
 }
 

@@ -10,7 +10,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use serde_json::Value;
 use vpr_descriptors::describe_all;
-use vpr_descriptors::learn::{Learned, Progress, Training};
+use vpr_descriptors::learn::{Learned, NoProgress, Progress, Training};
 use vpr_descriptors::onnx::{LazyOnnx, resolve_model_path};
 use vpr_descriptors::spec::TechniqueSpec;
 use vpr_pipeline::Built;
@@ -268,14 +268,6 @@ impl PyTechnique {
 /// reads it, nothing kept between calls.
 struct Images<'a> {
     sources: &'a [Source<'a>],
-}
-
-/// A fit from Python shows no progress bar.
-struct NoProgress;
-
-impl Progress for NoProgress {
-    fn inc(&self) {}
-    fn finish(&self) {}
 }
 
 impl Training for Images<'_> {

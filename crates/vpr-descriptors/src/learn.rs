@@ -130,8 +130,8 @@ impl<'a> InMemory<'a> {
     }
 }
 
-/// [`InMemory`] shows no progress.
-struct NoProgress;
+/// Progress that is not shown: [`InMemory`]'s, and any caller's without a display.
+pub struct NoProgress;
 
 impl Progress for NoProgress {
     fn inc(&self) {}
