@@ -70,10 +70,11 @@ class Technique:
     @property
     def fitted(self) -> bool: ...
     @property
-    def dim(self) -> int: ...
+    def dim(self) -> int:
+        """The length of one row (loads an ONNX network); ValueError while unfitted."""
     @property
     def fingerprint(self) -> str:
-        """Everything that determines the descriptors, as JSON text."""
+        """Everything that determines the descriptors, as JSON text; ValueError while unfitted."""
 
 @final
 class Dataset:
@@ -102,7 +103,8 @@ class Classifier:
     def load(path: Union[str, "os.PathLike[str]"]) -> "Classifier": ...
     def predict(self, query: npt.NDArray[np.float32], reference: npt.NDArray[np.float32]) -> Any:
         """The chosen candidate (index into `candidates`) from the base descriptors of a query
-        and of its top-1 reference: an `int` for 1-d arguments, an int64 array for `(N, D)`."""
+        and of its top-1 reference: an `int` for 1-d arguments (as `vpr localize` chooses), an
+        int64 array for `(N, D)` rows of each (as `vpr predict` does)."""
     def logits(
         self, query: npt.NDArray[np.float32], reference: npt.NDArray[np.float32]
     ) -> _F32Matrix:
@@ -148,7 +150,8 @@ class Localizer:
         `times`, and `query` when given a path."""
 
 def technique_names(manifests: Optional[Union[str, "os.PathLike[str]"]] = None) -> list[str]:
-    """The technique entries `Technique.from_manifest` knows."""
+    """The technique entries `Technique.from_manifest` builds (VPR-Bench's precomputed
+    matrices left out)."""
 
 def mpf(*matrices: _F32Matrix) -> _F32Matrix:
     """Multi-process fusion: each query's row min–max normalised per matrix, then summed."""
@@ -171,7 +174,7 @@ def pr_auc(similarity: _F32Matrix, ground_truth: _GroundTruth) -> Optional[float
     """VPR-Bench's AUC-PR of the top-1 retrievals; None when none is correct."""
 
 def recall_at_100p(similarity: _F32Matrix, ground_truth: _GroundTruth) -> Optional[float]:
-    """VPR-Bench's recall at 100 % precision; None when no retrieval is correct."""
+    """VPR-Bench's recall at 100 % precision; None when no top-1 retrieval is correct."""
 
 def evaluate(
     similarity: _F32Matrix,
@@ -179,7 +182,8 @@ def evaluate(
     ns: Sequence[int] = ...,
     soft: Optional[_GroundTruth] = None,
 ) -> dict[str, Any]:
-    """Every figure `vpr recall --json` prints, as that dict (`ns` by default 1, 5, 10, 20, 50)."""
+    """Every figure `vpr recall --json` prints, as that dict (`ns` as its `--n`, by default
+    1, 5, 10)."""
 
 def pair_labels(
     base: _F32Matrix, candidates: Sequence[_F32Matrix], ground_truth: _GroundTruth

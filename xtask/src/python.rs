@@ -1,6 +1,7 @@
 //! `cargo xtask python`: the Python module built into a wheel with maturin, installed into a
 //! fresh venv, and tested there: pytest on the shared data, the quickstart example, mypy over
-//! the example against the wheel's stubs, and mypy's stubtest of the stubs against the module. Everything lives under `target/python/` (git
+//! the example against the wheel's stubs, and mypy's stubtest of the stubs against the
+//! module. Everything lives under `target/python/` (git
 //! ignored): a venv holding maturin, the wheel, and the test venv made anew each run.
 
 use std::path::{Path, PathBuf};

@@ -38,14 +38,35 @@ fn describe_object(obj: &Bound<'_, PyAny>) -> String {
     }
 }
 
+/// Refuses an array that repeats its memory along an axis (a stride of 0, as
+/// `numpy.broadcast_to` makes): it claims more elements than it holds, and what is computed
+/// from it would be allocated at the claimed size.
+fn refuse_broadcast(a: &Bound<'_, PyUntypedArray>, what: &str) -> Result<()> {
+    // An empty array holds nothing to repeat, whatever strides numpy gives it.
+    let repeated = !a.is_empty()
+        && a.shape()
+            .iter()
+            .zip(a.strides())
+            .any(|(&len, &stride)| len > 1 && stride == 0);
+    if repeated {
+        return Err(Error::value(format!(
+            "{what}: a broadcast array of shape {} (a stride of 0): pass a copy (numpy.ascontiguousarray)",
+            shape_text(a.shape())
+        )));
+    }
+    Ok(())
+}
+
 /// `obj` as a 2-d float32 array, borrowed: any strides, no copy. Anything else (float64, 1-d,
-/// a list) is a `ValueError` naming `what`, since converting would hide a copy of a large
-/// matrix.
+/// a list, a broadcast view) is a `ValueError` naming `what`, since converting would hide a copy
+/// of a large matrix.
 pub fn matrix<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<PyReadonlyArray2<'py, f32>> {
     match obj.cast::<PyArray2<f32>>() {
-        Ok(a) => Ok(a
-            .try_readonly()
-            .map_err(|e| Error::value(format!("{what}: {e}")))?),
+        Ok(a) => {
+            refuse_broadcast(a.as_untyped(), what)?;
+            Ok(a.try_readonly()
+                .map_err(|e| Error::value(format!("{what}: {e}")))?)
+        }
         Err(_) => Err(Error::value(format!(
             "{what}: expected a 2-d float32 array, got {} (convert with .astype(numpy.float32))",
             describe_object(obj)
@@ -80,41 +101,43 @@ pub enum ImageArg<'py> {
     Path(PathBuf),
 }
 
-/// `obj` as an image, the `index`-th of the call's: an `(H, W, 3)` or `(H, W)` uint8 array, or a
+/// `obj` as an image (`what` names it in messages): an `(H, W, 3)` or `(H, W)` uint8 array, or a
 /// path.
-fn image_arg<'py>(obj: &Bound<'py, PyAny>, index: usize) -> PyResult<ImageArg<'py>> {
-    let borrow = |e: numpy::BorrowError| Error::value(format!("image {index}: {e}"));
+pub fn image_arg<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<ImageArg<'py>> {
+    let borrow = |e: numpy::BorrowError| Error::value(format!("{what}: {e}"));
     if let Ok(a) = obj.cast::<PyArray3<u8>>() {
         let shape = a.shape();
         if shape[2] != 3 {
             return Err(Error::value(format!(
-                "image {index}: expected (H, W, 3) RGB or (H, W) grey uint8, got shape {}",
+                "{what}: expected (H, W, 3) RGB or (H, W) grey uint8, got shape {}",
                 shape_text(shape)
             ))
             .into());
         }
+        refuse_broadcast(a.as_untyped(), what)?;
         return Ok(ImageArg::Rgb(a.try_readonly().map_err(borrow)?));
     }
     if let Ok(a) = obj.cast::<PyArray2<u8>>() {
+        refuse_broadcast(a.as_untyped(), what)?;
         return Ok(ImageArg::Grey(a.try_readonly().map_err(borrow)?));
     }
     if obj.cast::<PyUntypedArray>().is_ok() {
         return Err(Error::value(format!(
-            "image {index}: expected (H, W, 3) RGB or (H, W) grey uint8, got {}",
+            "{what}: expected (H, W, 3) RGB or (H, W) grey uint8, got {}",
             describe_object(obj)
         ))
         .into());
     }
     obj.extract::<PathBuf>().map(ImageArg::Path).map_err(|_| {
         Error::value(format!(
-            "image {index}: expected a uint8 array or a path, got {}",
+            "{what}: expected a uint8 array or a path, got {}",
             describe_object(obj)
         ))
         .into()
     })
 }
 
-/// Every image of `images` (any iterable), checked.
+/// Every image of `images` (any iterable), checked; the i-th named `image i`.
 pub fn image_args<'py>(images: &Bound<'py, PyAny>) -> PyResult<Vec<ImageArg<'py>>> {
     images
         .try_iter()
@@ -125,7 +148,7 @@ pub fn image_args<'py>(images: &Bound<'py, PyAny>) -> PyResult<Vec<ImageArg<'py>
             ))
         })?
         .enumerate()
-        .map(|(i, obj)| image_arg(&obj?, i))
+        .map(|(i, obj)| image_arg(&obj?, &format!("image {i}")))
         .collect()
 }
 
@@ -159,31 +182,31 @@ fn pixels<D: ndarray::Dimension>(view: &ndarray::ArrayView<'_, u8, D>) -> Vec<u8
 }
 
 /// The image's side lengths as the `image` crate takes them.
-fn sides(index: usize, h: usize, w: usize) -> Result<(u32, u32)> {
+fn sides(what: &str, h: usize, w: usize) -> Result<(u32, u32)> {
     match (u32::try_from(w), u32::try_from(h)) {
         (Ok(w), Ok(h)) if w > 0 && h > 0 => Ok((w, h)),
         _ => Err(Error::value(format!(
-            "image {index}: {h}x{w} pixels, an image needs at least one pixel and sides below 2^32"
+            "{what}: {h}x{w} pixels, an image needs at least one pixel and sides below 2^32"
         ))),
     }
 }
 
 impl Source<'_> {
-    /// The decoded image, the `index`-th of the call's: one copy of an array's pixels (the
+    /// The decoded image (`what` names it in messages): one copy of an array's pixels (the
     /// `image` crate owns its buffer), or the file decoded as `vpr` decodes it.
-    pub fn load(&self, index: usize) -> Result<DynamicImage> {
-        let mismatch = || Error::value(format!("image {index}: pixels do not fit its shape"));
+    pub fn load(&self, what: &str) -> Result<DynamicImage> {
+        let mismatch = || Error::value(format!("{what}: pixels do not fit its shape"));
         match self {
             Source::Rgb(v) => {
                 let (h, w, _) = v.dim();
-                let (w, h) = sides(index, h, w)?;
+                let (w, h) = sides(what, h, w)?;
                 RgbImage::from_raw(w, h, pixels(v))
                     .map(DynamicImage::ImageRgb8)
                     .ok_or_else(mismatch)
             }
             Source::Grey(v) => {
                 let (h, w) = v.dim();
-                let (w, h) = sides(index, h, w)?;
+                let (w, h) = sides(what, h, w)?;
                 GrayImage::from_raw(w, h, pixels(v))
                     .map(DynamicImage::ImageLuma8)
                     .ok_or_else(mismatch)
@@ -193,40 +216,33 @@ impl Source<'_> {
     }
 }
 
-/// Ground truth as given: a file (VPR-Bench's pickled `.npy` or the CSV) or, per query, the
-/// indices of its correct references (VPR-Bench's `-1` for none).
-#[derive(FromPyObject)]
-pub enum GroundTruthArg {
-    /// Rows of reference indices.
-    Rows(Vec<Vec<i64>>),
-    /// A file.
-    Path(PathBuf),
-}
-
-impl GroundTruthArg {
-    /// The ground truth, read or checked; `what` names it in messages.
-    pub fn ground_truth(self, what: &str) -> Result<GroundTruth> {
-        match self {
-            GroundTruthArg::Path(p) => Ok(GroundTruth::read(&p)?),
-            GroundTruthArg::Rows(rows) => {
-                let rows = rows
-                    .into_iter()
-                    .enumerate()
-                    .map(|(q, row)| {
-                        row.into_iter()
-                            .filter(|&r| r != -1)
-                            .map(|r| {
-                                usize::try_from(r).map_err(|_| {
-                                    Error::value(format!(
-                                        "{what}: query {q}: reference index {r} (only -1, no match, may be negative)"
-                                    ))
-                                })
-                            })
-                            .collect::<Result<Vec<usize>>>()
-                    })
-                    .collect::<Result<Vec<_>>>()?;
-                Ok(GroundTruth::from_rows(what, rows))
-            }
-        }
+/// Ground truth as given (`what` names it in messages): a file (VPR-Bench's pickled `.npy` or
+/// the CSV) or, per query, the indices of its correct references (VPR-Bench's `-1` for none).
+pub fn ground_truth(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<GroundTruth> {
+    if let Ok(path) = obj.extract::<PathBuf>() {
+        return Ok(GroundTruth::read(&path).map_err(Error::from)?);
     }
+    let rows: Vec<Vec<i64>> = obj.extract().map_err(|_| {
+        Error::value(format!(
+            "{what}: expected a file, or per query a sequence of reference indices, got {}",
+            describe_object(obj)
+        ))
+    })?;
+    let rows = rows
+        .into_iter()
+        .enumerate()
+        .map(|(q, row)| {
+            row.into_iter()
+                .filter(|&r| r != -1)
+                .map(|r| {
+                    usize::try_from(r).map_err(|_| {
+                        Error::value(format!(
+                            "{what}: query {q}: reference index {r} (only -1, no match, may be negative)"
+                        ))
+                    })
+                })
+                .collect::<Result<Vec<usize>>>()
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(GroundTruth::from_rows(what, rows))
 }

@@ -7,6 +7,7 @@ use ndarray::{Array1, Array2, Axis};
 use numpy::{IntoPyArray, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 use vpr_classifier::Classifier;
+use vpr_classifier::features::difference_features;
 
 use crate::error::{Error, Result};
 
@@ -55,17 +56,20 @@ fn pair<'py>(query: &Bound<'py, PyAny>, reference: &Bound<'py, PyAny>) -> Result
 }
 
 impl PyClassifier {
-    /// The logits of each query row with its reference row.
+    /// The logits of each query row with its reference row, as `vpr predict` computes them
+    /// (one matrix product for all rows), without the GIL.
     fn logits_of(
         &self,
+        py: Python<'_>,
         query: ndarray::ArrayView2<'_, f32>,
         reference: ndarray::ArrayView2<'_, f32>,
     ) -> Result<Array2<f32>> {
-        let mut features = Array2::zeros((query.nrows(), self.model.pca.output_dim()));
-        for (i, (q, r)) in query.outer_iter().zip(reference.outer_iter()).enumerate() {
-            features.row_mut(i).assign(&self.model.features(q, r)?);
-        }
-        Ok(self.model.logits_batch(features.view()))
+        let pairs: Vec<(usize, usize)> = (0..query.nrows()).map(|i| (i, i)).collect();
+        let (pca, difference) = (&self.model.pca, self.model.config.difference);
+        py.detach(|| {
+            let features = difference_features(pca, difference, query, reference, &pairs)?;
+            Ok(self.model.logits_batch(features.view()))
+        })
     }
 }
 
@@ -74,23 +78,17 @@ impl PyClassifier {
     /// Reads a model `vpr train` exported (safetensors: PCA, weights, configuration).
     #[staticmethod]
     fn load(path: PathBuf) -> PyResult<Self> {
-        let data = |e: std::io::Error| Error::from(vpr_data::DataError::io(&path, e));
-        let meta = std::fs::metadata(&path).map_err(data)?;
-        if meta.len() > MAX_MODEL_BYTES {
-            return Err(Error::value(format!(
-                "{}: {} bytes, more than the {MAX_MODEL_BYTES} a model file may have",
-                path.display(),
-                meta.len()
-            ))
-            .into());
-        }
-        let bytes = std::fs::read(&path).map_err(data)?;
+        let bytes = vpr_data::dataset::read_bounded(&path, MAX_MODEL_BYTES, "a model")
+            .map_err(Error::from)?;
         let model = Classifier::from_bytes(&path, &bytes).map_err(Error::from)?;
         Ok(PyClassifier { model, path })
     }
 
     /// The chosen candidate (an index into `candidates`) for a query's base descriptor and its
-    /// top-1 reference's: an int for 1-d arguments, an int64 array for `(N, D)` rows of each.
+    /// top-1 reference's: an int for 1-d arguments (as `vpr localize` chooses, one
+    /// matrix–vector product per layer), an int64 array for `(N, D)` rows of each (as `vpr
+    /// predict` chooses, one matrix product for all; the two can differ in the last bit of a
+    /// logit, so at an exact near-tie).
     fn predict<'py>(
         &self,
         py: Python<'py>,
@@ -106,7 +104,7 @@ impl PyClassifier {
                 chosen.into_pyobject(py)?.into_any()
             }
             Pair::Many(q, r) => {
-                let logits = self.logits_of(q.as_array(), r.as_array())?;
+                let logits = self.logits_of(py, q.as_array(), r.as_array())?;
                 let chosen: Array1<i64> = logits
                     .outer_iter()
                     .map(|l| self.model.choose(l) as i64)
@@ -126,10 +124,11 @@ impl PyClassifier {
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let logits = match pair(query, reference)? {
             Pair::One(q, r) => self.logits_of(
+                py,
                 q.as_array().insert_axis(Axis(0)),
                 r.as_array().insert_axis(Axis(0)),
             )?,
-            Pair::Many(q, r) => self.logits_of(q.as_array(), r.as_array())?,
+            Pair::Many(q, r) => self.logits_of(py, q.as_array(), r.as_array())?,
         };
         Ok(logits.into_pyarray(py))
     }

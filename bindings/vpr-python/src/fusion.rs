@@ -33,11 +33,12 @@ type Ranked<'py> = (Bound<'py, PyArray2<i64>>, Bound<'py, PyArray2<f32>>);
 pub fn mpf_top_k<'py>(
     py: Python<'py>,
     matrices: Vec<Bound<'py, PyAny>>,
-    k: usize,
+    k: i64,
 ) -> PyResult<Ranked<'py>> {
-    if k == 0 {
-        return Err(Error::value("k: at least one reference per query").into());
-    }
+    let k = usize::try_from(k)
+        .ok()
+        .filter(|&k| k > 0)
+        .ok_or_else(|| Error::value(format!("k: {k}: at least one reference per query")))?;
     let arrays = arrays::matrices(&matrices, "matrix")?;
     let mut views = arrays::views(&arrays);
     let (indices, scores) = py.detach(|| top_k(&mut views, k))?;

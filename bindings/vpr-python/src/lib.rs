@@ -5,6 +5,8 @@
 //!
 //! Arrays pass as ndarray views of numpy's memory (float32 matrices of any layout, never
 //! copied); an image array's pixels are copied once, into the buffer the `image` crate owns.
+//! numpy's borrow flags keep Rust code from writing an array the module reads, but not Python
+//! code: an array must not be changed by another thread while a call reads it.
 //! Every call that takes long releases the GIL, and the libraries' errors are raised as
 //! `ValueError`, or `OSError` for a file that cannot be read, with the libraries' messages.
 //!
@@ -33,7 +35,8 @@ use pyo3::prelude::*;
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 /// The names of the technique entries in `manifests` (else `$VPR_MANIFESTS`, else the built-in
-/// entries), what `Technique.from_manifest` takes.
+/// entries) that describe images: what `Technique.from_manifest` takes (VPR-Bench's precomputed
+/// matrices are left out).
 #[pyfunction]
 #[pyo3(signature = (manifests = None))]
 fn technique_names(manifests: Option<PathBuf>) -> PyResult<Vec<String>> {
@@ -41,6 +44,7 @@ fn technique_names(manifests: Option<PathBuf>) -> PyResult<Vec<String>> {
     Ok(manifests
         .techniques()
         .iter()
+        .filter(|t| t.kind != vpr_project::TechniqueKind::VprBenchPrecomputed)
         .map(|t| t.name.clone())
         .collect())
 }

@@ -133,18 +133,19 @@ impl PyLocalizer {
             PathBuf::from("vpr-bench"),
         );
         let db = Arc::clone(&db.db);
-        let techniques = py.detach(|| {
-            pipeline
-                .database_techniques(&db, &manifests)
-                .map_err(Error::from)
+        // Building and binding load the networks and may learn: without the GIL.
+        let localizer = py.detach(|| -> Result<PyLocalizer> {
+            let techniques = pipeline.database_techniques(&db, &manifests)?;
+            let localizer = PyLocalizer { db, techniques };
+            // Binding checks every technique against the database once, here.
+            localizer.bound()?;
+            Ok(localizer)
         })?;
-        let localizer = PyLocalizer { db, techniques };
-        // Binding checks every technique against the database once, here.
-        localizer.bound()?;
         Ok(localizer)
     }
 
-    /// Localises one query image (an `(H, W, 3)` uint8 array or a path): the base, its top-1,
+    /// Localises one query image (an `(H, W, 3)` RGB or `(H, W)` grey uint8 array, or a path):
+    /// the base, its top-1,
     /// the classifier's choice, the chosen technique, their fusion's `top` best references. A
     /// dict like a line of `vpr localize`: `chosen`, `top` (`ref_idx`, `score`), `times` (ms per
     /// step), and `query` for a path.
@@ -153,20 +154,20 @@ impl PyLocalizer {
         &self,
         py: Python<'py>,
         image: &Bound<'py, PyAny>,
-        top: usize,
+        top: i64,
     ) -> PyResult<Bound<'py, PyDict>> {
-        if top == 0 {
-            return Err(Error::value("top: at least one reference").into());
-        }
-        let list = pyo3::types::PyList::new(py, [image])?;
-        let args = arrays::image_args(list.as_any())?;
-        let sources = arrays::sources(&args);
+        let top = usize::try_from(top)
+            .ok()
+            .filter(|&k| k > 0)
+            .ok_or_else(|| Error::value(format!("top: {top}: at least one reference")))?;
+        let arg = arrays::image_arg(image, "image")?;
+        let sources = arrays::sources(std::slice::from_ref(&arg));
         let localization = py.detach(|| -> Result<_> {
-            let image = sources[0].load(0)?;
+            let image = sources[0].load("image")?;
             Ok(self.bound()?.localize(&image, top)?)
         })?;
         let out = PyDict::new(py);
-        if let Some(arrays::ImageArg::Path(p)) = args.first() {
+        if let arrays::ImageArg::Path(p) = &arg {
             out.set_item("query", p.display().to_string())?;
         }
         let line =

@@ -10,7 +10,7 @@ use pyo3::types::PyDict;
 use vpr_data::GroundTruth;
 use vpr_eval::metrics::{Metrics, evaluate as evaluate_matrix};
 
-use crate::arrays::{self, GroundTruthArg};
+use crate::arrays;
 use crate::error::Error;
 
 /// Per query, the indices of its correct references, as int64 arrays (empty for a query without
@@ -36,14 +36,14 @@ pub fn read_ground_truth(py: Python<'_>, path: PathBuf) -> PyResult<Vec<Bound<'_
 fn metrics(
     py: Python<'_>,
     similarity: &Bound<'_, PyAny>,
-    gt: GroundTruthArg,
-    soft: Option<GroundTruthArg>,
+    gt: &Bound<'_, PyAny>,
+    soft: Option<&Bound<'_, PyAny>>,
     ns: &[usize],
 ) -> PyResult<Metrics> {
     let s = arrays::matrix(similarity, "similarity")?;
-    let gt = gt.ground_truth("ground truth")?;
+    let gt = arrays::ground_truth(gt, "ground truth")?;
     let soft = soft
-        .map(|s| s.ground_truth("soft ground truth"))
+        .map(|s| arrays::ground_truth(s, "soft ground truth"))
         .transpose()?;
     let view = s.as_array();
     Ok(py
@@ -59,7 +59,7 @@ fn metrics(
 pub fn recall_at_n(
     py: Python<'_>,
     similarity: &Bound<'_, PyAny>,
-    ground_truth: GroundTruthArg,
+    ground_truth: &Bound<'_, PyAny>,
     ns: Vec<usize>,
 ) -> PyResult<BTreeMap<usize, f64>> {
     let m = metrics(py, similarity, ground_truth, None, &ns)?;
@@ -72,7 +72,7 @@ pub fn recall_at_n(
 pub fn pr_auc(
     py: Python<'_>,
     similarity: &Bound<'_, PyAny>,
-    ground_truth: GroundTruthArg,
+    ground_truth: &Bound<'_, PyAny>,
 ) -> PyResult<Option<f64>> {
     let m = metrics(py, similarity, ground_truth, None, &[1])?;
     Ok(m.pr.map(|p| p.auc))
@@ -84,23 +84,23 @@ pub fn pr_auc(
 pub fn recall_at_100p(
     py: Python<'_>,
     similarity: &Bound<'_, PyAny>,
-    ground_truth: GroundTruthArg,
+    ground_truth: &Bound<'_, PyAny>,
 ) -> PyResult<Option<f64>> {
     let m = metrics(py, similarity, ground_truth, None, &[1])?;
     Ok(m.pr.map(|p| p.recall_at_full_precision))
 }
 
-/// Every figure `vpr recall --json` prints, as that dict: `recall@N` for each of `ns`,
-/// `pr_auc`, `recall@100p`, `extended_precision` and the counts. `soft` (VPR_Tutorial's
+/// Every figure `vpr recall --json` prints, as that dict: `recall@N` for each of `ns` (as
+/// `--n`, by default 1, 5, 10), `pr_auc`, `recall@100p`, `extended_precision` and the counts. `soft` (VPR_Tutorial's
 /// `GTsoft`) leaves each query's soft-only references out of its ranking.
 #[pyfunction]
-#[pyo3(signature = (similarity, ground_truth, ns = vec![1, 5, 10, 20, 50], soft = None))]
+#[pyo3(signature = (similarity, ground_truth, ns = vec![1, 5, 10], soft = None))]
 pub fn evaluate<'py>(
     py: Python<'py>,
     similarity: &Bound<'py, PyAny>,
-    ground_truth: GroundTruthArg,
+    ground_truth: &Bound<'_, PyAny>,
     ns: Vec<usize>,
-    soft: Option<GroundTruthArg>,
+    soft: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let m = metrics(py, similarity, ground_truth, soft, &ns)?;
     Ok(pythonize::pythonize(py, &m).map_err(|e| Error::value(e.to_string()))?)
@@ -114,11 +114,11 @@ pub fn pair_labels<'py>(
     py: Python<'py>,
     base: &Bound<'py, PyAny>,
     candidates: Vec<Bound<'py, PyAny>>,
-    ground_truth: GroundTruthArg,
+    ground_truth: &Bound<'_, PyAny>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let base = arrays::matrix(base, "base")?;
     let candidates = arrays::matrices(&candidates, "candidate")?;
-    let gt = ground_truth.ground_truth("ground truth")?;
+    let gt = arrays::ground_truth(ground_truth, "ground truth")?;
     let base_view = base.as_array();
     let views = arrays::views(&candidates);
     let names: Vec<String> = (0..views.len()).map(|c| format!("candidate {c}")).collect();

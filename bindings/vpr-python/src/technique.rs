@@ -11,9 +11,8 @@ use pyo3::types::PyDict;
 use serde_json::Value;
 use vpr_descriptors::describe_all;
 use vpr_descriptors::learn::{Learned, NoProgress, Progress, Training};
-use vpr_descriptors::onnx::{LazyOnnx, resolve_model_path};
 use vpr_descriptors::spec::TechniqueSpec;
-use vpr_pipeline::Built;
+use vpr_pipeline::{Built, build_alone};
 
 use crate::arrays::{self, Source};
 use crate::error::{Error, Result};
@@ -45,50 +44,6 @@ fn kind_of(spec: &TechniqueSpec) -> &'static str {
     }
 }
 
-/// Builds the technique `spec` gives, fitted on `training` when it learns; `None` when it
-/// learns and no training is given.
-fn build(name: &str, spec: &TechniqueSpec, training: Option<&Images<'_>>) -> Result<Option<Built>> {
-    let native = |t: Box<dyn vpr_descriptors::Technique>| Ok(Some(Built::Native(t)));
-    match spec.clone() {
-        TechniqueSpec::Sad(p) => native(Box::new(p.validate()?)),
-        TechniqueSpec::Hog(p) => native(Box::new(p.validate()?)),
-        TechniqueSpec::CoHog(p) => native(Box::new(p.validate()?)),
-        TechniqueSpec::DenseVlad(p) => {
-            let spec = p.validate()?;
-            match training {
-                Some(t) => native(Box::new(spec.fit(t)?)),
-                None => Ok(None),
-            }
-        }
-        TechniqueSpec::Onnx(p) => {
-            let model = resolve_model_path(&p.model)?;
-            if !model.is_file() {
-                return Err(Error::os(
-                    std::io::ErrorKind::NotFound,
-                    format!(
-                        "technique `{name}`: model file {} not found",
-                        model.display()
-                    ),
-                ));
-            }
-            // An unpinned model is identified by its sha256, as `vpr` identifies it.
-            let found = match p.sha256 {
-                None => Some(vpr_data::dataset::file_sha256(&model)?),
-                Some(_) => None,
-            };
-            let lazy = LazyOnnx::new(p, found.as_deref())?;
-            match (lazy.params().learns().any(), training) {
-                (false, _) => Ok(Some(Built::Onnx(Box::new(lazy)))),
-                (true, Some(t)) => Ok(Some(Built::Onnx(Box::new(lazy.fit(t)?)))),
-                (true, None) => Ok(None),
-            }
-        }
-        TechniqueSpec::VprBenchPrecomputed(_) => Err(Error::value(format!(
-            "technique `{name}` is a matrix VPR-Bench stored, not a technique that describes images (read its matrix with numpy)"
-        ))),
-    }
-}
-
 /// The keyword arguments as one JSON object (`None`: no arguments).
 fn params_object(
     params: Option<&Bound<'_, PyDict>>,
@@ -116,9 +71,10 @@ impl PyTechnique {
         Ok(self.built()?.technique(&self.name)?)
     }
 
-    /// A technique called `name` from `spec`, built unless it learns.
-    fn made(name: String, spec: TechniqueSpec) -> Result<Self> {
-        let built = build(&name, &spec, None)?;
+    /// A technique called `name` from `spec`, built unless it learns (an unpinned ONNX model
+    /// is hashed, without the GIL).
+    fn made(py: Python<'_>, name: String, spec: TechniqueSpec) -> Result<Self> {
+        let built = py.detach(|| build_alone(&name, spec.clone(), None::<&Images<'_>>))?;
         Ok(PyTechnique { name, spec, built })
     }
 }
@@ -129,7 +85,7 @@ impl PyTechnique {
     /// manifest entry gives them; unknown parameters are refused by name.
     #[new]
     #[pyo3(signature = (kind, **params))]
-    fn new(kind: &str, params: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+    fn new(py: Python<'_>, kind: &str, params: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
         let mut object = params_object(params, kind)?;
         if object.contains_key("kind") {
             return Err(Error::value("the kind is the first argument, not a parameter").into());
@@ -137,7 +93,7 @@ impl PyTechnique {
         object.insert("kind".into(), Value::String(kind.to_owned()));
         let spec: TechniqueSpec = serde_json::from_value(Value::Object(object))
             .map_err(|e| Error::value(format!("technique `{kind}`: {e}")))?;
-        Ok(Self::made(kind.to_owned(), spec)?)
+        Ok(Self::made(py, kind.to_owned(), spec)?)
     }
 
     /// The technique of the manifest entry `name`, with `overrides` on its parameters (as
@@ -146,6 +102,7 @@ impl PyTechnique {
     #[staticmethod]
     #[pyo3(signature = (name, manifests = None, **overrides))]
     fn from_manifest(
+        py: Python<'_>,
         name: &str,
         manifests: Option<PathBuf>,
         overrides: Option<&Bound<'_, PyDict>>,
@@ -158,7 +115,7 @@ impl PyTechnique {
             None => toml::Table::new(),
         };
         let spec = vpr_pipeline::entry_spec(entry, &overrides).map_err(Error::from)?;
-        Ok(Self::made(entry.name.clone(), spec)?)
+        Ok(Self::made(py, entry.name.clone(), spec)?)
     }
 
     /// The technique fitted on `images` (arrays or paths), a new value; this one is unchanged.
@@ -172,11 +129,17 @@ impl PyTechnique {
             .into());
         }
         let args = arrays::image_args(images)?;
+        if args.is_empty() {
+            return Err(Error::value(format!(
+                "technique `{}`: fit: no training images",
+                self.name
+            ))
+            .into());
+        }
         let sources = arrays::sources(&args);
-        let (name, spec) = (&self.name, &self.spec);
         let built = py.detach(|| {
             let training = Images { sources: &sources };
-            build(name, spec, Some(&training))
+            build_alone(&self.name, self.spec.clone(), Some(&training))
         })?;
         Ok(PyTechnique {
             name: self.name.clone(),
@@ -192,11 +155,18 @@ impl PyTechnique {
         py: Python<'py>,
         images: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let technique = self.technique()?;
         let args = arrays::image_args(images)?;
         let sources = arrays::sources(&args);
-        let rows: Array2<f32> =
-            py.detach(|| describe_all(technique, sources.len(), |i| sources[i].load(i), &|| {}))?;
+        // Without the GIL from here: an ONNX network is loaded on its first use.
+        let rows: Array2<f32> = py.detach(|| {
+            let label = |i: usize| format!("image {i}");
+            describe_all(
+                self.technique()?,
+                sources.len(),
+                |i| sources[i].load(&label(i)),
+                &|| {},
+            )
+        })?;
         Ok(rows.into_pyarray(py))
     }
 
@@ -208,13 +178,10 @@ impl PyTechnique {
         queries: &Bound<'py, PyAny>,
         refs: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let technique = self.technique()?;
         let q = arrays::matrix(queries, "queries")?;
         let r = arrays::matrix(refs, "refs")?;
         let (q, r) = (q.as_array(), r.as_array());
-        let m = py
-            .detach(|| technique.similarity(q, r))
-            .map_err(Error::from)?;
+        let m = py.detach(|| -> Result<_> { Ok(self.technique()?.similarity(q, r)?) })?;
         Ok(m.into_pyarray(py))
     }
 
@@ -242,14 +209,16 @@ impl PyTechnique {
         self.built.is_some()
     }
 
-    /// The length of one image's row.
+    /// The length of one image's row (an ONNX network is loaded for it); a `ValueError` while
+    /// a technique that learns is unfitted.
     #[getter]
-    fn dim(&self) -> PyResult<usize> {
-        Ok(self.technique()?.dim())
+    fn dim(&self, py: Python<'_>) -> PyResult<usize> {
+        Ok(py.detach(|| -> Result<usize> { Ok(self.technique()?.dim()) })?)
     }
 
     /// Everything that determines its descriptors (validated parameters, learned state's
-    /// checksums, the code's version) as JSON text: equal fingerprints, equal descriptors.
+    /// checksums, the code's version) as JSON text: equal fingerprints, equal descriptors. A
+    /// `ValueError` while a technique that learns is unfitted.
     #[getter]
     fn fingerprint(&self) -> PyResult<String> {
         Ok(self.built()?.fingerprint().to_string())
@@ -278,7 +247,7 @@ impl Training for Images<'_> {
     }
 
     fn load(&self, i: usize) -> Result<DynamicImage> {
-        self.sources[i].load(i)
+        self.sources[i].load(&format!("training image {i}"))
     }
 
     fn learned(

@@ -101,7 +101,9 @@ def test_bad_files_raise_the_library_s_errors(tmp_path: Path) -> None:
     junk.write_bytes(b"not a model")
     with pytest.raises(ValueError, match=str(junk)):
         vt.Classifier.load(junk)
-    with pytest.raises(OSError, match=str(tmp_path / "nodb")):
+    with pytest.raises(OSError, match="/dev/zero: not a regular file, not a model"):
+        vt.Classifier.load("/dev/zero")
+    with pytest.raises(FileNotFoundError, match=str(tmp_path / "nodb")):
         vt.Database.open(tmp_path / "nodb")
 
 

@@ -48,17 +48,20 @@ def test_recall_of_netvlad_and_of_its_fusion_with_hog_are_vpr_bench_s(spedtest: 
 def test_every_figure_equals_vpr_recall(spedtest: dict[str, Path], sped: vt.Dataset, vpr) -> None:
     dataset = str(Path(sped.queries[0]).parents[1])
     for names in [["NetVLAD"], ["NetVLAD", "HOG"], ["CoHOG"]]:
-        args = ["recall", "--dataset", dataset, "--json", "--n", "1,5,10,20,50"]
+        args = ["recall", "--dataset", dataset, "--json"]
         for n in names:
             args += ["--similarity", str(spedtest[n])]
-        expected = vpr.json(*args)
+        expected = vpr.json(*args, "--n", "1,5,10,20,50")
+        # Without `ns`, the figures `vpr recall` prints without `--n`.
+        by_default = vpr.json(*args)
         matrices = [np.load(spedtest[n]) for n in names]
         s = matrices[0] if len(matrices) == 1 else vt.mpf(*matrices)
-        got = vt.evaluate(s, sped.ground_truth)
+        got = vt.evaluate(s, sped.ground_truth, [1, 5, 10, 20, 50])
         assert got == expected
         # The ground truth given as its file reads the same.
         gt_file = Path(dataset) / "ground_truth_new.npy"
-        assert vt.evaluate(s, gt_file) == expected
+        assert vt.evaluate(s, gt_file, [1, 5, 10, 20, 50]) == expected
+        assert vt.evaluate(s, gt_file) == by_default
         assert vt.pr_auc(s, gt_file) == expected["pr_auc"]
         assert vt.recall_at_100p(s, gt_file) == expected["recall@100p"]
         r = vt.recall_at_n(s, gt_file, [1, 5, 10])
@@ -108,8 +111,16 @@ def test_bad_inputs_raise_the_library_s_errors(tmp_path: Path) -> None:
         vt.mpf(s, np.zeros((3, 3), np.float32))
     with pytest.raises(ValueError, match="technique 0 has a non-finite score for query 0 \\(reference 1\\)"):
         vt.mpf(np.array([[0.0, np.nan, 1.0]], np.float32))
-    with pytest.raises(ValueError, match="k: at least one"):
+    with pytest.raises(ValueError, match="k: 0: at least one"):
         vt.mpf_top_k(s, k=0)
+    with pytest.raises(ValueError, match="k: -1: at least one"):
+        vt.mpf_top_k(s, k=-1)
+    with pytest.raises(ValueError, match=r"matrix 0: a broadcast array of shape \(100000, 100000\)"):
+        vt.mpf(np.broadcast_to(np.float32(1), (100_000, 100_000)))
+    with pytest.raises(ValueError, match="ground truth: expected a file, or per query a sequence of reference indices, got a float"):
+        vt.recall_at_n(s, 5.0)
+    with pytest.raises(ValueError, match="ground truth: expected a file"):
+        vt.recall_at_n(s, [[0.5]])
     with pytest.raises(ValueError, match="query 1: reference index -2"):
         vt.recall_at_n(s, [[0], [-2]])
     with pytest.raises(ValueError, match="2 rows|queries"):

@@ -50,11 +50,14 @@ def test_arrays_equal_files_whatever_their_layout(corridor: vt.Dataset) -> None:
     pixels = [np.asarray(Image.open(p).convert("RGB")) for p in paths]
     from_files = hog.describe(paths)
     assert hog.describe(pixels).tobytes() == from_files.tobytes()
-    # A view with strides (every pixel reversed twice) and a Fortran-ordered copy.
-    strided = [p[::-1][::-1] for p in pixels]
+    # A view with strides (every other column of a widened copy) and a Fortran-ordered copy.
+    strided = [np.repeat(p, 2, axis=1)[:, ::2] for p in pixels]
+    assert not strided[0].flags["C_CONTIGUOUS"]
     fortran = [np.asfortranarray(p) for p in pixels]
     assert hog.describe(strided).tobytes() == from_files.tobytes()
     assert hog.describe(fortran).tobytes() == from_files.tobytes()
+    with pytest.raises(ValueError, match=r"image 0: a broadcast array of shape \(100000, 100000, 3\)"):
+        hog.describe([np.broadcast_to(np.zeros(3, np.uint8), (100_000, 100_000, 3))])
     grey = np.asarray(Image.open(paths[0]).convert("L"))
     assert hog.describe([grey]).shape == (1, hog.dim)
 
@@ -83,6 +86,20 @@ def test_a_technique_that_learns_is_fitted_into_a_new_value(corridor: vt.Dataset
     assert rows.shape == (3, fitted.dim) and np.all(np.isfinite(rows))
     with pytest.raises(ValueError, match="learns nothing"):
         vt.Technique("hog").fit(corridor.refs[:2])
+    with pytest.raises(ValueError, match="fit: no training images"):
+        t.fit([])
+
+
+def test_a_fitted_technique_equals_vpr_similarity_bit_for_bit(corridor: vt.Dataset, vpr, tmp_path: Path) -> None:
+    # Outside an experiment `vpr similarity` fits a learned technique on the dataset's references;
+    # smaller than the entry (fewer words, pixels and training descriptors) to keep the test short.
+    out = tmp_path / "densevlad.npy"
+    sets = {"words": 32, "longer_side": 64, "training_descriptors": 20000}
+    args = [a for k, v in sets.items() for a in ("--set", f"{k}={v}")]
+    vpr("similarity", "--dataset", str(Path(corridor.queries[0]).parents[1]), "--technique", "densevlad-128-raw", *args, "--out", str(out))
+    t = vt.Technique.from_manifest("densevlad-128-raw", **sets).fit(corridor.refs)
+    s = t.similarity(t.describe(corridor.queries), t.describe(corridor.refs))
+    assert s.tobytes() == np.load(out).tobytes()
 
 
 def test_bad_inputs_raise_the_library_s_errors(tmp_path: Path) -> None:
@@ -118,6 +135,8 @@ def test_bad_inputs_raise_the_library_s_errors(tmp_path: Path) -> None:
 def test_describing_releases_the_gil(corridor: vt.Dataset) -> None:
     import threading
 
+    import sys
+
     cohog = vt.Technique("cohog")
     started, done = threading.Event(), threading.Event()
     result: list[np.ndarray] = []
@@ -127,15 +146,41 @@ def test_describing_releases_the_gil(corridor: vt.Dataset) -> None:
         result.append(cohog.describe(corridor.refs[:40]))
         done.set()
 
-    worker = threading.Thread(target=work)
-    worker.start()
-    started.wait()
-    # This thread runs Python while the other describes: were the GIL held through the call,
-    # the loop would not turn until it returned (the worker reaches the call long before its
-    # switch interval would hand the GIL over).
-    turns = 0
-    while not done.is_set():
-        turns += 1
-    worker.join()
-    assert turns > 10_000
+    # No forced hand-over of the GIL within the test: only a call that releases it lets this
+    # thread run while the worker is inside it.
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(60)
+    try:
+        worker = threading.Thread(target=work)
+        worker.start()
+        started.wait()
+        # Each turn waits on `done` (releasing the GIL, so the worker can finish); were the GIL
+        # held through `describe`, this thread would first run after it and turn 0 times.
+        turns = 0
+        while not done.wait(0.001):
+            turns += 1
+        worker.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert turns > 0
     assert result[0].tobytes() == cohog.describe(corridor.refs[:40]).tobytes()
+
+
+def test_an_onnx_network_from_its_model_path(corridor: vt.Dataset, vpr, tmp_path: Path) -> None:
+    import os
+
+    model = os.environ.get("VPR_OPENNSFW_MODEL", "")
+    if not Path(model).is_file():
+        pytest.fail("VPR_OPENNSFW_MODEL names no model (cargo xtask setup installs open_nsfw)")
+    out = tmp_path / "resnet-s2.npy"
+    vpr("similarity", "--dataset", str(Path(corridor.queries[0]).parents[1]), "--technique", "resnet-s2", "--out", str(out))
+    # techniques-onnx.toml's `resnet-s2`, its model given by path and left unpinned.
+    t = vt.Technique(
+        "onnx", model=model, input="input:0", layout="nhwc", width=224, height=224,
+        resize="shorter-side-crop", resize_shorter=256, colour="bgr", mean=[104.0, 117.0, 123.0],
+        output="Relu_39:0", output_layout="nchw", pooling="average", l2_normalise=True,
+        matching="cosine", batch_size=8,
+    )
+    assert t.kind == "onnx" and t.dim == 512
+    s = t.similarity(t.describe(corridor.queries), t.describe(corridor.refs))
+    assert s.tobytes() == np.load(out).tobytes()

@@ -239,31 +239,7 @@ pub const MAX_IMAGE_FILE: u64 = 512 << 20;
 /// bytes is read, so a device or a FIFO given as an image (`/dev/zero`) is an error, not an
 /// endless read.
 pub fn load_image(path: &Path) -> Result<DynamicImage> {
-    let refuse = |reason: String| {
-        let error = std::io::Error::new(std::io::ErrorKind::InvalidInput, reason);
-        DataError::io(path, error)
-    };
-    let file = fs::File::open(path).map_err(|e| DataError::io(path, e))?;
-    let meta = file.metadata().map_err(|e| DataError::io(path, e))?;
-    if !meta.is_file() {
-        return Err(refuse("not a regular file, not an image".into()));
-    }
-    if meta.len() > MAX_IMAGE_FILE {
-        return Err(refuse(format!(
-            "{} bytes, more than the {MAX_IMAGE_FILE} an image file may have",
-            meta.len()
-        )));
-    }
-    let mut bytes = Vec::with_capacity(meta.len() as usize);
-    // Bounded even if the file grows while it is read.
-    file.take(MAX_IMAGE_FILE)
-        .read_to_end(&mut bytes)
-        .map_err(|e| DataError::io(path, e))?;
-    if bytes.is_empty() {
-        let empty =
-            std::io::Error::new(std::io::ErrorKind::InvalidData, "empty file, not an image");
-        return Err(DataError::io(path, empty));
-    }
+    let bytes = read_bounded(path, MAX_IMAGE_FILE, "an image")?;
     if crate::jpeg::is_jpeg(&bytes) {
         return crate::jpeg::decode(path, &bytes);
     }
@@ -275,6 +251,35 @@ pub fn load_image(path: &Path) -> Result<DynamicImage> {
             path: path.to_owned(),
             error,
         })
+}
+
+/// The bytes of the regular file `path`, of at most `max` bytes (`what` it should be, such as
+/// `an image`, names it in errors): a device or a FIFO (`/dev/zero`), a larger or an empty file
+/// is an error, not an endless read or an allocation of what the file claims.
+pub fn read_bounded(path: &Path, max: u64, what: &str) -> Result<Vec<u8>> {
+    let refuse = |kind: std::io::ErrorKind, reason: String| {
+        DataError::io(path, std::io::Error::new(kind, reason))
+    };
+    let file = fs::File::open(path).map_err(|e| DataError::io(path, e))?;
+    let meta = file.metadata().map_err(|e| DataError::io(path, e))?;
+    if !meta.is_file() {
+        let reason = format!("not a regular file, not {what}");
+        return Err(refuse(std::io::ErrorKind::InvalidInput, reason));
+    }
+    if meta.len() > max {
+        let reason = format!("{} bytes, more than the {max} {what} may have", meta.len());
+        return Err(refuse(std::io::ErrorKind::InvalidInput, reason));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    // Bounded even if the file grows while it is read.
+    file.take(max)
+        .read_to_end(&mut bytes)
+        .map_err(|e| DataError::io(path, e))?;
+    if bytes.is_empty() {
+        let reason = format!("empty file, not {what}");
+        return Err(refuse(std::io::ErrorKind::InvalidData, reason));
+    }
+    Ok(bytes)
 }
 
 /// The queries' folder of a dataset: `query` (VPR-Bench), else `queries` where only that exists

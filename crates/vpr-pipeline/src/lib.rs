@@ -84,7 +84,7 @@ pub use experiment::{DatasetData, ExperimentRun, OpenDataset, best_correct, pca_
 pub use learned::Training;
 pub use observer::{Observer, Progress, Silent};
 pub use stage::{Side, StageDataset};
-pub use technique::{Built, Techniques, entry_spec, name_onnx_runtime, needed_files};
+pub use technique::{Built, Techniques, build_alone, entry_spec, name_onnx_runtime, needed_files};
 
 /// Where the pipeline reads and writes, and whom it tells what it does.
 pub struct Pipeline {

@@ -238,19 +238,7 @@ impl Pipeline {
         // The parameters are checked before the model is read.
         p.check()
             .map_err(|e| from_entry(entry, overrides, e.into()))?;
-        // An unpinned model is identified by the sha256 it is found to have; a pinned one by
-        // its entry alone, so that nothing is read until the network runs.
-        let found = if p.sha256.is_none() {
-            let sha = vpr_data::dataset::file_sha256(&model.path)?;
-            tracing::warn!(
-                "technique `{}`: model {} is not pinned by a sha256 in its manifest entry; its sha256 {sha} keys the artifacts",
-                entry.name,
-                model.path.display(),
-            );
-            Some(sha)
-        } else {
-            None
-        };
+        let found = unpinned_sha256(&entry.name, &p, &model.path)?;
         let lazy = LazyOnnx::new(p, found.as_deref())
             .map_err(|e| from_entry(entry, overrides, e.into()))?;
         let lazy = if lazy.params().learns().any() {
@@ -259,6 +247,73 @@ impl Pipeline {
             lazy
         };
         Ok(Built::Onnx(Box::new(lazy)))
+    }
+}
+
+/// The sha256 an unpinned model is found to have, which identifies it (with a warning that it
+/// is unpinned); `None` for a model its parameters pin, identified by them alone, so that nothing
+/// is read until the network runs.
+fn unpinned_sha256(technique: &str, p: &OnnxParams, model: &Path) -> Result<Option<String>> {
+    if p.sha256.is_some() {
+        return Ok(None);
+    }
+    let sha = vpr_data::dataset::file_sha256(model)?;
+    tracing::warn!(
+        "technique `{technique}`: model {} is not pinned by a sha256 in its parameters; its sha256 {sha} identifies it",
+        model.display(),
+    );
+    Ok(Some(sha))
+}
+
+/// Builds the technique `spec` gives outside a project, with no manifest entry and no artifact
+/// store (the Python module's `Technique`): a technique that learns is fitted on `training`, or
+/// without training not built (`None`). An ONNX model is found where its parameters say
+/// (`${VAR}` expanded), checked before it is read, and loaded only when the network first
+/// runs. `name` names the technique in errors.
+pub fn build_alone<T>(
+    name: &str,
+    spec: TechniqueSpec,
+    training: Option<&T>,
+) -> std::result::Result<Option<Built>, T::Error>
+where
+    T: vpr_descriptors::learn::Training,
+    T::Error: From<PipelineError>,
+{
+    let native = |t: Box<dyn Technique>| Ok(Some(Built::Native(t)));
+    let pipeline = T::Error::from;
+    match spec {
+        TechniqueSpec::Sad(p) => native(Box::new(p.validate()?)),
+        TechniqueSpec::Hog(p) => native(Box::new(p.validate()?)),
+        TechniqueSpec::CoHog(p) => native(Box::new(p.validate()?)),
+        TechniqueSpec::DenseVlad(p) => {
+            let spec = p.validate()?;
+            match training {
+                Some(t) => native(Box::new(spec.fit(t)?)),
+                None => Ok(None),
+            }
+        }
+        TechniqueSpec::Onnx(p) => {
+            let path = resolve_model_path(&p.model)?;
+            if !path.is_file() {
+                return Err(pipeline(PipelineError::MissingFile {
+                    technique: name.to_owned(),
+                    what: "model file".into(),
+                    path,
+                    how: "give the path of an ONNX model file".into(),
+                }));
+            }
+            p.check()?;
+            let found = unpinned_sha256(name, &p, &path).map_err(pipeline)?;
+            let lazy = LazyOnnx::new(p, found.as_deref())?;
+            match (lazy.params().learns().any(), training) {
+                (false, _) => Ok(Some(Built::Onnx(Box::new(lazy)))),
+                (true, Some(t)) => Ok(Some(Built::Onnx(Box::new(lazy.fit(t)?)))),
+                (true, None) => Ok(None),
+            }
+        }
+        TechniqueSpec::VprBenchPrecomputed(_) => Err(pipeline(PipelineError::Precomputed {
+            technique: name.to_owned(),
+        })),
     }
 }
 
