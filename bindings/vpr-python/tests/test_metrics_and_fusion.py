@@ -128,6 +128,8 @@ def test_bad_inputs_raise_the_library_s_errors(tmp_path: Path) -> None:
     missing = tmp_path / "missing.npy"
     with pytest.raises(FileNotFoundError, match=str(missing)):
         vt.read_ground_truth(missing)
+    with pytest.raises(OSError, match="/dev/zero: not a regular file, not a ground-truth file"):
+        vt.read_ground_truth("/dev/zero")
     junk = tmp_path / "junk.npy"
     junk.write_bytes(b"\x93NUMPY junk")
     with pytest.raises(ValueError, match=str(junk)):

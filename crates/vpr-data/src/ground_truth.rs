@@ -16,16 +16,19 @@
 //! `-1`) means the query has no true match.
 
 use std::fmt::Write as _;
-use std::fs;
 use std::path::{Path, PathBuf};
 
 use serde_pickle::Value;
 
 use crate::atomic::write_atomic;
-use crate::dataset::Gaps;
+use crate::dataset::{Gaps, read_bounded};
 use crate::npy::{DType, NpyFile};
 use crate::pickle::{self, PickledData};
 use crate::{DataError, Result};
+
+/// The largest ground-truth file read (1 GiB; MSLS's 1.6 M queries take tens of MiB): a device,
+/// a FIFO or a larger file is refused before it is read.
+pub const MAX_GROUND_TRUTH_FILE: u64 = 1 << 30;
 
 /// The correct references of every query, as read from one file.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -70,9 +73,10 @@ impl GroundTruth {
         }
     }
 
-    /// Reads VPR-Bench's `ground_truth_new.npy`.
+    /// Reads VPR-Bench's `ground_truth_new.npy` (a regular file of at most
+    /// [`MAX_GROUND_TRUTH_FILE`] bytes).
     pub fn read_vpr_bench(path: &Path) -> Result<Self> {
-        let bytes = fs::read(path).map_err(|e| DataError::io(path, e))?;
+        let bytes = read_bounded(path, MAX_GROUND_TRUTH_FILE, "a ground-truth file")?;
         Self::vpr_bench_from_bytes(path, bytes)
     }
 
@@ -115,9 +119,17 @@ impl GroundTruth {
         Self::from_pairs(path, pairs)
     }
 
-    /// Reads the project's CSV format (see the module documentation).
+    /// Reads the project's CSV format (see the module documentation; a regular file of at most
+    /// [`MAX_GROUND_TRUTH_FILE`] bytes).
     pub fn read_csv(path: &Path) -> Result<Self> {
-        let text = fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+        let bytes = read_bounded(path, MAX_GROUND_TRUTH_FILE, "a ground-truth file")?;
+        let text = String::from_utf8(bytes).map_err(|_| {
+            let error = std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                "stream did not contain valid UTF-8",
+            );
+            DataError::io(path, error)
+        })?;
         Self::csv_from_str(path, &text)
     }
 
@@ -350,6 +362,8 @@ fn pickle_int(out: &mut Vec<u8>, v: i64) {
 
 #[cfg(test)]
 mod tests {
+    use std::fs;
+
     use super::*;
 
     #[test]
