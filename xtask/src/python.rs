@@ -94,9 +94,10 @@ pub fn run(root: &Path, env: &Env) -> Result<()> {
     );
     let test_dir = dir.join("test-venv");
     let python = venv(&test_dir, true, TEST_PACKAGES)?;
+    // As a user installs it: its requirements (numpy) resolved by pip, here already present.
     let mut install = Command::new(&python);
     install
-        .args(["-m", "pip", "install", "--quiet", "--no-index", "--no-deps"])
+        .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check"])
         .arg(&wheel);
     cmd::run(&mut install)?;
     let in_venv = |program: &Path| {

@@ -11,7 +11,17 @@
 //! `ValueError`, or `OSError` for a file that cannot be read, with the libraries' messages.
 //!
 //! Built with maturin (`cargo xtask python`); `vpr_toolkit.pyi` beside `pyproject.toml` holds
-//! the types and is packed into the wheel.
+//! the types and is packed into the wheel. The example, run in CI as
+//! `examples/python/quickstart.py` (a Rust doctest cannot load the module):
+//!
+//! ```python
+//! import vpr_toolkit as vt
+//!
+//! dataset = vt.Dataset("../shared/datasets/corridor")
+//! hog, sad = vt.Technique.from_manifest("hog"), vt.Technique("sad")
+//! s = [t.similarity(t.describe(dataset.queries), t.describe(dataset.refs)) for t in (hog, sad)]
+//! print(vt.recall_at_n(vt.mpf(*s), dataset.ground_truth, [1]))
+//! ```
 
 mod arrays;
 mod classifier;
