@@ -37,10 +37,11 @@ enum Command {
     /// Fetch what cargo cannot (onnxruntime, the open-nsfw model, a CPU libtorch) into a cache
     /// outside the clone, and write `<cache>/env.sh`.
     Setup(setup::SetupArgs),
-    /// Run setup, then `cargo fmt --check`, `cargo clippy -D warnings` and `cargo test`.
+    /// Run setup, then `cargo fmt --check`, `cargo clippy -D warnings`, `cargo test`, the
+    /// documentation, the Python module's tests and the upstream check.
     Test(test::TestArgs),
     /// Build the Python module's wheel, install it into a fresh venv and run its tests, the
-    /// quickstart example and mypy (under `target/python/`).
+    /// quickstart example, mypy and stubtest (under `target/python/`).
     Python(setup::SetupArgs),
     /// Reproduce an experiment end to end with the release `vpr` binary.
     Reproduce(reproduce::ReproduceArgs),

@@ -1,8 +1,8 @@
 //! `cargo xtask python`: the Python module built into a wheel with maturin, installed into a
 //! fresh venv, and tested there: pytest on the shared data, the quickstart example, mypy over
 //! the example against the wheel's stubs, and mypy's stubtest of the stubs against the
-//! module. Everything lives under `target/python/` (git
-//! ignored): a venv holding maturin, the wheel, and the test venv made anew each run.
+//! module. Everything lives under `target/python/` (git-ignored): a venv holding maturin, the
+//! wheel, and the test venv made anew each run.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -11,9 +11,10 @@ use anyhow::{Context as _, Result};
 
 use crate::cmd::{self, Env};
 
-/// The Python packages the build and the tests use, pinned so a run is the same on every
-/// machine; pip fetches them from PyPI (or its cache).
+/// The Python packages the build uses, pinned so a run is the same on every machine; pip
+/// fetches them from PyPI (or its cache).
 const BUILD_PACKAGES: &[&str] = &["maturin==1.16.0"];
+/// The packages the tests use beside the wheel, pinned likewise.
 const TEST_PACKAGES: &[&str] = &[
     "numpy==2.4.6",
     "pillow==13.0.0",
