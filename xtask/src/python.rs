@@ -98,7 +98,13 @@ pub fn run(root: &Path, env: &Env) -> Result<()> {
     // As a user installs it: its requirements (numpy) resolved by pip, here already present.
     let mut install = Command::new(&python);
     install
-        .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check"])
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+        ])
         .arg(&wheel);
     cmd::run(&mut install)?;
     let in_venv = |program: &Path| {
