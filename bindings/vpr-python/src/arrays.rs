@@ -228,21 +228,6 @@ pub fn ground_truth(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<GroundTruth>
             describe_object(obj)
         ))
     })?;
-    let rows = rows
-        .into_iter()
-        .enumerate()
-        .map(|(q, row)| {
-            row.into_iter()
-                .filter(|&r| r != -1)
-                .map(|r| {
-                    usize::try_from(r).map_err(|_| {
-                        Error::value(format!(
-                            "{what}: query {q}: reference index {r} (only -1, no match, may be negative)"
-                        ))
-                    })
-                })
-                .collect::<Result<Vec<usize>>>()
-        })
-        .collect::<Result<Vec<_>>>()?;
-    Ok(GroundTruth::from_rows(what, rows))
+    let pairs = (0i64..).zip(rows).collect();
+    Ok(GroundTruth::from_pairs(Path::new(what), pairs).map_err(Error::from)?)
 }

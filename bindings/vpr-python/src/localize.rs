@@ -96,17 +96,34 @@ fn folder(given: Option<PathBuf>, var: &str, default: &str) -> PathBuf {
 }
 
 impl PyLocalizer {
-    /// The localizer of this call: the techniques bound to the database (cheap: lookups and
-    /// fingerprint checks).
-    fn bound(&self) -> Result<Localizer<'_>> {
-        let mut techniques: Vec<(&str, &dyn Technique)> = Vec::new();
-        for (name, built) in self.techniques.iter() {
-            techniques.push((name, built.technique(name)?));
-        }
-        Ok(Localizer::new(&self.db, |name| {
-            techniques.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
-        })?)
+    /// Each technique by name (an ONNX network is loaded on first use).
+    fn resolved(&self) -> Result<Vec<(&str, &dyn Technique)>> {
+        self.techniques
+            .iter()
+            .map(|(name, built)| Ok((name, built.technique(name)?)))
+            .collect()
     }
+
+    /// The localizer of this call: the techniques bound to the database, their fingerprints
+    /// checked once when this was made ([`Localizer::new_checked_before`]: a fingerprint hashes
+    /// learned state, too slow to repeat per query).
+    fn bound(&self) -> Result<Localizer<'_>> {
+        let techniques = self.resolved()?;
+        let lookup = |name: &str| find(&techniques, name);
+        Ok(Localizer::new_checked_before(&self.db, lookup)?)
+    }
+
+    /// Checks every technique against the database: names, descriptor lengths, fingerprints.
+    fn check(&self) -> Result<()> {
+        let techniques = self.resolved()?;
+        Localizer::new(&self.db, |name| find(&techniques, name))?;
+        Ok(())
+    }
+}
+
+/// The technique called `name` among `techniques`.
+fn find<'a>(techniques: &[(&str, &'a dyn Technique)], name: &str) -> Option<&'a dyn Technique> {
+    techniques.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
 }
 
 #[pymethods]
@@ -137,8 +154,8 @@ impl PyLocalizer {
         let localizer = py.detach(|| -> Result<PyLocalizer> {
             let techniques = pipeline.database_techniques(&db, &manifests)?;
             let localizer = PyLocalizer { db, techniques };
-            // Binding checks every technique against the database once, here.
-            localizer.bound()?;
+            // Every technique is checked against the database once, here.
+            localizer.check()?;
             Ok(localizer)
         })?;
         Ok(localizer)

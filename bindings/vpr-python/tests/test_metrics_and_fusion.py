@@ -121,7 +121,7 @@ def test_bad_inputs_raise_the_library_s_errors(tmp_path: Path) -> None:
         vt.recall_at_n(s, 5.0)
     with pytest.raises(ValueError, match="ground truth: expected a file"):
         vt.recall_at_n(s, [[0.5]])
-    with pytest.raises(ValueError, match="query 1: reference index -2"):
+    with pytest.raises(ValueError, match="ground truth: ground-truth row 1: negative reference index -2"):
         vt.recall_at_n(s, [[0], [-2]])
     with pytest.raises(ValueError, match="2 rows|queries"):
         vt.recall_at_n(s, [[0]])

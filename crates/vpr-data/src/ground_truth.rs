@@ -186,8 +186,10 @@ impl GroundTruth {
         write_atomic(path, |w| w.write_all(&bytes))
     }
 
-    /// Orders `(query index, raw refs)` pairs by query, checking the indices are 0..N once each.
-    fn from_pairs(path: &Path, pairs: Vec<(i64, Vec<i64>)>) -> Result<Self> {
+    /// Orders `(query index, raw refs)` pairs by query, checking the indices are 0..N once each
+    /// and the references not negative (`-1`, VPR-Bench's "no match", is dropped); each row's
+    /// references sorted, once each. `path` names the source in errors.
+    pub fn from_pairs(path: &Path, pairs: Vec<(i64, Vec<i64>)>) -> Result<Self> {
         let n = pairs.len();
         let mut rows: Vec<Option<Vec<usize>>> = vec![None; n];
         for (row, (query, refs)) in pairs.into_iter().enumerate() {

@@ -72,6 +72,13 @@ fn lap(start: &mut Instant) -> f64 {
     ms
 }
 
+/// Whether binding compares each technique's fingerprint with the database's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Fingerprints {
+    Check,
+    CheckedBefore,
+}
+
 /// The techniques of a database, ready to localise queries.
 pub struct Localizer<'a> {
     db: &'a Database,
@@ -102,6 +109,27 @@ impl<'a> Localizer<'a> {
         db: &'a Database,
         lookup: impl Fn(&str) -> Option<&'a dyn Technique>,
     ) -> Result<Self> {
+        Self::bind(db, lookup, Fingerprints::Check)
+    }
+
+    /// [`Localizer::new`] for techniques whose fingerprints an earlier `new` of the same
+    /// techniques and database checked: a fingerprint takes a checksum of learned state (a
+    /// whitening of 16,384 × 4,096 values among them), so a caller that must bind again for
+    /// each query (the Python module's `Localizer`, which cannot keep a value borrowing what
+    /// it owns) checks once. Names and descriptor lengths are still checked.
+    pub fn new_checked_before(
+        db: &'a Database,
+        lookup: impl Fn(&str) -> Option<&'a dyn Technique>,
+    ) -> Result<Self> {
+        Self::bind(db, lookup, Fingerprints::CheckedBefore)
+    }
+
+    /// [`Localizer::new`], comparing the fingerprints or not.
+    fn bind(
+        db: &'a Database,
+        lookup: impl Fn(&str) -> Option<&'a dyn Technique>,
+        fingerprints: Fingerprints,
+    ) -> Result<Self> {
         let bind = |name: &str| -> Result<&'a dyn Technique> {
             let technique = lookup(name).ok_or_else(|| LocalizeError::Technique {
                 technique: name.to_owned(),
@@ -111,7 +139,8 @@ impl<'a> Localizer<'a> {
                 technique: name.to_owned(),
                 reason: format!("has no references in the database {}", db.dir.display()),
             })?;
-            if technique.fingerprint() != record.fingerprint {
+            if fingerprints == Fingerprints::Check && technique.fingerprint() != record.fingerprint
+            {
                 return Err(LocalizeError::Technique {
                     technique: name.to_owned(),
                     reason: format!(
