@@ -37,6 +37,8 @@ enum Command {
     Import(cmd::import::ImportCommand),
     /// Recall@N, AUC-PR, R@100P and extended precision of a similarity matrix, or of several fused.
     Recall(cmd::recall::RecallArgs),
+    /// One side of a dataset described by a technique, whole or one shard of a sharded run.
+    Describe(cmd::describe::DescribeArgs),
     /// A technique's similarity matrix on a dataset.
     Similarity(cmd::similarity::SimilarityArgs),
     /// Fuse similarity matrices by multi-process fusion, streamed in blocks of queries.
@@ -79,6 +81,7 @@ fn main() -> ExitCode {
         Command::Recall(a) => cmd::recall::run(&ctx, a),
         Command::Fuse(a) => cmd::fuse::run(&ctx, a),
         Command::Sequence(a) => cmd::sequence::run(&ctx, a),
+        Command::Describe(a) => cmd::describe::run(&ctx, a),
         Command::Similarity(a) => cmd::similarity::run(&ctx, a),
         Command::Labels(a) => cmd::labels::run(&ctx, a),
         Command::Train(a) => cmd::train::run(&cli.global, a),

@@ -636,6 +636,86 @@ pub fn f32_matrix_header(rows: usize, cols: usize) -> Vec<u8> {
     .unwrap_or_default()
 }
 
+/// One input of [`concat_f32_rows`]: a C-order little-endian f32 matrix and, when its content
+/// is recorded elsewhere, the sha256 its whole file must have.
+#[derive(Debug, Clone, Copy)]
+pub struct RowsPart<'a> {
+    /// The `.npy` file.
+    pub path: &'a Path,
+    /// The sha256 (lower-case hex) of the whole file, checked as it is copied.
+    pub sha256: Option<&'a str>,
+}
+
+/// Concatenates the rows of f32 matrices of one width into one `.npy` file at `out`, written
+/// atomically and streamed a buffer at a time, so any number of rows takes the memory of one
+/// buffer. Each part's header is checked before anything is written; a part whose bytes do not
+/// hash to its recorded sha256 (hashed while it is copied, so what is checked is what is
+/// written) fails the whole write and leaves `out` as it was. Returns the rows and columns.
+pub fn concat_f32_rows(out: &Path, parts: &[RowsPart<'_>]) -> Result<(usize, usize)> {
+    use sha2::{Digest, Sha256};
+    use std::io::Read;
+    let mut shapes = Vec::with_capacity(parts.len());
+    for part in parts {
+        let reader = MatrixReader::open(part.path)?;
+        if reader.dtype != DType::F32 {
+            return Err(DataError::DType {
+                path: part.path.to_owned(),
+                found: "<f8".into(),
+                expected: "little-endian f4",
+            });
+        }
+        shapes.push((reader.rows, reader.cols, reader.data_offset));
+    }
+    let cols = shapes.first().map_or(0, |s| s.1);
+    if let Some((part, shape)) = parts.iter().zip(&shapes).find(|(_, s)| s.1 != cols) {
+        return Err(DataError::Shape {
+            path: part.path.to_owned(),
+            found: vec![shape.0, shape.1],
+            expected: format!("{cols} columns, as {} has", parts[0].path.display()),
+        });
+    }
+    let rows = shapes.iter().map(|s| s.0).sum();
+    // The failure of a part is kept here and returned as itself once the write has been
+    // abandoned: the write's closure can only return an `io::Error`.
+    let mut failure = None;
+    let written = write_atomic(out, |w| {
+        w.write_all(&f32_matrix_header(rows, cols))?;
+        let mut buf = vec![0u8; 1 << 20];
+        for (part, &(_, _, data_offset)) in parts.iter().zip(&shapes) {
+            let mut file = fs::File::open(part.path)?;
+            let mut hasher = Sha256::new();
+            let mut at = 0u64;
+            loop {
+                let n = file.read(&mut buf)?;
+                if n == 0 {
+                    break;
+                }
+                hasher.update(&buf[..n]);
+                let skip = data_offset.saturating_sub(at).min(n as u64) as usize;
+                w.write_all(&buf[skip..n])?;
+                at += n as u64;
+            }
+            let found = hex::encode(hasher.finalize());
+            if let Some(expected) = part.sha256
+                && found != expected
+            {
+                failure = Some(DataError::UnexpectedContent {
+                    path: part.path.to_owned(),
+                    expected: "the bytes its record's sha256 names",
+                    found: format!("sha256 {found} (changed since it was written)"),
+                });
+                return Err(std::io::Error::other("a part changed"));
+            }
+        }
+        Ok(())
+    });
+    match (written, failure) {
+        (_, Some(e)) => Err(e),
+        (Err(e), None) => Err(e),
+        (Ok(()), None) => Ok((rows, cols)),
+    }
+}
+
 #[cfg(test)]
 mod reader_tests {
     use super::*;
@@ -658,6 +738,56 @@ mod reader_tests {
         write_array(&q, &array![[0.5f32, 1.5]]).unwrap();
         let bytes = fs::read(&q).unwrap();
         assert_eq!(&bytes[..bytes.len() - 8], &f32_matrix_header(1, 2)[..]);
+    }
+
+    #[test]
+    fn concatenated_rows_equal_the_stacked_matrix_and_a_changed_part_writes_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b, out) = (
+            dir.path().join("a.npy"),
+            dir.path().join("b.npy"),
+            dir.path().join("out.npy"),
+        );
+        let top = array![[1.0f32, 2.0, 3.0], [4.0, 5.0, 6.0]];
+        let bottom = array![[7.0f32, 8.0, 9.0]];
+        write_array(&a, &top).unwrap();
+        write_array(&b, &bottom).unwrap();
+        let part = |path| RowsPart { path, sha256: None };
+        assert_eq!(
+            concat_f32_rows(&out, &[part(&a), part(&b)]).unwrap(),
+            (3, 3)
+        );
+        let stacked = ndarray::concatenate![ndarray::Axis(0), top, bottom];
+        assert_eq!(fs::read(&out).unwrap(), to_npy_bytes(&stacked));
+
+        // A part that no longer hashes to its record fails, naming it, and `out` stays.
+        let before = fs::read(&out).unwrap();
+        let wrong = "0".repeat(64);
+        let parts = [
+            part(&a),
+            RowsPart {
+                path: &b,
+                sha256: Some(&wrong),
+            },
+        ];
+        let err = concat_f32_rows(&out, &parts).unwrap_err().to_string();
+        assert!(
+            err.starts_with(&format!("{}: expected", b.display())),
+            "{err}"
+        );
+        assert_eq!(fs::read(&out).unwrap(), before);
+
+        // Widths must agree; f64 parts are refused.
+        write_array(&b, &array![[7.0f32, 8.0]]).unwrap();
+        let err = concat_f32_rows(&out, &[part(&a), part(&b)])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("expected 3 columns"), "{err}");
+        write_array(&b, &array![[7.0f64, 8.0, 9.0]]).unwrap();
+        let err = concat_f32_rows(&out, &[part(&a), part(&b)])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("expected little-endian f4"), "{err}");
     }
 
     #[test]

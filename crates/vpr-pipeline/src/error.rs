@@ -98,6 +98,47 @@ pub enum PipelineError {
         "this technique learns from training images: use it in an experiment, or with `vpr similarity --dataset DIR` (which learns from DIR's references)"
     )]
     NoTraining,
+    /// A technique built from kept state only ([`crate::Training::KeptOnly`]) lacks a part.
+    #[error(
+        "technique `{technique}`: its {what} is not in the artifact store, and a shard never learns: fit it once before the shards (`vpr describe --fit-only`, same dataset, technique and --set), in the store the shards share"
+    )]
+    NotLearned {
+        /// The technique.
+        technique: String,
+        /// The part it lacks.
+        what: &'static str,
+    },
+    /// A shard argument is not `i/n` with `0 <= i < n`.
+    #[error("shard `{text}`: {reason}")]
+    BadShard {
+        /// The argument as given.
+        text: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A shard's record disagrees with the shards beside it (or with the run that would add
+    /// to them): they were not made by one technique on one dataset side.
+    #[error("{}: {what} differs from {other}: {found} against {expected}", .path.display())]
+    ShardMismatch {
+        /// The record that disagrees.
+        path: PathBuf,
+        /// What it disagrees on.
+        what: String,
+        /// Its value.
+        found: String,
+        /// The record (or run) it is compared with.
+        other: String,
+        /// That one's value.
+        expected: String,
+    },
+    /// A shards folder is not complete: some shards are not described (yet).
+    #[error("{}: {reason}", .dir.display())]
+    ShardsIncomplete {
+        /// The shards folder.
+        dir: PathBuf,
+        /// Which are missing, or that there are none.
+        reason: String,
+    },
     /// An experiment has no combined dataset, so nothing to learn or fit on.
     #[error("experiment `{experiment}` has no combined dataset to learn from")]
     NoCombinedDataset {

@@ -43,6 +43,10 @@ pub enum Training<'a> {
     },
     /// Outside an experiment: the reference images of this dataset.
     Dataset(&'a StageDataset),
+    /// What [`Training::Dataset`] of this dataset learned, kept in the store; learning anything
+    /// is refused ([`PipelineError::NotLearned`]). A shard of a sharded describe builds its
+    /// technique so, since shards that learned each on their own could disagree.
+    KeptOnly(&'a StageDataset),
     /// None known: building a learned technique fails.
     None,
 }
@@ -77,7 +81,7 @@ pub(crate) fn training_refs(n_train: usize, n_queries: usize, n_refs: usize) -> 
 
 fn training_images(training: &Training<'_>) -> Result<TrainingImages> {
     match training {
-        Training::Dataset(sd) => Ok(TrainingImages {
+        Training::Dataset(sd) | Training::KeptOnly(sd) => Ok(TrainingImages {
             paths: sd.ds.refs().to_vec(),
             identity: json!([{ "dataset": sd.checksum, "refs": [0, sd.ds.refs().len()] }]),
         }),
@@ -122,6 +126,8 @@ struct Learning<'a> {
     /// The technique's manifest name: keys its learned parts, names it in messages.
     technique: &'a str,
     images: TrainingImages,
+    /// Whether a part the store lacks may be learned ([`Training::KeptOnly`] refuses).
+    may_learn: bool,
 }
 
 impl<'a> Learning<'a> {
@@ -130,6 +136,7 @@ impl<'a> Learning<'a> {
             pipeline,
             technique,
             images: training_images(training)?,
+            may_learn: !matches!(training, Training::KeptOnly(_)),
         })
     }
 }
@@ -161,8 +168,16 @@ impl vpr_descriptors::learn::Training for Learning<'_> {
             other => json!({ "identity": other, "images": self.images.identity }),
         };
         let key = ArtifactKey::new("_", self.technique, part.key(), &identity);
-        self.pipeline
-            .store()
+        let store = self.pipeline.store();
+        if !self.may_learn {
+            return store
+                .load_array(&key)?
+                .ok_or_else(|| PipelineError::NotLearned {
+                    technique: self.technique.to_owned(),
+                    what: part.what(),
+                });
+        }
+        store
             .get_or_compute(&key, learn)
             .map_err(|error| PipelineError::Learning {
                 technique: self.technique.to_owned(),

@@ -69,6 +69,7 @@ mod experiment;
 mod labels;
 mod learned;
 mod observer;
+pub mod shard;
 mod stage;
 mod technique;
 

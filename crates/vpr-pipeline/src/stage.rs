@@ -12,8 +12,9 @@ use vpr_project::{ArtifactKey, DatasetEntry};
 use crate::technique::Built;
 use crate::{Pipeline, PipelineError, Result};
 
-/// Which images of a dataset.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Which images of a dataset (`query` or `ref` in records and on the command line).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Side {
     /// The query images.
     Query,

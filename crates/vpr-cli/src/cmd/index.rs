@@ -15,6 +15,20 @@ use crate::experiment::ExperimentArgs;
 pub enum IndexCommand {
     /// Build a reference database for `vpr localize`.
     Build(BuildArgs),
+    /// Join the shards `vpr describe --shard i/n` wrote into one descriptor matrix, after
+    /// checking that every shard is there and that all were made by one technique (fingerprint
+    /// and learned state's checksums) on one side of one dataset.
+    Merge(MergeArgs),
+}
+
+/// Arguments of `vpr index merge`.
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// The shards folder (`vpr describe --out`).
+    dir: PathBuf,
+    /// The matrix to write (.npy, f32), with its record beside it as `FILE.json` appended.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 /// Arguments of `vpr index build`.
@@ -35,7 +49,36 @@ pub struct BuildArgs {
 pub fn run(ctx: &Context, command: IndexCommand) -> Result<()> {
     match command {
         IndexCommand::Build(args) => build(ctx, args),
+        IndexCommand::Merge(args) => merge(ctx, args),
     }
+}
+
+fn merge(ctx: &Context, args: MergeArgs) -> Result<()> {
+    let record = vpr_pipeline::shard::merged_record_path(&args.out);
+    // Neither the matrix nor its record may be one of the shards' files being read.
+    let shards: Vec<PathBuf> = std::fs::read_dir(&args.dir)
+        .map(|entries| entries.filter_map(|e| e.ok().map(|e| e.path())).collect())
+        .unwrap_or_default();
+    for out in [&args.out, &record] {
+        super::refuse_input_as_output(out, shards.iter().map(PathBuf::as_path))?;
+    }
+    let merged = vpr_pipeline::shard::merge_shards(&args.dir, &args.out)?;
+    ctx.say(format!(
+        "merged {} shard{}: {}x{} {} descriptors of {} {}, wrote {} and {}",
+        merged.shard[1],
+        if merged.shard[1] == 1 { "" } else { "s" },
+        merged.n_images,
+        merged.dim,
+        merged.technique,
+        merged.dataset,
+        match merged.side {
+            vpr_pipeline::Side::Query => "queries",
+            vpr_pipeline::Side::Ref => "references",
+        },
+        args.out.display(),
+        record.display()
+    ));
+    Ok(())
 }
 
 fn build(ctx: &Context, args: BuildArgs) -> Result<()> {

@@ -1,6 +1,7 @@
 //! The subcommands, one module each.
 
 pub mod data;
+pub mod describe;
 pub mod evaluate;
 pub mod experiment;
 pub mod export;
