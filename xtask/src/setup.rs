@@ -277,6 +277,12 @@ const BUILD_TOOLS: &[(&str, &[&str], bool)] = &[
         true,
     ),
     ("chromium", &["chromium", "--version"], true),
+    // The scheduler test starts a one-node Slurm on loopback (`tests/tests/scheduler.rs`).
+    ("munge", &["munged", "--version"], true),
+    ("slurmctld", &["slurmctld", "-V"], true),
+    ("slurmd", &["slurmd", "-V"], true),
+    // sbatch fails without a cluster's configuration, so only its presence is checked.
+    ("slurm-client", &["sh", "-c", "command -v sbatch"], true),
 ];
 
 /// Installs the missing [`BUILD_TOOLS`] with apt-get when running as root on a Debian-like
