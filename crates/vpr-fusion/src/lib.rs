@@ -26,12 +26,17 @@
 use ndarray::{Array1, Array2, ArrayView1, ArrayView2, ArrayViewMut1, Axis, Zip};
 use rayon::prelude::*;
 
+pub mod shortlist;
+
 /// What can go wrong while fusing.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FusionError {
     /// No technique to fuse.
     #[error("no technique to fuse")]
     Empty,
+    /// A shortlist was asked of matrices without references.
+    #[error("no reference to shortlist")]
+    NoReferences,
     /// Two techniques' matrices have different shapes.
     #[error(
         "technique {technique} has a {rows}x{cols} matrix, but technique 0 has {expected_rows}x{expected_cols}"
@@ -150,13 +155,26 @@ fn min_max_finite(row: &[f32]) -> Option<(f32, f32)> {
 /// whose row holds a non-finite score.
 pub fn fuse_row_into(
     rows: &[ArrayView1<'_, f32>],
+    out: ArrayViewMut1<'_, f32>,
+) -> Result<(), usize> {
+    fuse_row_over_into(rows, &[], out)
+}
+
+/// [`fuse_row_into`], but technique `t` is normalised by `over[t]` (a minimum and maximum)
+/// where given, rather than by its row's own: the range of a whole row when `rows` hold only
+/// some of its references (a shortlist). The arithmetic is [`fuse_row_into`]'s, so equal ranges
+/// give equal bits.
+pub fn fuse_row_over_into(
+    rows: &[ArrayView1<'_, f32>],
+    over: &[Option<(f32, f32)>],
     mut out: ArrayViewMut1<'_, f32>,
 ) -> Result<(), usize> {
     out.fill(0.0);
     for (t, row) in rows.iter().enumerate() {
         let contiguous = row.as_slice().map(std::borrow::Cow::Borrowed);
         let values = contiguous.unwrap_or_else(|| std::borrow::Cow::Owned(row.to_vec()));
-        let (lo, hi) = min_max_finite(&values).ok_or(t)?;
+        let own = min_max_finite(&values).ok_or(t)?;
+        let (lo, hi) = over.get(t).copied().flatten().unwrap_or(own);
         let range = hi - lo;
         if range > 0.0 && range.is_finite() {
             let inv = 1.0 / range;
@@ -268,14 +286,8 @@ impl TopK {
     }
 }
 
-/// Fuses techniques streamed in blocks of `block_rows` queries, calling `on_block(start, fused)`
-/// for each fused block in order. Peak memory is one block per technique plus one fused block.
-/// The result equals [`fuse`] of the whole matrices, row for row.
-pub fn fuse_streamed<S: RowSource>(
-    sources: &mut [S],
-    block_rows: usize,
-    mut on_block: impl FnMut(usize, ArrayView2<'_, f32>) -> Result<(), S::Error>,
-) -> Result<(), S::Error> {
+/// The shape every source shares: that of the first, which the others must have.
+fn check_sources<S: RowSource>(sources: &[S]) -> Result<(usize, usize), FusionError> {
     let first = sources.first().ok_or(FusionError::Empty)?;
     let (rows, cols) = (first.n_rows(), first.n_cols());
     for (technique, s) in sources.iter().enumerate() {
@@ -286,10 +298,21 @@ pub fn fuse_streamed<S: RowSource>(
                 cols: s.n_cols(),
                 expected_rows: rows,
                 expected_cols: cols,
-            }
-            .into());
+            });
         }
     }
+    Ok((rows, cols))
+}
+
+/// Fuses techniques streamed in blocks of `block_rows` queries, calling `on_block(start, fused)`
+/// for each fused block in order. Peak memory is one block per technique plus one fused block.
+/// The result equals [`fuse`] of the whole matrices, row for row.
+pub fn fuse_streamed<S: RowSource>(
+    sources: &mut [S],
+    block_rows: usize,
+    mut on_block: impl FnMut(usize, ArrayView2<'_, f32>) -> Result<(), S::Error>,
+) -> Result<(), S::Error> {
+    let (rows, _) = check_sources(sources)?;
     let block_rows = block_rows.max(1);
     let mut start = 0;
     while start < rows {

@@ -38,6 +38,12 @@ pub struct FuseArgs {
     /// Queries fused at a time.
     #[arg(long, default_value_t = 512)]
     block: usize,
+    /// `mpf` (over every reference), or `shortlist:K`: MPF over the first matrix's K best
+    /// references of each query, the others scoring only those; references outside score -1 in
+    /// the fused matrix. Says how many queries' top-1 a certificate proves is exact MPF's (each
+    /// other matrix bounded by its own range) and how many top-1s differ from exact MPF's.
+    #[arg(long, default_value = "mpf", conflicts_with = "top_k")]
+    fusion: vpr_fusion::shortlist::Fusion,
 }
 
 /// A `.npy` file as a fusion row source.
@@ -112,6 +118,20 @@ pub fn run(ctx: &Context, args: FuseArgs) -> Result<()> {
                 ctx.say(format!("wrote {} pairs to {}", best.len(), path.display()));
             }
             write_array(&args.out, &best)?;
+        }
+        None if args.fusion != vpr_fusion::shortlist::Fusion::Mpf => {
+            let stats = write_shortlist_fused(&mut sources, &args).map_err(|e| match e {
+                Failure::Source(e) => name(e),
+                Failure::Write(e) => e.into(),
+            })?;
+            ctx.say(format!(
+                "{}: the top-1 of {} of {} queries certified exact MPF's ({:.1} %); {} top-1s differ from exact MPF's",
+                args.fusion,
+                stats.certified,
+                stats.n_queries,
+                100.0 * stats.certified as f64 / stats.n_queries.max(1) as f64,
+                stats.moved
+            ));
         }
         None => write_fused(&mut sources, &args).map_err(|e| match e {
             Failure::Source(e) => name(e),
@@ -209,6 +229,47 @@ fn rank_one(source: &mut NpySource, args: &FuseArgs, k: usize) -> Result<Array2<
 enum Failure {
     Source(SourceError),
     Write(DataError),
+}
+
+/// Fuses the sources over each query's shortlist and writes the fused matrix block by block
+/// inside one atomic write; the others are bounded by their own ranges, read first.
+fn write_shortlist_fused(
+    sources: &mut [NpySource],
+    args: &FuseArgs,
+) -> Result<vpr_fusion::shortlist::ShortlistStats, Failure> {
+    use vpr_fusion::shortlist::{Fusion, fuse_shortlist_streamed, source_bounds};
+    let Fusion::Shortlist { k } = args.fusion else {
+        unreachable!("only a shortlist fusion comes here");
+    };
+    let ranges = sources[1..]
+        .iter_mut()
+        .map(|s| source_bounds(s, args.block))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(Failure::Source)?;
+    let (rows, cols) = (sources[0].n_rows(), sources[0].n_cols());
+    let (mut failure, mut stats) = (None, None);
+    write_atomic(&args.out, |w| {
+        w.write_all(&f32_matrix_header(rows, cols))?;
+        let result = fuse_shortlist_streamed(sources, args.block, k, &ranges, |_, block, _| {
+            for v in block.iter() {
+                w.write_all(&v.to_le_bytes())
+                    .map_err(|e| DataError::io(&args.out, e))?;
+            }
+            Ok(())
+        });
+        match result {
+            Ok(s) => {
+                stats = Some(s);
+                Ok(())
+            }
+            Err(e) => {
+                failure = Some(e);
+                Err(std::io::Error::other("fusion failed"))
+            }
+        }
+    })
+    .map_err(|e| failure.take().map_or(Failure::Write(e), Failure::Source))?;
+    Ok(stats.unwrap_or_default())
 }
 
 /// Fuses the sources and writes the fused matrix block by block inside one atomic write.

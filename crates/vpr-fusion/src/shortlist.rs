@@ -1,0 +1,546 @@
+//! Shortlist fusion: multi-process fusion over the base technique's K best references only, the
+//! other techniques scoring just those, with a certificate of when a query's top-1 is the one
+//! fusion over every reference would give.
+//!
+//! The shortlist is the base's top K, best first, ties to the lower index ([`crate::top_k`]).
+//! Each technique's scores of the shortlisted references are min–max normalised and summed,
+//! with [`crate::fuse_row_into`]'s arithmetic: over the technique's whole row where that row's
+//! range is known (the exact backend scores every reference for the base, so it knows the
+//! base's), over the shortlist otherwise. A shortlist of every reference so gives the same bits
+//! as fusing everything; the best is the highest fused score, ties to the lower reference
+//! index. (Normalising the base over the shortlist too would stretch the others' weight: on
+//! SPEDTEST with NetVLAD and HOG at K = 100, 34 of 607 top-1s then differ from exact MPF's,
+//! against 13 with the base's own range.)
+//!
+//! # The certificate
+//!
+//! Fusion over every reference normalises each technique by its row's minimum and maximum over
+//! all references, which the shortlist does not see. The certificate is the threshold rule of
+//! Fagin, Lotem and Naor ("Optimal aggregation algorithms for middleware", 2003) for one list
+//! read in sorted order (the base's, from the index) and the others read only at the references
+//! it lists: every reference outside the shortlist has a base score at most the K-th's, and a
+//! normalised score of at most 1 under every other technique, so its fused score is at most a
+//! threshold; if the shortlist's best beats that threshold, and beats every other shortlisted
+//! reference, under every normalisation the references outside could imply, it is the best of
+//! all. What is known of each row's range ([`RowRange`]) bounds those normalisations: the exact
+//! backend knows the base row's own minimum and maximum; a technique's declared score bounds (a
+//! cosine lies in [-1, 1]) bound the others'. Comparisons keep a margin ([`MARGIN`]) for the
+//! rounding of the fused sums, so a certified top-1 is exact MPF's also in f32. The rule assumes
+//! the shortlist is the base's true top K, which the exact backend guarantees and an approximate
+//! index only approaches (its recall@K against exact says how closely).
+
+use ndarray::{ArrayView1, ArrayViewMut1};
+
+use crate::fuse_row_into;
+
+/// The margin, per technique fused, by which a certified top-1 must beat every other reference:
+/// far above the rounding of a sum of a few normalised f32 scores (each within a few ulps of
+/// its real value, an ulp of 1 being 1.2e-7), so that exact MPF computed in f32 ranks it first
+/// too.
+pub const MARGIN: f32 = 1e-5;
+
+/// What is known, beyond the shortlisted scores, of one technique's scores of a query against
+/// every reference: the certificate's only knowledge of the references outside the shortlist.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RowRange {
+    /// The row's own minimum and maximum over every reference (the exact backend scores every
+    /// reference, so it knows them for the base).
+    Exact {
+        /// The row's minimum.
+        min: f32,
+        /// The row's maximum.
+        max: f32,
+    },
+    /// Bounds on every score the technique can give (its metric's, or a map's observed range).
+    Bounded {
+        /// No score is below this.
+        lo: f32,
+        /// No score is above this.
+        hi: f32,
+    },
+    /// Nothing: the row's range could be anything that contains the shortlisted scores.
+    Unknown,
+}
+
+/// One query's fusion over its shortlist.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ShortlistBest {
+    /// The best reference (an index among all references).
+    pub ref_idx: usize,
+    /// Its fused score over the shortlist.
+    pub score: f32,
+    /// Whether it is certified to be exact MPF's top-1 as well.
+    pub certified: bool,
+}
+
+/// Fuses one query over its shortlist: each technique min–max normalised over its whole row
+/// where its range is [`RowRange::Exact`] (the exact backend's base), over the shortlist
+/// otherwise, and summed. `refs` are the shortlisted references, base's best first;
+/// `rows[t][i]` is technique `t`'s score of `refs[i]` (`t = 0` the base, whose scores are then
+/// non-increasing); `ranges[t]` is what is known of technique `t`'s row beyond them; `n_refs`
+/// is how many references there are in all. The fused scores go to `fused` (one per
+/// shortlisted reference). Errors with the index of a technique whose scores hold a NaN or an
+/// infinity.
+pub fn fuse_shortlist(
+    refs: &[usize],
+    rows: &[ArrayView1<'_, f32>],
+    ranges: &[RowRange],
+    n_refs: usize,
+    mut fused: ArrayViewMut1<'_, f32>,
+) -> Result<Option<ShortlistBest>, usize> {
+    let over: Vec<Option<(f32, f32)>> = ranges
+        .iter()
+        .map(|r| match *r {
+            RowRange::Exact { min, max } => Some((min, max)),
+            RowRange::Bounded { .. } | RowRange::Unknown => None,
+        })
+        .collect();
+    crate::fuse_row_over_into(rows, &over, fused.view_mut())?;
+    let Some(best) = best_position(refs, fused.view()) else {
+        return Ok(None);
+    };
+    let certified = refs.len() >= n_refs || certify(refs, rows, ranges, best);
+    Ok(Some(ShortlistBest {
+        ref_idx: refs[best],
+        score: fused[best],
+        certified,
+    }))
+}
+
+/// The position of the highest fused score, ties to the lower reference index.
+fn best_position(refs: &[usize], fused: ArrayView1<'_, f32>) -> Option<usize> {
+    (0..refs.len()).reduce(|b, i| {
+        let (x, y) = (fused[i] + 0.0, fused[b] + 0.0);
+        if x > y || (x == y && refs[i] < refs[b]) {
+            i
+        } else {
+            b
+        }
+    })
+}
+
+/// The interval `[lo, hi]` of technique `t`'s row range (max − min over every reference) given
+/// what is known, and the shortlisted scores' own extremes. For the base (`t == 0`) the row's
+/// maximum is the shortlist's first score and its minimum at most the last.
+fn range_interval(t: usize, row: ArrayView1<'_, f32>, range: RowRange) -> (f32, f32) {
+    let (s_min, s_max) = row
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| {
+            (lo.min(s), hi.max(s))
+        });
+    match range {
+        RowRange::Exact { min, max } => (max - min, max - min),
+        RowRange::Bounded { lo, .. } if t == 0 => (s_max - s_min, s_max - lo),
+        RowRange::Bounded { lo, hi } => (s_max - s_min, hi - lo),
+        RowRange::Unknown => (s_max - s_min, f32::INFINITY),
+    }
+}
+
+/// The least, over every normalisation the ranges allow, of technique `t`'s normalised score of
+/// the shortlist's best minus that of a reference outside it.
+fn worst_gain_over_outside(
+    t: usize,
+    row: ArrayView1<'_, f32>,
+    best: usize,
+    range: RowRange,
+) -> f32 {
+    let s_min = row.iter().fold(f32::INFINITY, |lo, &s| lo.min(s));
+    let last = row[row.len() - 1];
+    let s = row[best];
+    if t == 0 {
+        // Outside, the base scores at most the shortlist's last; the gain is least when the
+        // row's range is widest.
+        let (_, widest) = range_interval(0, row, range);
+        return if widest.is_finite() && widest > 0.0 {
+            (s - last) / widest
+        } else {
+            0.0
+        };
+    }
+    // Outside, a normalised score is at most 1; the best's own is least when the row's maximum
+    // is as high as it can be and its minimum the shortlist's.
+    match range {
+        RowRange::Exact { min, max } if max > min => (s - min) / (max - min) - 1.0,
+        RowRange::Bounded { hi, .. } if hi > s_min => (s - hi) / (hi - s_min),
+        _ => -1.0,
+    }
+}
+
+/// Whether the shortlist's best (at position `best`) is certified to be exact MPF's top-1: see
+/// the module's documentation.
+fn certify(refs: &[usize], rows: &[ArrayView1<'_, f32>], ranges: &[RowRange], best: usize) -> bool {
+    let margin = MARGIN * rows.len() as f32;
+    if rows.is_empty() || rows.len() != ranges.len() {
+        return false;
+    }
+    let outside: f32 = rows
+        .iter()
+        .zip(ranges)
+        .enumerate()
+        .map(|(t, (row, &range))| worst_gain_over_outside(t, *row, best, range))
+        .sum();
+    if outside.is_nan() || outside <= margin {
+        return false;
+    }
+    let intervals: Vec<(f32, f32)> = rows
+        .iter()
+        .zip(ranges)
+        .enumerate()
+        .map(|(t, (row, &range))| range_interval(t, *row, range))
+        .collect();
+    // Against each other shortlisted reference the fused difference is linear in each row's
+    // 1/range, so its least value over the box of allowed ranges is at a corner: a gain weighed
+    // by the widest range, a loss by the narrowest.
+    (0..refs.len()).filter(|&i| i != best).all(|i| {
+        let least: f32 = rows
+            .iter()
+            .zip(&intervals)
+            .map(|(row, &(narrowest, widest))| {
+                let d = row[best] - row[i];
+                if d >= 0.0 {
+                    if widest.is_finite() && widest > 0.0 {
+                        d / widest
+                    } else {
+                        0.0
+                    }
+                } else if narrowest > 0.0 {
+                    d / narrowest
+                } else {
+                    f32::NEG_INFINITY
+                }
+            })
+            .sum();
+        least > margin
+    })
+}
+
+/// How techniques are fused: multi-process fusion over every reference (the default, and the
+/// reference), or over the base's shortlist of `k` references (`shortlist:K`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Fusion {
+    /// MPF over every reference.
+    #[default]
+    Mpf,
+    /// MPF over the base technique's `k` best references.
+    Shortlist {
+        /// The shortlist's length (at least 1).
+        k: usize,
+    },
+}
+
+impl std::fmt::Display for Fusion {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Fusion::Mpf => write!(f, "mpf"),
+            Fusion::Shortlist { k } => write!(f, "shortlist:{k}"),
+        }
+    }
+}
+
+impl std::str::FromStr for Fusion {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        if text == "mpf" {
+            return Ok(Fusion::Mpf);
+        }
+        let k = text
+            .strip_prefix("shortlist:")
+            .and_then(|k| k.parse::<usize>().ok())
+            .filter(|&k| k >= 1);
+        k.map(|k| Fusion::Shortlist { k }).ok_or_else(|| {
+            format!("fusion `{text}`: expected `mpf` or `shortlist:K` with K a whole number from 1")
+        })
+    }
+}
+
+/// How a shortlist fusion of every query went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ShortlistStats {
+    /// Queries fused.
+    pub n_queries: usize,
+    /// Those whose top-1 the certificate proves is exact MPF's.
+    pub certified: usize,
+    /// Those whose top-1 is not exact MPF's (known when every reference's scores are at hand,
+    /// as from whole matrices).
+    pub moved: usize,
+}
+
+/// The score every reference outside a query's shortlist gets in a fused matrix: below every
+/// fused score (those are sums of values in [0, 1]), so rankings of the matrix rank the
+/// shortlist first, in its fused order.
+pub const OUTSIDE: f32 = -1.0;
+
+/// Shortlist fusion of whole rows, streamed in blocks of `block_rows` queries (`sources[0]` the
+/// base): per query, the base's top `k` as the exact backend finds them (its whole row, whose
+/// minimum and maximum it then knows), the others' scores at those references, and
+/// [`fuse_shortlist`] with `ranges` for the others. `on_block(start, fused, best)` gets each
+/// block's fused rows ([`OUTSIDE`] off the shortlist) and bests. Since the rows are whole, each
+/// best is also compared with exact MPF's ([`ShortlistStats::moved`]). With `k` at least the
+/// number of references the fused rows are [`crate::fuse_streamed`]'s, bit for bit.
+pub fn fuse_shortlist_streamed<S: crate::RowSource>(
+    sources: &mut [S],
+    block_rows: usize,
+    k: usize,
+    ranges: &[RowRange],
+    mut on_block: impl FnMut(
+        usize,
+        ndarray::ArrayView2<'_, f32>,
+        &[ShortlistBest],
+    ) -> Result<(), S::Error>,
+) -> Result<ShortlistStats, S::Error> {
+    use rayon::prelude::*;
+    let (rows, cols) = crate::check_sources(sources)?;
+    if cols == 0 && rows > 0 {
+        return Err(crate::FusionError::NoReferences.into());
+    }
+    let mut stats = ShortlistStats::default();
+    let block_rows = block_rows.max(1);
+    for start in (0..rows).step_by(block_rows) {
+        let len = block_rows.min(rows - start);
+        let blocks = sources
+            .iter_mut()
+            .map(|s| s.read_rows(start, len))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut fused = ndarray::Array2::from_elem((len, cols), OUTSIDE);
+        let outcomes: Vec<Result<(ShortlistBest, bool), usize>> = fused
+            .axis_iter_mut(ndarray::Axis(0))
+            .into_par_iter()
+            .enumerate()
+            .map(|(q, out)| {
+                let rows: Vec<ArrayView1<'_, f32>> = blocks.iter().map(|b| b.row(q)).collect();
+                shortlist_row(&rows, k, ranges, out)
+            })
+            .collect();
+        let mut bests = Vec::with_capacity(len);
+        for (q, outcome) in outcomes.into_iter().enumerate() {
+            let (best, moved) = outcome.map_err(|technique| {
+                let ref_idx = blocks[technique].row(q).iter().position(|s| !s.is_finite());
+                crate::FusionError::NonFinite {
+                    technique,
+                    query: start + q,
+                    ref_idx: ref_idx.unwrap_or(0),
+                }
+            })?;
+            stats.certified += usize::from(best.certified);
+            stats.moved += usize::from(moved);
+            bests.push(best);
+        }
+        stats.n_queries += len;
+        on_block(start, fused.view(), &bests)?;
+    }
+    Ok(stats)
+}
+
+/// Bounds on every score of a source: its minimum and maximum over all its rows, read a block
+/// at a time. Bounds a technique's scores on this map, for [`fuse_shortlist_streamed`]'s
+/// certificate, where the technique declares none of its own.
+pub fn source_bounds<S: crate::RowSource>(
+    source: &mut S,
+    block_rows: usize,
+) -> Result<RowRange, S::Error> {
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    let block_rows = block_rows.max(1);
+    for start in (0..source.n_rows()).step_by(block_rows) {
+        let len = block_rows.min(source.n_rows() - start);
+        for &s in source.read_rows(start, len)?.iter() {
+            lo = lo.min(s);
+            hi = hi.max(s);
+        }
+    }
+    Ok(if lo <= hi {
+        RowRange::Bounded { lo, hi }
+    } else {
+        RowRange::Unknown
+    })
+}
+
+/// One query of [`fuse_shortlist_streamed`]: its fused shortlist written into `out` (whose
+/// other entries stay), its best, and whether that differs from exact MPF's over `rows`.
+fn shortlist_row(
+    rows: &[ArrayView1<'_, f32>],
+    k: usize,
+    ranges: &[RowRange],
+    mut out: ArrayViewMut1<'_, f32>,
+) -> Result<(ShortlistBest, bool), usize> {
+    let base = rows[0];
+    let refs = crate::top_k(base, k);
+    let (min, max) = base
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| {
+            (lo.min(s), hi.max(s))
+        });
+    let all_ranges: Vec<RowRange> = std::iter::once(RowRange::Exact { min, max })
+        .chain(ranges.iter().copied())
+        .collect();
+    let picked: Vec<ndarray::Array1<f32>> = rows
+        .iter()
+        .map(|r| refs.iter().map(|&i| r[i]).collect())
+        .collect();
+    let views: Vec<ArrayView1<'_, f32>> = picked.iter().map(|r| r.view()).collect();
+    let mut fused = ndarray::Array1::zeros(refs.len());
+    let best =
+        fuse_shortlist(&refs, &views, &all_ranges, base.len(), fused.view_mut())?.ok_or(0usize)?;
+    for (&r, &f) in refs.iter().zip(&fused) {
+        out[r] = f;
+    }
+    let mut exact = ndarray::Array1::zeros(base.len());
+    fuse_row_into(rows, exact.view_mut())?;
+    let moved = crate::argmax(exact.view()) != Some(best.ref_idx);
+    Ok((best, moved))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{argmax, fuse_row_into, top_k};
+    use ndarray::{Array1, Array2};
+    use proptest::prelude::*;
+
+    /// Exact MPF's best of one query and the shortlist's, with its certificate, where the base's
+    /// range is known exactly and the others' bounded by `bounds`.
+    fn both(rows: &[Array1<f32>], k: usize, bounds: (f32, f32)) -> (usize, ShortlistBest) {
+        let views: Vec<ArrayView1<'_, f32>> = rows.iter().map(|r| r.view()).collect();
+        let mut all = Array1::zeros(rows[0].len());
+        fuse_row_into(&views, all.view_mut()).unwrap();
+        let exact = argmax(all.view()).unwrap();
+        let refs = top_k(rows[0].view(), k);
+        let picked: Vec<Array1<f32>> = rows
+            .iter()
+            .map(|r| refs.iter().map(|&i| r[i]).collect())
+            .collect();
+        let picked_views: Vec<ArrayView1<'_, f32>> = picked.iter().map(|r| r.view()).collect();
+        let base = &rows[0];
+        let mut ranges = vec![RowRange::Exact {
+            min: base.fold(f32::INFINITY, |a, &b| a.min(b)),
+            max: base.fold(f32::NEG_INFINITY, |a, &b| a.max(b)),
+        }];
+        ranges.extend((1..rows.len()).map(|_| RowRange::Bounded {
+            lo: bounds.0,
+            hi: bounds.1,
+        }));
+        let mut fused = Array1::zeros(refs.len());
+        let best = fuse_shortlist(&refs, &picked_views, &ranges, base.len(), fused.view_mut())
+            .unwrap()
+            .unwrap();
+        (exact, best)
+    }
+
+    /// Rows of scores in [-1, 1], a few values repeating so that ties occur.
+    fn rows_strategy() -> impl Strategy<Value = (Vec<Array1<f32>>, usize)> {
+        (2usize..4, 2usize..60).prop_flat_map(|(t, n)| {
+            (
+                proptest::collection::vec(
+                    proptest::collection::vec(prop_oneof![-1.0f32..=1.0, Just(0.5f32)], n),
+                    t,
+                ),
+                1..=n,
+            )
+                .prop_map(|(rows, k)| (rows.into_iter().map(Array1::from).collect(), k))
+        })
+    }
+
+    proptest! {
+        /// A certified top-1 is exact MPF's: the certificate is never wrong.
+        #[test]
+        fn a_certified_best_is_exact_mpfs((rows, k) in rows_strategy()) {
+            let (exact, best) = both(&rows, k, (-1.0, 1.0));
+            if best.certified {
+                prop_assert_eq!(best.ref_idx, exact);
+            }
+        }
+
+        /// A shortlist of every reference is exact MPF, bit for bit, and certified.
+        #[test]
+        fn a_whole_shortlist_is_exact_mpf((rows, _k) in rows_strategy()) {
+            let n = rows[0].len();
+            let (exact, best) = both(&rows, n, (-1.0, 1.0));
+            prop_assert_eq!(best.ref_idx, exact);
+            prop_assert!(best.certified);
+        }
+    }
+
+    #[test]
+    fn streamed_shortlists_of_every_reference_are_mpf_bit_for_bit() {
+        let a = Array2::from_shape_fn((9, 13), |(q, r)| ((q * 7 + r * 3) % 11) as f32 / 10.0);
+        let b = Array2::from_shape_fn((9, 13), |(q, r)| ((q * 5 + r * 2) % 7) as f32 / 6.0 - 0.5);
+        let mut whole = Vec::new();
+        crate::fuse_streamed(&mut [a.view(), b.view()], 4, |_, f| {
+            whole.extend(f.iter().copied());
+            Ok(())
+        })
+        .unwrap();
+        let bounds = [RowRange::Bounded { lo: -0.5, hi: 0.5 }];
+        let mut short = Vec::new();
+        let stats =
+            fuse_shortlist_streamed(&mut [a.view(), b.view()], 4, 13, &bounds, |_, f, best| {
+                short.extend(f.iter().copied());
+                assert!(best.iter().all(|b| b.certified));
+                Ok(())
+            })
+            .unwrap();
+        assert_eq!(
+            whole.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            short.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
+        assert_eq!(
+            stats,
+            ShortlistStats {
+                n_queries: 9,
+                certified: 9,
+                moved: 0
+            }
+        );
+        // A shortlist of 3: references outside score OUTSIDE, and every certified best is
+        // exact MPF's (so certified + moved never exceeds the queries).
+        let stats = fuse_shortlist_streamed(&mut [a.view(), b.view()], 4, 3, &bounds, |_, f, _| {
+            assert!(
+                f.rows()
+                    .into_iter()
+                    .all(|r| r.iter().filter(|&&v| v != OUTSIDE).count() <= 3)
+            );
+            Ok(())
+        })
+        .unwrap();
+        assert!(
+            stats.certified + stats.moved <= stats.n_queries,
+            "{stats:?}"
+        );
+        assert_eq!(
+            "shortlist:100".parse::<Fusion>(),
+            Ok(Fusion::Shortlist { k: 100 })
+        );
+        assert_eq!(Fusion::Shortlist { k: 7 }.to_string(), "shortlist:7");
+        assert!("shortlist:0".parse::<Fusion>().is_err());
+        assert_eq!("mpf".parse::<Fusion>(), Ok(Fusion::Mpf));
+    }
+
+    #[test]
+    fn a_clear_winner_is_certified_and_a_close_one_is_not() {
+        // Reference 0 leads the base by far and the other technique agrees: nothing outside the
+        // shortlist of 2 can overtake it.
+        let base = Array1::from(vec![0.9f32, 0.8, 0.1, 0.0, 0.05]);
+        let other = Array1::from(vec![0.95f32, 0.2, 0.3, 0.1, 0.0]);
+        let (exact, best) = both(&[base.clone(), other], 2, (-1.0, 1.0));
+        assert_eq!((exact, best.ref_idx, best.certified), (0, 0, true));
+        // The other technique barely prefers the shortlist's best: a reference outside scoring 1
+        // under it could win, so no certificate (though the answer happens to be right).
+        let other = Array1::from(vec![0.1f32, 0.0, 0.05, 0.02, 0.03]);
+        let (exact, best) = both(&[base, other], 2, (-1.0, 1.0));
+        assert_eq!((exact, best.ref_idx, best.certified), (0, 0, false));
+    }
+
+    #[test]
+    fn unknown_ranges_certify_nothing_short_of_the_whole_shortlist() {
+        let base = Array1::from(vec![0.9f32, 0.1, 0.0]);
+        let other = Array1::from(vec![1.0f32, 0.0, 0.0]);
+        let refs = top_k(base.view(), 2);
+        let rows = [base.slice(ndarray::s![..2]), other.slice(ndarray::s![..2])];
+        let mut fused = Array1::zeros(2);
+        let ranges = [RowRange::Unknown, RowRange::Unknown];
+        let best = fuse_shortlist(&refs, &rows, &ranges, 3, fused.view_mut())
+            .unwrap()
+            .unwrap();
+        assert_eq!((best.ref_idx, best.certified), (0, false));
+    }
+}

@@ -1,0 +1,149 @@
+//! Shortlist fusion (`vpr fuse --fusion shortlist:K`) on SPEDTEST with VPR-Bench's stored
+//! outputs, NetVLAD the base: at K = 100 the number of top-1s that differ from exact MPF's is
+//! what an independent numpy reference (`tests/fixtures/shortlist/generate.py`) finds for each
+//! of nine partners; no certified top-1 is among them; a Recall@1 moves by at most the moved
+//! share; and a shortlist of every reference is exact MPF's matrix, byte for byte.
+
+use std::fs;
+use std::path::Path;
+
+use vpr_tests::{run_vpr, shared_dir};
+
+/// `vpr recall --json`'s Recall@1 of a matrix on `dataset`.
+fn recall_at_1(cwd: &Path, dataset: &str, matrix: &str) -> f64 {
+    let out = run_vpr(
+        &[
+            "recall",
+            "--dataset",
+            dataset,
+            "--similarity",
+            matrix,
+            "--json",
+        ],
+        cwd,
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    report["recall@1"].as_f64().unwrap()
+}
+
+/// The certified and moved counts `vpr fuse --fusion shortlist:K` says.
+fn said_counts(stderr: &str) -> (usize, usize) {
+    let line = stderr
+        .lines()
+        .find(|l| l.contains("certified exact MPF's"))
+        .unwrap_or_else(|| panic!("no shortlist summary in {stderr}"));
+    let number_after = |marker: &str| -> usize {
+        let at = line.find(marker).unwrap() + marker.len();
+        line[at..]
+            .split_whitespace()
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let moved = line.rsplit("; ").next().unwrap();
+    let moved = moved.split_whitespace().next().unwrap().parse().unwrap();
+    (number_after("the top-1 of "), moved)
+}
+
+#[test]
+fn shortlist_fusion_matches_the_numpy_reference_and_whole_shortlists_are_mpf() {
+    let Some(shared) = shared_dir() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let cwd = tmp.path();
+    let dataset = shared.join("datasets/sped-thumbs");
+    let dataset = dataset.to_str().unwrap();
+    let bench = shared.join("vpr-bench");
+    let import = |name: &str| {
+        run_vpr(
+            &[
+                "similarity",
+                "--dataset",
+                dataset,
+                "--technique",
+                &format!("vpr-bench/{name}"),
+                "--vpr-bench-dir",
+                bench.to_str().unwrap(),
+                "--out",
+                &format!("{name}.npy"),
+            ],
+            cwd,
+        );
+    };
+    let fixture =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/shortlist/spedtest_k100.json");
+    let expected: serde_json::Value = serde_json::from_slice(&fs::read(fixture).unwrap()).unwrap();
+    let n_queries = expected["queries"].as_u64().unwrap() as usize;
+    import("NetVLAD");
+    for (name, moved) in expected["moved"].as_object().unwrap() {
+        import(name);
+        let fuse = |fusion: &str, out: &str| {
+            let mut args = vec!["fuse", "--similarity", "NetVLAD.npy", "--similarity"];
+            let other = format!("{name}.npy");
+            args.extend([other.as_str(), "--out", out, "--fusion", fusion]);
+            String::from_utf8_lossy(&run_vpr(&args, cwd).stderr).into_owned()
+        };
+        fuse("mpf", "mpf.npy");
+        let (certified, said_moved) = said_counts(&fuse("shortlist:100", "short.npy"));
+        assert_eq!(
+            said_moved as u64,
+            moved.as_u64().unwrap(),
+            "{name}: moved top-1s"
+        );
+        // A certified top-1 is exact MPF's, so the certified and the moved never overlap.
+        assert!(
+            certified + said_moved <= n_queries,
+            "{name}: {certified} + {said_moved}"
+        );
+        assert!(
+            certified > n_queries / 4,
+            "{name}: only {certified} certified"
+        );
+        let (exact, short) = (
+            recall_at_1(cwd, dataset, "mpf.npy"),
+            recall_at_1(cwd, dataset, "short.npy"),
+        );
+        // Each moved top-1 changes at most one query's hit.
+        assert!(
+            (short - exact).abs() <= said_moved as f64 / n_queries as f64 + 1e-12,
+            "{name}: Recall@1 {exact} → {short} with {said_moved} moved"
+        );
+        eprintln!(
+            "{name}: Recall@1 {exact:.4} → {short:.4} ({:+.4}), {said_moved} top-1s moved, {certified} certified",
+            short - exact
+        );
+    }
+    // K = every reference: exact MPF's bytes, every top-1 certified.
+    let said = String::from_utf8_lossy(
+        &run_vpr(
+            &[
+                "fuse",
+                "--similarity",
+                "NetVLAD.npy",
+                "--similarity",
+                "HOG.npy",
+                "--out",
+                "all.npy",
+                "--fusion",
+                "shortlist:607",
+            ],
+            cwd,
+        )
+        .stderr,
+    )
+    .into_owned();
+    assert_eq!(said_counts(&said), (n_queries, 0), "{said}");
+    run_vpr(
+        &[
+            "fuse",
+            "--similarity",
+            "NetVLAD.npy",
+            "--similarity",
+            "HOG.npy",
+            "--out",
+            "mpf.npy",
+        ],
+        cwd,
+    );
+    assert!(fs::read(cwd.join("all.npy")).unwrap() == fs::read(cwd.join("mpf.npy")).unwrap());
+}
