@@ -143,25 +143,45 @@ impl UsearchIndex {
         params: UsearchParams,
         fingerprint: Value,
     ) -> Result<Self, IndexError> {
+        let index = Self::with_capacity(refs.nrows(), refs.ncols(), params, fingerprint)?;
+        index.add_rows(0, refs)?;
+        Ok(index)
+    }
+
+    /// An empty index with room for `n_refs` descriptors of `dim` values, filled by
+    /// [`add_rows`](Self::add_rows): a map too large to hold as f32 is added a block at a time.
+    pub fn with_capacity(
+        n_refs: usize,
+        dim: usize,
+        params: UsearchParams,
+        fingerprint: Value,
+    ) -> Result<Self, IndexError> {
         let none = Path::new("");
-        let index = Index::new(&params.options(refs.ncols())?).map_err(|e| backend(none, e))?;
-        let threads = rayon::current_num_threads();
+        let index = Index::new(&params.options(dim)?).map_err(|e| backend(none, e))?;
         index
-            .reserve_capacity_and_threads(refs.nrows(), threads)
+            .reserve_capacity_and_threads(n_refs, rayon::current_num_threads())
             .map_err(|e| backend(none, e))?;
-        (0..refs.nrows()).into_par_iter().try_for_each(|i| {
-            let row = refs.row(i);
-            let values = row.as_slice().map_or_else(|| row.to_vec(), <[f32]>::to_vec);
-            index.add(i as u64, &values).map_err(|e| backend(none, e))
-        })?;
         let record = IndexRecord {
             fingerprint,
             params,
-            n_refs: refs.nrows(),
-            dim: refs.ncols(),
-            bytes: index.serialized_length() as u64,
+            n_refs: 0,
+            dim,
+            bytes: 0,
         };
         Ok(UsearchIndex { index, record })
+    }
+
+    /// Adds `rows` as references `start..start + rows.nrows()`, in parallel on rayon's threads.
+    pub fn add_rows(&self, start: usize, rows: ArrayView2<'_, f32>) -> Result<(), IndexError> {
+        check_dim(rows, self.record.dim)?;
+        let none = Path::new("");
+        (0..rows.nrows()).into_par_iter().try_for_each(|i| {
+            let row = rows.row(i);
+            let values = row.as_slice().map_or_else(|| row.to_vec(), <[f32]>::to_vec);
+            self.index
+                .add((start + i) as u64, &values)
+                .map_err(|e| backend(none, e))
+        })
     }
 
     /// Saves the index to `path` (through a temp file beside it, renamed into place) and its
@@ -189,6 +209,7 @@ impl UsearchIndex {
             .len();
         let record = IndexRecord {
             bytes,
+            n_refs: self.index.size(),
             ..self.record.clone()
         };
         let mut json = serde_json::to_vec_pretty(&record).unwrap_or_default();
@@ -270,7 +291,7 @@ impl UsearchIndex {
 
 impl RefIndex for UsearchIndex {
     fn n_refs(&self) -> usize {
-        self.record.n_refs
+        self.index.size()
     }
 
     fn dim(&self) -> usize {

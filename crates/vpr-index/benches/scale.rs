@@ -1,0 +1,417 @@
+//! Large-map benchmark: synthetic clustered references, queries as noised references (so the
+//! truth is known), an HNSW index (usearch) against the exact search in the same run.
+//!
+//! `cargo bench -p vpr-index --features usearch --bench scale` runs, for each configuration
+//! (d = 512 stored f32, d = 4,096 stored i8), child processes of itself, one per step, each
+//! reporting its own peak RSS (`VmHWM`): `exact` (every reference scored for every query: the
+//! exact top 100 and exact MPF's top-1 with a second, 64-value technique), `build` (the graph,
+//! saved), then `search` once with the index loaded and once memory-mapped (`view()`): recall@10
+//! of the graph's own top 10 and of its top 100 rescored exactly, the fused top-1's agreement
+//! with exact MPF when the shortlist is the graph's top 100 (`vpr_fusion::shortlist`), and
+//! per-query latency at 1 and 2 threads. Sizes come from `VPR_SCALE_REFS` (default 1,000,000)
+//! and `VPR_SCALE_QUERIES` (10,000); the table goes to stdout and `target/scale-bench.json`.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use ndarray::{Array1, Array2, ArrayView1};
+use rayon::prelude::*;
+use serde_json::{Value, json};
+use vpr_fusion::shortlist::{RowRange, fuse_shortlist};
+use vpr_index::usearch::{Open, Quantization, UsearchIndex, UsearchParams};
+use vpr_index::{Hit, Metric, RefIndex};
+
+/// The second technique's descriptor length.
+const OTHER_DIM: usize = 64;
+/// The shortlist's length.
+const K: usize = 100;
+/// References per cluster.
+const CLUSTER: usize = 100;
+
+/// A synthetic map: references in clusters, queries as noised references.
+#[derive(Clone, Copy)]
+struct Map {
+    n_refs: usize,
+    n_queries: usize,
+    dim: usize,
+}
+
+/// splitmix64 of `x`: any row's values are a pure function of its index, so no step keeps the
+/// whole map in memory and every child regenerates the same one.
+fn mix(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^ (x >> 31)
+}
+
+/// A value in [-1, 1) from `(stream, row, col)`.
+fn noise(stream: u64, row: usize, col: usize) -> f32 {
+    let h = mix(stream ^ mix((row as u64) << 20 ^ col as u64));
+    ((h >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+}
+
+/// Scales a row to unit length.
+fn unit(mut v: Array1<f32>) -> Array1<f32> {
+    let n = v.dot(&v).sqrt();
+    v.mapv_inplace(|x| x / n);
+    v
+}
+
+impl Map {
+    /// Reference `i` of the technique with `dim` values and `stream`: its cluster's centre plus
+    /// an offset, unit length.
+    fn reference(&self, stream: u64, dim: usize, i: usize) -> Array1<f32> {
+        let c = i / CLUSTER;
+        unit(Array1::from_shape_fn(dim, |j| {
+            noise(stream, c, j) + noise(stream + 1, i, j)
+        }))
+    }
+
+    /// The reference query `q` is a noised view of.
+    fn truth(&self, q: usize) -> usize {
+        (mix(q as u64 ^ 0xABCD) % self.n_refs as u64) as usize
+    }
+
+    /// Query `q` of the technique: its reference plus noise, unit length.
+    fn query(&self, stream: u64, dim: usize, q: usize) -> Array1<f32> {
+        let r = self.reference(stream, dim, self.truth(q));
+        unit(Array1::from_shape_fn(dim, |j| {
+            r[j] + 0.25 * noise(stream + 2, q, j)
+        }))
+    }
+
+    /// Rows `range` of the references (`stream` 10 the base, 20 the other).
+    fn refs(&self, stream: u64, dim: usize, range: std::ops::Range<usize>) -> Array2<f32> {
+        let rows: Vec<Array1<f32>> = range
+            .into_par_iter()
+            .map(|i| self.reference(stream, dim, i))
+            .collect();
+        stack(&rows, dim)
+    }
+
+    /// Every query of the technique.
+    fn queries(&self, stream: u64, dim: usize) -> Array2<f32> {
+        let rows: Vec<Array1<f32>> = (0..self.n_queries)
+            .into_par_iter()
+            .map(|q| self.query(stream, dim, q))
+            .collect();
+        stack(&rows, dim)
+    }
+}
+
+/// Rows into a matrix.
+fn stack(rows: &[Array1<f32>], dim: usize) -> Array2<f32> {
+    let mut m = Array2::zeros((rows.len(), dim));
+    for (mut out, r) in m.outer_iter_mut().zip(rows) {
+        out.assign(r);
+    }
+    m
+}
+
+/// This process's peak resident set, in MiB (`VmHWM`).
+fn peak_rss_mib() -> f64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.split_whitespace().next()?.parse::<f64>().ok())
+        .map_or(f64::NAN, |kib| kib / 1024.0)
+}
+
+/// References scored at a time by the exact pass.
+const REF_BLOCK: usize = 8192;
+
+/// The exact pass: every query against every reference, a block of references at a time, in
+/// two passes (MPF needs each row's range before it can rank). Writes the exact top `K` of the
+/// base and exact MPF's top-1 to `out`.
+fn exact(map: Map, out: &Path) -> Value {
+    let started = Instant::now();
+    let (base_q, other_q) = (map.queries(10, map.dim), map.queries(20, OTHER_DIM));
+    let n = map.n_queries;
+    let mut top: Vec<Vec<Hit>> = vec![Vec::new(); n];
+    let mut ranges = vec![
+        [
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::INFINITY,
+            f32::NEG_INFINITY
+        ];
+        n
+    ];
+    let blocks: Vec<std::ops::Range<usize>> = (0..map.n_refs)
+        .step_by(REF_BLOCK)
+        .map(|s| s..(s + REF_BLOCK).min(map.n_refs))
+        .collect();
+    for block in &blocks {
+        let (b, o) = (
+            map.refs(10, map.dim, block.clone()),
+            map.refs(20, OTHER_DIM, block.clone()),
+        );
+        let (sb, so) = (base_q.dot(&b.t()), other_q.dot(&o.t()));
+        top.par_iter_mut()
+            .zip(ranges.par_iter_mut())
+            .enumerate()
+            .for_each(|(q, (best, range))| {
+                for (j, (&s, &t)) in sb.row(q).iter().zip(so.row(q)).enumerate() {
+                    range[0] = range[0].min(s);
+                    range[1] = range[1].max(s);
+                    range[2] = range[2].min(t);
+                    range[3] = range[3].max(t);
+                    best.push(Hit {
+                        ref_idx: block.start + j,
+                        score: s,
+                    });
+                }
+                keep_best(best, K);
+            });
+    }
+    let mut fused_best = vec![(f32::NEG_INFINITY, 0usize); n];
+    for block in &blocks {
+        let (b, o) = (
+            map.refs(10, map.dim, block.clone()),
+            map.refs(20, OTHER_DIM, block.clone()),
+        );
+        let (sb, so) = (base_q.dot(&b.t()), other_q.dot(&o.t()));
+        fused_best.par_iter_mut().enumerate().for_each(|(q, best)| {
+            let r = ranges[q];
+            let (ia, ib) = (1.0 / (r[1] - r[0]), 1.0 / (r[3] - r[2]));
+            for (j, (&s, &t)) in sb.row(q).iter().zip(so.row(q)).enumerate() {
+                let f = (s - r[0]) * ia + (t - r[2]) * ib;
+                if f > best.0 {
+                    *best = (f, block.start + j);
+                }
+            }
+        });
+    }
+    let truth = json!({
+        "top": top.iter().map(|h| h.iter().map(|h| h.ref_idx).collect::<Vec<_>>()).collect::<Vec<_>>(),
+        "mpf": fused_best.iter().map(|b| b.1).collect::<Vec<_>>(),
+    });
+    std::fs::write(out, serde_json::to_vec(&truth).unwrap()).unwrap();
+    json!({ "exact_seconds": started.elapsed().as_secs_f64(), "exact_peak_rss_mib": peak_rss_mib() })
+}
+
+/// Keeps the best `k` hits, best first, ties to the lower index.
+fn keep_best(hits: &mut Vec<Hit>, k: usize) {
+    let cmp = |a: &Hit, b: &Hit| b.score.total_cmp(&a.score).then(a.ref_idx.cmp(&b.ref_idx));
+    if hits.len() > k {
+        hits.select_nth_unstable_by(k - 1, cmp);
+        hits.truncate(k);
+    }
+    hits.sort_unstable_by(cmp);
+}
+
+/// The graph's parameters for a storage.
+fn params(quantization: Quantization) -> UsearchParams {
+    UsearchParams {
+        metric: Metric::Cosine,
+        quantization,
+        connectivity: 16,
+        expansion_add: 128,
+        expansion_search: 128,
+    }
+}
+
+/// Builds the graph, inserting references generated a block at a time, and saves it.
+fn build(map: Map, quantization: Quantization, path: &Path) -> Value {
+    let started = Instant::now();
+    // usearch takes its vectors one by one; the rows are generated in blocks and dropped.
+    let first = map.refs(10, map.dim, 0..map.n_refs.min(REF_BLOCK));
+    let index = UsearchIndex::with_capacity(
+        map.n_refs,
+        map.dim,
+        params(quantization),
+        json!({"synthetic": map.dim}),
+    )
+    .unwrap();
+    index.add_rows(0, first.view()).unwrap();
+    for start in (REF_BLOCK..map.n_refs).step_by(REF_BLOCK) {
+        let rows = map.refs(10, map.dim, start..(start + REF_BLOCK).min(map.n_refs));
+        index.add_rows(start, rows.view()).unwrap();
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    index.save(path).unwrap();
+    json!({
+        "build_seconds": seconds,
+        "index_mib": std::fs::metadata(path).unwrap().len() as f64 / (1 << 20) as f64,
+        "build_peak_rss_mib": peak_rss_mib(),
+    })
+}
+
+/// Latency percentiles (ms) of one search per query, `threads` searching at once.
+fn latencies(index: &UsearchIndex, queries: &Array2<f32>, threads: usize) -> Value {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    let mut ms: Vec<f64> = pool.install(|| {
+        (0..queries.nrows())
+            .into_par_iter()
+            .map(|q| {
+                let one = queries.slice(ndarray::s![q..q + 1, ..]);
+                let started = Instant::now();
+                let hits = index.search(one, K).unwrap();
+                std::hint::black_box(hits);
+                started.elapsed().as_secs_f64() * 1e3
+            })
+            .collect()
+    });
+    ms.sort_by(f64::total_cmp);
+    let at = |p: f64| ms[((ms.len() as f64 * p) as usize).min(ms.len() - 1)];
+    json!({ "p50": at(0.50), "p95": at(0.95), "p99": at(0.99) })
+}
+
+/// Searches the saved graph (loaded or viewed): recall, fused agreement, latency, peak RSS.
+fn search(map: Map, path: &Path, how: Open, truth: &Path) -> Value {
+    let truth: Value = serde_json::from_slice(&std::fs::read(truth).unwrap()).unwrap();
+    let index = UsearchIndex::open(path, how).unwrap();
+    index.set_expansion_search(128);
+    let (base_q, other_q) = (map.queries(10, map.dim), map.queries(20, OTHER_DIM));
+    let hits = index.search(base_q.view(), K).unwrap();
+    let exact_top = |q: usize| -> Vec<usize> {
+        truth["top"][q].as_array().unwrap()[..10]
+            .iter()
+            .map(|v| v.as_u64().unwrap() as usize)
+            .collect()
+    };
+    let overlap = |found: &[Hit], q: usize| {
+        let t = exact_top(q);
+        found
+            .iter()
+            .take(10)
+            .filter(|h| t.contains(&h.ref_idx))
+            .count()
+    };
+    let raw: usize = hits.iter().enumerate().map(|(q, h)| overlap(h, q)).sum();
+    let (mut rescored_found, mut agree, mut certified) = (0usize, 0usize, 0usize);
+    for (q, h) in hits.iter().enumerate() {
+        // The shortlist's base rows and the other technique's, fetched by reference and scored
+        // exactly, then fused.
+        let refs: Vec<usize> = h.iter().map(|h| h.ref_idx).collect();
+        let base_rows = stack(
+            &refs
+                .iter()
+                .map(|&i| map.reference(10, map.dim, i))
+                .collect::<Vec<_>>(),
+            map.dim,
+        );
+        let base: Array1<f32> = base_rows.dot(&base_q.row(q));
+        let mut order: Vec<usize> = (0..refs.len()).collect();
+        order.sort_by(|&a, &b| base[b].total_cmp(&base[a]).then(refs[a].cmp(&refs[b])));
+        let sorted: Vec<usize> = order.iter().map(|&i| refs[i]).collect();
+        rescored_found += sorted
+            .iter()
+            .take(10)
+            .filter(|r| exact_top(q).contains(r))
+            .count();
+        let a: Array1<f32> = order.iter().map(|&i| base[i]).collect();
+        let b: Array1<f32> = sorted
+            .iter()
+            .map(|&i| map.reference(20, OTHER_DIM, i).dot(&other_q.row(q)))
+            .collect();
+        let rows: [ArrayView1<'_, f32>; 2] = [a.view(), b.view()];
+        let ranges = [
+            RowRange::Bounded { lo: -1.0, hi: 1.0 },
+            RowRange::Bounded { lo: -1.0, hi: 1.0 },
+        ];
+        let mut fused = Array1::zeros(sorted.len());
+        let best = fuse_shortlist(&sorted, &rows, &ranges, map.n_refs, fused.view_mut())
+            .unwrap()
+            .unwrap();
+        agree += usize::from(best.ref_idx as u64 == truth["mpf"][q].as_u64().unwrap());
+        certified += usize::from(best.certified);
+    }
+    let n = map.n_queries as f64;
+    json!({
+        "recall_at_10": raw as f64 / (10.0 * n),
+        "recall_at_10_of_100_rescored": rescored_found as f64 / (10.0 * n),
+        "fused_top1_agreement": agree as f64 / n,
+        "certified": certified as f64 / n,
+        "latency_ms_1_thread": latencies(&index, &base_q, 1),
+        "latency_ms_2_threads": latencies(&index, &base_q, 2),
+        "search_peak_rss_mib": peak_rss_mib(),
+    })
+}
+
+/// Runs a step of this benchmark in a child process and returns what it reports.
+fn child(args: &[String]) -> Value {
+    let out = Command::new(std::env::current_exe().unwrap())
+        .arg("--child")
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let number = |var: &str, default: usize| {
+        std::env::var(var)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    };
+    if let Some(at) = args.iter().position(|a| a == "--child") {
+        let a = &args[at + 1..];
+        let map = Map {
+            n_refs: a[1].parse().unwrap(),
+            n_queries: a[2].parse().unwrap(),
+            dim: a[3].parse().unwrap(),
+        };
+        let quantization = if a[4] == "i8" {
+            Quantization::I8
+        } else {
+            Quantization::F32
+        };
+        let (path, truth) = (PathBuf::from(&a[5]), PathBuf::from(&a[6]));
+        let report = match a[0].as_str() {
+            "exact" => exact(map, &truth),
+            "build" => build(map, quantization, &path),
+            "load" => search(map, &path, Open::Load, &truth),
+            _ => search(map, &path, Open::View, &truth),
+        };
+        println!("{report}");
+        return;
+    }
+    // `cargo bench` passes `--bench`; nothing else is taken.
+    let (n_refs, n_queries) = (
+        number("VPR_SCALE_REFS", 1_000_000),
+        number("VPR_SCALE_QUERIES", 10_000),
+    );
+    let dir = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).unwrap();
+    let mut all = Vec::new();
+    for (dim, quantization) in [(512usize, "f32"), (4096, "i8")] {
+        let path = dir.path().join(format!("{dim}.usearch"));
+        let truth = dir.path().join(format!("{dim}.truth.json"));
+        let step = |name: &str| {
+            let a = [
+                name,
+                &n_refs.to_string(),
+                &n_queries.to_string(),
+                &dim.to_string(),
+                quantization,
+                path.to_str().unwrap(),
+                truth.to_str().unwrap(),
+            ]
+            .map(String::from);
+            eprintln!("scale bench: d = {dim} {quantization}, {name}");
+            child(&a)
+        };
+        let report = json!({
+            "refs": n_refs, "queries": n_queries, "dim": dim, "storage": quantization,
+            "exact": step("exact"), "build": step("build"), "load": step("load"), "view": step("view"),
+        });
+        println!("{}", serde_json::to_string_pretty(&report).unwrap());
+        all.push(report);
+        let _ = std::fs::remove_file(&path);
+    }
+    let target = Path::new(env!("CARGO_TARGET_TMPDIR")).join("../scale-bench.json");
+    std::fs::write(&target, serde_json::to_vec_pretty(&all).unwrap()).unwrap();
+}
