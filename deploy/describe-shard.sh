@@ -20,7 +20,12 @@ set -eu
 : "${VPR_SHARDS_DIR:?set VPR_SHARDS_DIR to the shards folder}"
 
 if [ -n "${SLURM_ARRAY_TASK_ID:-}" ]; then
-    # An array may start anywhere (--array=1-7): the shard is the task's place in it.
+    # An array may start anywhere (--array=1-7): the shard is the task's place in it, which
+    # only a contiguous range gives.
+    if [ "${SLURM_ARRAY_TASK_STEP:-1}" != 1 ]; then
+        echo "describe-shard.sh: the job array must be a contiguous range (--array=0-N), not stepped or a list" >&2
+        exit 2
+    fi
     index=$((SLURM_ARRAY_TASK_ID - ${SLURM_ARRAY_TASK_MIN:-0}))
     count=${VPR_SHARD_COUNT:-${SLURM_ARRAY_TASK_COUNT:?not in a Slurm job array}}
 elif [ -n "${JOB_COMPLETION_INDEX:-}" ]; then
@@ -31,7 +36,9 @@ else
     count=${VPR_SHARD_COUNT:?set VPR_SHARD_COUNT}
 fi
 
-# shellcheck disable=SC2086 # VPR_DESCRIBE_ARGS is a list of arguments on purpose.
+# VPR_DESCRIBE_ARGS is split on spaces on purpose, but never glob-expanded.
+set -f
+# shellcheck disable=SC2086
 exec "${VPR:-vpr}" describe --dataset "$VPR_DATASET" --side "$VPR_SIDE" \
     --technique "$VPR_TECHNIQUE" --shard "$index/$count" --out "$VPR_SHARDS_DIR" \
     ${VPR_DESCRIBE_ARGS:-}

@@ -218,7 +218,13 @@ impl Slurm {
 
 impl Drop for Slurm {
     fn drop(&mut self) {
-        // The daemons are this test's children: killed, they leave nothing running.
+        // Jobs first (a failed or timed-out test may leave some running under slurmstepd),
+        // bounded; then the daemons, this test's own children.
+        let _ = self
+            .command("timeout")
+            .args(["20", "scancel", "--user", "root"])
+            .stderr(Stdio::null())
+            .status();
         for daemon in self.daemons.iter_mut().rev() {
             let _ = daemon.kill();
             let _ = daemon.wait();

@@ -21,6 +21,14 @@ pub fn is_temp_name(name: &str) -> bool {
     name.starts_with(TEMP_PREFIX) && name.ends_with(TEMP_SUFFIX)
 }
 
+/// The path of a file that accompanies `path` (its record, say): `path` with `suffix`
+/// appended to its name, which never names `path` itself.
+pub fn beside(path: &Path, suffix: &str) -> std::path::PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push(suffix);
+    std::path::PathBuf::from(name)
+}
+
 /// Writes `path` atomically: readers see either the old file or the whole new one, never a part.
 ///
 /// The content goes to a temp file beside `path`, is flushed and fsynced, and is renamed over

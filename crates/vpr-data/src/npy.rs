@@ -681,10 +681,10 @@ pub fn concat_f32_rows(out: &Path, parts: &[RowsPart<'_>]) -> Result<(usize, usi
     let written = write_atomic(out, |w| {
         w.write_all(&f32_matrix_header(rows, cols))?;
         let mut buf = vec![0u8; 1 << 20];
-        for (part, &(_, _, data_offset)) in parts.iter().zip(&shapes) {
+        for (part, &(part_rows, _, data_offset)) in parts.iter().zip(&shapes) {
             let mut file = fs::File::open(part.path)?;
             let mut hasher = Sha256::new();
-            let mut at = 0u64;
+            let (mut at, mut copied) = (0u64, 0u64);
             loop {
                 let n = file.read(&mut buf)?;
                 if n == 0 {
@@ -694,6 +694,16 @@ pub fn concat_f32_rows(out: &Path, parts: &[RowsPart<'_>]) -> Result<(usize, usi
                 let skip = data_offset.saturating_sub(at).min(n as u64) as usize;
                 w.write_all(&buf[skip..n])?;
                 at += n as u64;
+                copied += (n - skip) as u64;
+            }
+            // A part replaced since its header was read could hold other rows than counted.
+            if copied != (part_rows * cols * 4) as u64 {
+                failure = Some(DataError::UnexpectedContent {
+                    path: part.path.to_owned(),
+                    expected: "the rows its header gave when first read",
+                    found: format!("{copied} data bytes (changed while being read)"),
+                });
+                return Err(std::io::Error::other("a part changed"));
             }
             let found = hex::encode(hasher.finalize());
             if let Some(expected) = part.sha256

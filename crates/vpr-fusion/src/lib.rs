@@ -37,6 +37,20 @@ pub enum FusionError {
     /// A shortlist was asked of matrices without references.
     #[error("no reference to shortlist")]
     NoReferences,
+    /// A fusion that is neither `mpf` nor `shortlist:K` with K from 1.
+    #[error("fusion `{text}`: expected `mpf` or `shortlist:K` with K a whole number from 1")]
+    BadFusion {
+        /// The fusion as given.
+        text: String,
+    },
+    /// A shortlist fusion given a number of row ranges other than one per technique but the base.
+    #[error("{found} row ranges for {expected} techniques besides the base")]
+    RangeCount {
+        /// Ranges given.
+        found: usize,
+        /// Techniques besides the base.
+        expected: usize,
+    },
     /// Two techniques' matrices have different shapes.
     #[error(
         "technique {technique} has a {rows}x{cols} matrix, but technique 0 has {expected_rows}x{expected_cols}"
@@ -186,6 +200,24 @@ pub fn fuse_row_over_into(
     Ok(())
 }
 
+impl FusionError {
+    /// The error with its query counted from `offset` (a block's first query), where it names one.
+    fn at_query_offset(self, offset: usize) -> Self {
+        match self {
+            FusionError::NonFinite {
+                technique,
+                query,
+                ref_idx,
+            } => FusionError::NonFinite {
+                technique,
+                query: query + offset,
+                ref_idx,
+            },
+            other => other,
+        }
+    }
+}
+
 /// The error for the first non-finite score of `technique`'s row `query`.
 fn non_finite(matrices: &[ArrayView2<'_, f32>], technique: usize, query: usize) -> FusionError {
     let ref_idx = matrices[technique]
@@ -322,18 +354,7 @@ pub fn fuse_streamed<S: RowSource>(
             .map(|s| s.read_rows(start, len))
             .collect::<Result<Vec<_>, _>>()?;
         let views: Vec<_> = blocks.iter().map(|b| b.view()).collect();
-        let fused = fuse(&views).map_err(|e| match e {
-            FusionError::NonFinite {
-                technique,
-                query,
-                ref_idx,
-            } => FusionError::NonFinite {
-                technique,
-                query: query + start,
-                ref_idx,
-            },
-            other => other,
-        })?;
+        let fused = fuse(&views).map_err(|e| e.at_query_offset(start))?;
         on_block(start, fused.view())?;
         start += len;
     }

@@ -79,13 +79,15 @@ pub struct ShortlistBest {
 /// `rows[t][i]` is technique `t`'s score of `refs[i]` (`t = 0` the base, whose scores are then
 /// non-increasing); `ranges[t]` is what is known of technique `t`'s row beyond them; `n_refs`
 /// is how many references there are in all. The fused scores go to `fused` (one per
-/// shortlisted reference). Errors with the index of a technique whose scores hold a NaN or an
-/// infinity.
+/// shortlisted reference). `exact_top_k` says whether `refs` are the base's true top K (the
+/// exact search's; an approximate index's are not, and are never certified). Errors with the
+/// index of a technique whose scores hold a NaN or an infinity.
 pub fn fuse_shortlist(
     refs: &[usize],
     rows: &[ArrayView1<'_, f32>],
     ranges: &[RowRange],
     n_refs: usize,
+    exact_top_k: bool,
     mut fused: ArrayViewMut1<'_, f32>,
 ) -> Result<Option<ShortlistBest>, usize> {
     let over: Vec<Option<(f32, f32)>> = ranges
@@ -99,12 +101,28 @@ pub fn fuse_shortlist(
     let Some(best) = best_position(refs, fused.view()) else {
         return Ok(None);
     };
-    let certified = refs.len() >= n_refs || certify(refs, rows, ranges, best);
+    // The rule proves nothing of an approximate shortlist (it may miss a better reference
+    // whose base score exceeds the K-th), nor with ranges the shortlisted scores break.
+    let certified = exact_top_k
+        && ranges_hold(rows, ranges)
+        && (refs.len() >= n_refs || certify(refs, rows, ranges, best));
     Ok(Some(ShortlistBest {
         ref_idx: refs[best],
         score: fused[best],
         certified,
     }))
+}
+
+/// Whether every shortlisted score lies within what its technique's range says of its row
+/// (a cosine rounded just past 1 does not, and would void the bounds).
+fn ranges_hold(rows: &[ArrayView1<'_, f32>], ranges: &[RowRange]) -> bool {
+    rows.len() == ranges.len()
+        && rows.iter().zip(ranges).all(|(row, range)| match *range {
+            RowRange::Exact { min: lo, max: hi } | RowRange::Bounded { lo, hi } => {
+                row.iter().all(|&s| lo <= s && s <= hi)
+            }
+            RowRange::Unknown => true,
+        })
 }
 
 /// The position of the highest fused score, ties to the lower reference index.
@@ -161,7 +179,10 @@ fn worst_gain_over_outside(
     // is as high as it can be and its minimum the shortlist's.
     match range {
         RowRange::Exact { min, max } if max > min => (s - min) / (max - min) - 1.0,
-        RowRange::Bounded { hi, .. } if hi > s_min => (s - hi) / (hi - s_min),
+        // `hi - s_min` can overflow for bounds near f32's limits; -1 is then the safe bound.
+        RowRange::Bounded { hi, .. } if (hi - s_min).is_finite() && hi > s_min => {
+            (s - hi) / (hi - s_min)
+        }
         _ => -1.0,
     }
 }
@@ -238,9 +259,9 @@ impl std::fmt::Display for Fusion {
 }
 
 impl std::str::FromStr for Fusion {
-    type Err = String;
+    type Err = crate::FusionError;
 
-    fn from_str(text: &str) -> Result<Self, String> {
+    fn from_str(text: &str) -> Result<Self, crate::FusionError> {
         if text == "mpf" {
             return Ok(Fusion::Mpf);
         }
@@ -248,9 +269,10 @@ impl std::str::FromStr for Fusion {
             .strip_prefix("shortlist:")
             .and_then(|k| k.parse::<usize>().ok())
             .filter(|&k| k >= 1);
-        k.map(|k| Fusion::Shortlist { k }).ok_or_else(|| {
-            format!("fusion `{text}`: expected `mpf` or `shortlist:K` with K a whole number from 1")
-        })
+        k.map(|k| Fusion::Shortlist { k })
+            .ok_or_else(|| crate::FusionError::BadFusion {
+                text: text.to_owned(),
+            })
     }
 }
 
@@ -294,6 +316,19 @@ pub fn fuse_shortlist_streamed<S: crate::RowSource>(
     if cols == 0 && rows > 0 {
         return Err(crate::FusionError::NoReferences.into());
     }
+    if k == 0 {
+        return Err(crate::FusionError::BadFusion {
+            text: "shortlist:0".into(),
+        }
+        .into());
+    }
+    if ranges.len() + 1 != sources.len() {
+        return Err(crate::FusionError::RangeCount {
+            found: ranges.len(),
+            expected: sources.len() - 1,
+        }
+        .into());
+    }
     let mut stats = ShortlistStats::default();
     let block_rows = block_rows.max(1);
     for start in (0..rows).step_by(block_rows) {
@@ -315,12 +350,8 @@ pub fn fuse_shortlist_streamed<S: crate::RowSource>(
         let mut bests = Vec::with_capacity(len);
         for (q, outcome) in outcomes.into_iter().enumerate() {
             let (best, moved) = outcome.map_err(|technique| {
-                let ref_idx = blocks[technique].row(q).iter().position(|s| !s.is_finite());
-                crate::FusionError::NonFinite {
-                    technique,
-                    query: start + q,
-                    ref_idx: ref_idx.unwrap_or(0),
-                }
+                let views: Vec<_> = blocks.iter().map(|b| b.view()).collect();
+                crate::non_finite(&views, technique, q).at_query_offset(start)
             })?;
             stats.certified += usize::from(best.certified);
             stats.moved += usize::from(moved);
@@ -379,8 +410,15 @@ fn shortlist_row(
         .collect();
     let views: Vec<ArrayView1<'_, f32>> = picked.iter().map(|r| r.view()).collect();
     let mut fused = ndarray::Array1::zeros(refs.len());
-    let best =
-        fuse_shortlist(&refs, &views, &all_ranges, base.len(), fused.view_mut())?.ok_or(0usize)?;
+    let best = fuse_shortlist(
+        &refs,
+        &views,
+        &all_ranges,
+        base.len(),
+        true,
+        fused.view_mut(),
+    )?
+    .ok_or(0usize)?;
     for (&r, &f) in refs.iter().zip(&fused) {
         out[r] = f;
     }
@@ -420,9 +458,16 @@ mod tests {
             hi: bounds.1,
         }));
         let mut fused = Array1::zeros(refs.len());
-        let best = fuse_shortlist(&refs, &picked_views, &ranges, base.len(), fused.view_mut())
-            .unwrap()
-            .unwrap();
+        let best = fuse_shortlist(
+            &refs,
+            &picked_views,
+            &ranges,
+            base.len(),
+            true,
+            fused.view_mut(),
+        )
+        .unwrap()
+        .unwrap();
         (exact, best)
     }
 
@@ -531,6 +576,52 @@ mod tests {
     }
 
     #[test]
+    fn bounds_that_overflow_break_or_not_from_the_index_certify_nothing() {
+        // The review's counterexample: `hi - s_min` overflows; exact MPF picks reference 2.
+        let base = Array1::from(vec![1.0f32, 0.8, 0.8, 0.0]);
+        let other = Array1::from(vec![0.0f32, -2e38, 1.4e38, 0.0]);
+        let refs = top_k(base.view(), 2);
+        let rows = [base.slice(ndarray::s![..2]), other.slice(ndarray::s![..2])];
+        let ranges = [
+            RowRange::Exact { min: 0.0, max: 1.0 },
+            RowRange::Bounded {
+                lo: -2e38,
+                hi: 2e38,
+            },
+        ];
+        let mut fused = Array1::zeros(2);
+        let best = fuse_shortlist(&refs, &rows, &ranges, 4, true, fused.view_mut())
+            .unwrap()
+            .unwrap();
+        assert!(!best.certified, "{best:?}");
+        // A clear winner, but a score outside its declared bounds, or a shortlist not known to
+        // be the true top K: no certificate.
+        let base = Array1::from(vec![0.9f32, 0.8, 0.1, 0.0, 0.05]);
+        let other = Array1::from(vec![0.95f32, 0.2, 0.3, 0.1, 0.0]);
+        let refs = top_k(base.view(), 2);
+        let rows = [base.slice(ndarray::s![..2]), other.slice(ndarray::s![..2])];
+        let exact = RowRange::Exact { min: 0.0, max: 0.9 };
+        for (range, exact_top_k) in [
+            (RowRange::Bounded { lo: -1.0, hi: 1.0 }, true),
+            (RowRange::Bounded { lo: -1.0, hi: 0.9 }, true),
+            (RowRange::Bounded { lo: -1.0, hi: 1.0 }, false),
+        ] {
+            let best = fuse_shortlist(
+                &refs,
+                &rows,
+                &[exact, range],
+                5,
+                exact_top_k,
+                fused.view_mut(),
+            )
+            .unwrap()
+            .unwrap();
+            let expected = exact_top_k && range == (RowRange::Bounded { lo: -1.0, hi: 1.0 });
+            assert_eq!(best.certified, expected, "{range:?} {exact_top_k}");
+        }
+    }
+
+    #[test]
     fn unknown_ranges_certify_nothing_short_of_the_whole_shortlist() {
         let base = Array1::from(vec![0.9f32, 0.1, 0.0]);
         let other = Array1::from(vec![1.0f32, 0.0, 0.0]);
@@ -538,7 +629,7 @@ mod tests {
         let rows = [base.slice(ndarray::s![..2]), other.slice(ndarray::s![..2])];
         let mut fused = Array1::zeros(2);
         let ranges = [RowRange::Unknown, RowRange::Unknown];
-        let best = fuse_shortlist(&refs, &rows, &ranges, 3, fused.view_mut())
+        let best = fuse_shortlist(&refs, &rows, &ranges, 3, true, fused.view_mut())
             .unwrap()
             .unwrap();
         assert_eq!((best.ref_idx, best.certified), (0, false));

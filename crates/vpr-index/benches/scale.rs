@@ -317,9 +317,16 @@ fn search(map: Map, path: &Path, how: Open, truth: &Path) -> Value {
             RowRange::Bounded { lo: -1.0, hi: 1.0 },
         ];
         let mut fused = Array1::zeros(sorted.len());
-        let best = fuse_shortlist(&sorted, &rows, &ranges, map.n_refs, fused.view_mut())
-            .unwrap()
-            .unwrap();
+        let best = fuse_shortlist(
+            &sorted,
+            &rows,
+            &ranges,
+            map.n_refs,
+            index.is_exact(),
+            fused.view_mut(),
+        )
+        .unwrap()
+        .unwrap();
         agree += usize::from(best.ref_idx as u64 == truth["mpf"][q].as_u64().unwrap());
         certified += usize::from(best.certified);
     }

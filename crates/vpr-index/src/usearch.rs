@@ -4,6 +4,9 @@
 //!
 //! The record (`FILE.json`) holds the technique's fingerprint, the parameters and the file's
 //! length; [`UsearchIndex::open`] refuses a file whose length or header disagrees with it.
+//! Beyond that an index file is trusted, as a database's files are: hashing gigabytes at every
+//! open would cost what memory-mapping saves, and usearch's loader reads what the header
+//! claims (a mapped file truncated while in use faults the process).
 
 use std::path::{Path, PathBuf};
 
@@ -130,9 +133,7 @@ fn backend(path: &Path, e: impl std::fmt::Display) -> IndexError {
 
 /// Where the record of index file `path` lives: `path` with `.json` appended.
 pub fn record_path(path: &Path) -> PathBuf {
-    let mut name = path.as_os_str().to_owned();
-    name.push(".json");
-    PathBuf::from(name)
+    vpr_data::atomic::beside(path, ".json")
 }
 
 impl UsearchIndex {
@@ -212,9 +213,10 @@ impl UsearchIndex {
             n_refs: self.index.size(),
             ..self.record.clone()
         };
-        let mut json = serde_json::to_vec_pretty(&record).unwrap_or_default();
-        json.push(b'\n');
-        vpr_data::atomic::write_atomic(&record_path(path), |w| w.write_all(&json))?;
+        vpr_data::atomic::write_atomic(&record_path(path), |w| {
+            serde_json::to_writer_pretty(&mut *w, &record).map_err(std::io::Error::other)?;
+            w.write_all(b"\n")
+        })?;
         Ok(())
     }
 

@@ -131,13 +131,26 @@ pub enum PipelineError {
         /// That one's value.
         expected: String,
     },
-    /// A shards folder is not complete: some shards are not described (yet).
-    #[error("{}: {reason}", .dir.display())]
-    ShardsIncomplete {
+    /// A shards folder holds no shard record.
+    #[error("{}: holds no shard record (shard-IIIII-of-NNNNN.json): nothing to merge", .dir.display())]
+    NoShards {
         /// The shards folder.
         dir: PathBuf,
-        /// Which are missing, or that there are none.
-        reason: String,
+    },
+    /// A shards folder is not complete: some shards are not described (yet).
+    #[error(
+        "{}: shard{} {} of {count} not described (not run yet, still running, or failed)",
+        .dir.display(),
+        if .missing.len() == 1 { "" } else { "s" },
+        .missing.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(", ")
+    )]
+    ShardsMissing {
+        /// The shards folder.
+        dir: PathBuf,
+        /// The indices of the shards not there.
+        missing: Vec<usize>,
+        /// How many shards there are.
+        count: usize,
     },
     /// An experiment has no combined dataset, so nothing to learn or fit on.
     #[error("experiment `{experiment}` has no combined dataset to learn from")]

@@ -170,13 +170,7 @@ impl ShardRecord {
                     format!("{} {}", other.dataset, other.dataset_checksum),
                 )
             })
-            .or_else(|| {
-                differs(
-                    "side",
-                    side_name(self.side).into(),
-                    side_name(other.side).into(),
-                )
-            })
+            .or_else(|| differs("side", self.side.name().into(), other.side.name().into()))
             .or_else(|| {
                 differs(
                     "image count",
@@ -214,10 +208,9 @@ impl ShardRecord {
 
     /// Writes it atomically as pretty JSON.
     fn write(&self, path: &Path) -> Result<()> {
-        let mut bytes = serde_json::to_vec_pretty(self).unwrap_or_default();
-        bytes.push(b'\n');
         Ok(vpr_data::atomic::write_atomic(path, |w| {
-            w.write_all(&bytes)
+            serde_json::to_writer_pretty(&mut *w, self).map_err(std::io::Error::other)?;
+            w.write_all(b"\n")
         })?)
     }
 
@@ -229,14 +222,6 @@ impl ShardRecord {
             }
             _ => Ok(false),
         }
-    }
-}
-
-/// `side` as records and the command line spell it.
-fn side_name(side: Side) -> &'static str {
-    match side {
-        Side::Query => "query",
-        Side::Ref => "ref",
     }
 }
 
@@ -285,14 +270,27 @@ pub struct ShardOutcome {
     pub described_rows: usize,
 }
 
-/// The record files of shards in `dir` (`shard-*-of-*.json`), sorted by name.
+/// Whether `name` is a shard record's file name, `shard-IIIII-of-NNNNN.json` exactly (a
+/// merged matrix's `….npy.json` beside the shards is not one).
+fn is_record_name(name: &str) -> bool {
+    let digits = |s: &str| s.len() == 5 && s.bytes().all(|b| b.is_ascii_digit());
+    name.strip_prefix("shard-")
+        .and_then(|rest| rest.strip_suffix(".json"))
+        .and_then(|rest| rest.split_once("-of-"))
+        .is_some_and(|(i, n)| digits(i) && digits(n))
+}
+
+/// The record files of shards in `dir` (`shard-IIIII-of-NNNNN.json`), sorted by name.
 fn shard_records(dir: &Path) -> Result<Vec<PathBuf>> {
     let entries = std::fs::read_dir(dir).map_err(|e| vpr_data::DataError::io(dir, e))?;
     let mut records = Vec::new();
     for entry in entries {
         let path = entry.map_err(|e| vpr_data::DataError::io(dir, e))?.path();
-        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        if name.starts_with("shard-") && name.ends_with(".json") && name.contains("-of-") {
+        if path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .is_some_and(is_record_name)
+        {
             records.push(path);
         }
     }
@@ -383,13 +381,9 @@ impl Pipeline {
             job.dir.join(format!("{stem}.npy")),
             job.dir.join(format!("{stem}.json")),
         );
-        let side = side_name(job.side);
+        let side = job.side.name();
         let run = format!("this run ({name} on {} {side})", sd.ds.name());
-        if job.dir.is_dir() {
-            for path in shard_records(job.dir)? {
-                check_agrees(&ShardRecord::read(&path)?, &path, &plan, &run)?;
-            }
-        }
+        check_folder(job.dir, &json, &plan, &run)?;
         if json.is_file() {
             let done = ShardRecord::read(&json)?;
             if done.rows == plan.rows && done.describes(&npy)? {
@@ -418,28 +412,21 @@ impl Pipeline {
                 ..plan.clone()
             };
             let part = parts_dir.join(format!("rows-{:010}-{:010}", rows.start, rows.end));
-            let (part_npy, part_json) = (part.with_extension("npy"), part.with_extension("json"));
-            let kept = ShardRecord::read(&part_json).ok().filter(|r| {
-                *r == ShardRecord {
-                    sha256: r.sha256.clone(),
-                    bytes: r.bytes,
-                    ..record.clone()
-                }
-            });
-            let record = match kept {
-                Some(kept) if kept.describes(&part_npy)? => {
+            let (npy, json) = (part.with_extension("npy"), part.with_extension("json"));
+            let record = match kept_part(&record, &npy, &json)? {
+                Some(kept) => {
                     resumed_rows += rows.len();
                     rows.clone().for_each(|_| tick());
                     kept
                 }
-                _ => {
+                None => {
                     let described =
                         describe_all(technique, rows.len(), |i| load(rows.start + i), &tick)?;
-                    write_array(&part_npy, &described)?;
-                    record.seal(&part_npy, &part_json)?
+                    write_array(&npy, &described)?;
+                    record.seal(&npy, &json)?
                 }
             };
-            parts.push((part_npy, record.sha256));
+            parts.push((npy, record.sha256));
         }
         bar.finish();
         join_parts(&npy, &parts, plan.dim)?;
@@ -457,6 +444,39 @@ impl Pipeline {
             described_rows: range.len() - resumed_rows,
         })
     }
+}
+
+/// Refuses a run whose plan disagrees with the shards folder `dir`: with its own record
+/// (`own`) if there is one, and with one other shard's. Each record agrees with every other or
+/// the merge refuses them, so one comparison tells a run of another technique, side or count;
+/// comparing with all of them would make an array of N shards read N² records.
+fn check_folder(dir: &Path, own: &Path, plan: &ShardRecord, run: &str) -> Result<()> {
+    if !dir.is_dir() {
+        return Ok(());
+    }
+    let other = shard_records(dir)?.into_iter().find(|p| p != own);
+    for path in [Some(own.to_owned()).filter(|p| p.is_file()), other]
+        .into_iter()
+        .flatten()
+    {
+        check_agrees(&ShardRecord::read(&path)?, &path, plan, run)?;
+    }
+    Ok(())
+}
+
+/// The record of a part an interrupted run finished, when its record is `expected`'s (but for
+/// the content fields) and describes its bytes; `None` when it must be described again.
+fn kept_part(expected: &ShardRecord, npy: &Path, json: &Path) -> Result<Option<ShardRecord>> {
+    let Ok(kept) = ShardRecord::read(json) else {
+        return Ok(None);
+    };
+    let same = kept
+        == ShardRecord {
+            sha256: kept.sha256.clone(),
+            bytes: kept.bytes,
+            ..expected.clone()
+        };
+    Ok((same && kept.describes(npy)?).then_some(kept))
 }
 
 /// A shard's `.npy` at `npy` from its parts (each with the sha256 its record gives), or with
@@ -477,6 +497,45 @@ fn join_parts(npy: &Path, parts: &[(PathBuf, String)], dim: usize) -> Result<()>
     Ok(())
 }
 
+/// One shard of a merge, checked: its record agrees with the first's, has the rows its index
+/// gives and the file name its index gives, and its `.npy` has the shape the record says.
+fn checked_shard(
+    dir: &Path,
+    path: &Path,
+    first: &ShardRecord,
+    first_path: &Path,
+) -> Result<(Shard, PathBuf, ShardRecord)> {
+    let record = ShardRecord::read(path)?;
+    check_agrees(&record, path, first, &first_path.display().to_string())?;
+    let shard = Shard::new(record.shard[0], record.shard[1])?;
+    let expected = shard.range(first.n_images);
+    if record.rows != [expected.start, expected.end]
+        || path != dir.join(format!("{}.json", shard.stem()))
+    {
+        return Err(PipelineError::ShardMismatch {
+            path: path.to_owned(),
+            what: "rows".into(),
+            found: format!("{:?} as shard {shard}", record.rows),
+            other: "its shard index and file name".into(),
+            expected: format!("{expected:?}, the rows of shard {shard}"),
+        });
+    }
+    let npy = path.with_extension("npy");
+    let reader = vpr_data::npy::MatrixReader::open(&npy)?;
+    if (reader.rows(), reader.cols()) != (expected.len(), record.dim) {
+        return Err(PipelineError::Data(vpr_data::DataError::Shape {
+            path: npy,
+            found: vec![reader.rows(), reader.cols()],
+            expected: format!(
+                "{} rows of {}, as its record says",
+                expected.len(),
+                record.dim
+            ),
+        }));
+    }
+    Ok((shard, npy, record))
+}
+
 /// What [`merge_shards`] wrote: the merged matrix's record (the shards' common fields, all
 /// rows, its own sha256), also written beside it as `FILE.json`.
 pub type MergedRecord = ShardRecord;
@@ -484,9 +543,7 @@ pub type MergedRecord = ShardRecord;
 /// Where [`merge_shards`] writes the record of a merged matrix `out`: `out` with `.json`
 /// appended, which never names `out` itself.
 pub fn merged_record_path(out: &Path) -> PathBuf {
-    let mut name = out.as_os_str().to_owned();
-    name.push(".json");
-    PathBuf::from(name)
+    vpr_data::atomic::beside(out, ".json")
 }
 
 /// Merges the shards in `dir` into one `.npy` at `out` (and its record, see
@@ -498,57 +555,23 @@ pub fn merged_record_path(out: &Path) -> PathBuf {
 pub fn merge_shards(dir: &Path, out: &Path) -> Result<MergedRecord> {
     let paths = shard_records(dir)?;
     let Some(first_path) = paths.first() else {
-        return Err(PipelineError::ShardsIncomplete {
+        return Err(PipelineError::NoShards {
             dir: dir.to_owned(),
-            reason: "holds no shard record (shard-*-of-*.json): nothing to merge".into(),
         });
     };
     let first = ShardRecord::read(first_path)?;
     let count = first.shard[1];
     let mut shards: Vec<Option<(PathBuf, ShardRecord)>> = vec![None; count.min(MAX_SHARDS)];
     for path in &paths {
-        let record = ShardRecord::read(path)?;
-        check_agrees(&record, path, &first, &first_path.display().to_string())?;
-        let shard = Shard::new(record.shard[0], record.shard[1])?;
-        let expected = shard.range(first.n_images);
-        if record.rows != [expected.start, expected.end]
-            || *path != dir.join(format!("{}.json", shard.stem()))
-        {
-            return Err(PipelineError::ShardMismatch {
-                path: path.clone(),
-                what: "rows".into(),
-                found: format!("{:?} as shard {shard}", record.rows),
-                other: "its shard index and file name".into(),
-                expected: format!("{expected:?}, the rows of shard {shard}"),
-            });
-        }
-        let npy = path.with_extension("npy");
-        let reader = vpr_data::npy::MatrixReader::open(&npy)?;
-        if (reader.rows(), reader.cols()) != (expected.len(), record.dim) {
-            return Err(PipelineError::Data(vpr_data::DataError::Shape {
-                path: npy,
-                found: vec![reader.rows(), reader.cols()],
-                expected: format!(
-                    "{} rows of {}, as its record says",
-                    expected.len(),
-                    record.dim
-                ),
-            }));
-        }
+        let (shard, npy, record) = checked_shard(dir, path, &first, first_path)?;
         shards[shard.index] = Some((npy, record));
     }
-    let missing: Vec<String> = (0..count)
-        .filter(|&i| shards[i].is_none())
-        .map(|i| i.to_string())
-        .collect();
+    let missing: Vec<usize> = (0..count).filter(|&i| shards[i].is_none()).collect();
     if !missing.is_empty() {
-        return Err(PipelineError::ShardsIncomplete {
+        return Err(PipelineError::ShardsMissing {
             dir: dir.to_owned(),
-            reason: format!(
-                "shard{} {} of {count} not described (not run yet, still running, or failed)",
-                if missing.len() == 1 { "" } else { "s" },
-                missing.join(", ")
-            ),
+            missing,
+            count,
         });
     }
     let shards: Vec<(PathBuf, ShardRecord)> = shards.into_iter().flatten().collect();

@@ -22,6 +22,24 @@ pub enum Side {
     Ref,
 }
 
+impl Side {
+    /// The side as records and the command line spell it: `query` or `ref`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Side::Query => "query",
+            Side::Ref => "ref",
+        }
+    }
+
+    /// Its images in a sentence: `queries` or `references`.
+    pub fn images(self) -> &'static str {
+        match self {
+            Side::Query => "queries",
+            Side::Ref => "references",
+        }
+    }
+}
+
 /// A dataset opened for the stages, with the checksum that keys its artifacts.
 pub struct StageDataset {
     /// The dataset.

@@ -99,10 +99,7 @@ pub fn run(ctx: &Context, args: DescribeArgs) -> Result<()> {
     };
     let done = pipeline.describe_shard(&sd, &entry.name, &built, &job)?;
     let [start, end] = done.record.rows;
-    let images = match side {
-        Side::Query => "queries",
-        Side::Ref => "references",
-    };
+    let images = side.images();
     let what = format!(
         "shard {} of {} {images} of {} (images {start}..{end} of {})",
         args.shard,

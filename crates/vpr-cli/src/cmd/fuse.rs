@@ -246,20 +246,42 @@ fn write_shortlist_fused(
         .map(|s| source_bounds(s, args.block))
         .collect::<Result<Vec<_>, _>>()
         .map_err(Failure::Source)?;
+    write_blocks(sources, args, |sources, emit| {
+        fuse_shortlist_streamed(sources, args.block, k, &ranges, |_, block, _| emit(block))
+    })
+}
+
+/// Fuses the sources and writes the fused matrix block by block inside one atomic write.
+fn write_fused(sources: &mut [NpySource], args: &FuseArgs) -> Result<(), Failure> {
+    write_blocks(sources, args, |sources, emit| {
+        fuse_streamed(sources, args.block, |_, block| emit(block))
+    })
+}
+
+/// Writes `--out` as an f32 matrix of the sources' shape inside one atomic write, from the
+/// blocks `fuse(sources, emit)` hands to `emit` in order; a fusion error abandons the write.
+fn write_blocks<T>(
+    sources: &mut [NpySource],
+    args: &FuseArgs,
+    fuse: impl FnOnce(
+        &mut [NpySource],
+        &mut dyn FnMut(ndarray::ArrayView2<'_, f32>) -> Result<(), SourceError>,
+    ) -> Result<T, SourceError>,
+) -> Result<T, Failure> {
     let (rows, cols) = (sources[0].n_rows(), sources[0].n_cols());
-    let (mut failure, mut stats) = (None, None);
+    let (mut failure, mut done) = (None, None);
     write_atomic(&args.out, |w| {
         w.write_all(&f32_matrix_header(rows, cols))?;
-        let result = fuse_shortlist_streamed(sources, args.block, k, &ranges, |_, block, _| {
+        let mut emit = |block: ndarray::ArrayView2<'_, f32>| -> Result<(), SourceError> {
             for v in block.iter() {
                 w.write_all(&v.to_le_bytes())
                     .map_err(|e| DataError::io(&args.out, e))?;
             }
             Ok(())
-        });
-        match result {
-            Ok(s) => {
-                stats = Some(s);
+        };
+        match fuse(sources, &mut emit) {
+            Ok(value) => {
+                done = Some(value);
                 Ok(())
             }
             Err(e) => {
@@ -269,26 +291,10 @@ fn write_shortlist_fused(
         }
     })
     .map_err(|e| failure.take().map_or(Failure::Write(e), Failure::Source))?;
-    Ok(stats.unwrap_or_default())
-}
-
-/// Fuses the sources and writes the fused matrix block by block inside one atomic write.
-fn write_fused(sources: &mut [NpySource], args: &FuseArgs) -> Result<(), Failure> {
-    let (rows, cols) = (sources[0].n_rows(), sources[0].n_cols());
-    let mut failure = None;
-    write_atomic(&args.out, |w| {
-        w.write_all(&f32_matrix_header(rows, cols))?;
-        let result = fuse_streamed(sources, args.block, |_, block| {
-            for v in block.iter() {
-                w.write_all(&v.to_le_bytes())
-                    .map_err(|e| DataError::io(&args.out, e))?;
-            }
-            Ok(())
-        });
-        result.map_err(|e| {
-            failure = Some(e);
-            std::io::Error::other("fusion failed")
-        })
+    done.ok_or_else(|| {
+        Failure::Write(DataError::io(
+            &args.out,
+            std::io::Error::other("nothing fused"),
+        ))
     })
-    .map_err(|e| failure.take().map_or(Failure::Write(e), Failure::Source))
 }

@@ -71,10 +71,7 @@ fn merge(ctx: &Context, args: MergeArgs) -> Result<()> {
         merged.dim,
         merged.technique,
         merged.dataset,
-        match merged.side {
-            vpr_pipeline::Side::Query => "queries",
-            vpr_pipeline::Side::Ref => "references",
-        },
+        merged.side.images(),
         args.out.display(),
         record.display()
     ));
