@@ -882,12 +882,15 @@ pub(crate) mod amx {
         #[test]
         fn block_maxima_are_the_maxima_of_the_products() {
             if !available() {
-                // Only where the processor lacks AMX or `VPR_SIMD=scalar` forces the plain
-                // paths; CI's processors have it, and its first test run checks this kernel.
+                // Where the processor lacks AMX or `VPR_SIMD=scalar` forces the plain paths
+                // this kernel cannot run. CI's machines are not all of one kind (some are AVX2
+                // only), so the absence is said, not failed; `VPR_REQUIRE_AMX=1` makes it a
+                // failure on a machine known to have AMX.
                 assert!(
-                    crate::simd::scalar_forced() || std::env::var_os("CI").is_none(),
-                    "CI's processors have AMX"
+                    crate::simd::scalar_forced() || std::env::var_os("VPR_REQUIRE_AMX").is_none(),
+                    "VPR_REQUIRE_AMX is set but this processor has no AMX"
                 );
+                eprintln!("note: the AMX block-maxima kernel is not checked here: no AMX");
                 return;
             }
             for (n, k, d) in [(45, 65, 96), (128, 961, 96), (7, 33, 32), (64, 32, 64)] {
