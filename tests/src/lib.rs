@@ -76,6 +76,24 @@ pub fn fails(args: &[&str], cwd: &Path) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
+/// The certified and moved counts of a shortlist fusion's summary line in `stderr`
+/// (`… the top-1 of C of N queries certified exact MPF's (P %); M differ …`, as `vpr fuse` and
+/// `vpr evaluate` say it); panics without one.
+pub fn shortlist_counts(stderr: &str) -> (usize, usize) {
+    let line = stderr
+        .lines()
+        .find(|l| l.contains("certified exact MPF's"))
+        .unwrap_or_else(|| panic!("no shortlist summary in {stderr}"));
+    let number = |text: &str| -> usize {
+        let word = text.split_whitespace().next().unwrap_or_default();
+        word.parse()
+            .unwrap_or_else(|_| panic!("no count in {line}"))
+    };
+    let certified = line.split_once("the top-1 of ").map(|(_, rest)| rest);
+    let moved = line.rsplit("; ").next().unwrap_or_default();
+    (number(certified.unwrap_or_default()), number(moved))
+}
+
 /// How [`serve`] answers a request for a file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Serving {

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use ndarray::{Array1, Array2};
 use vpr_data::npy::read_array;
-use vpr_tests::{run_vpr, shared_dir, vpr_command};
+use vpr_tests::{run_vpr, shared_dir, shortlist_counts, vpr_command};
 
 const EXPERIMENT: &str = r#"
 name = "small"
@@ -462,6 +462,48 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
         "report.json differs between runs"
     );
 
+    // Table II through shortlist fusion, the same experiment otherwise (so the same models and
+    // predictions): a shortlist as long as the largest map (essex, 210 references) is MPF's
+    // report.json, byte for byte, every fused top-1 certified; one of 20 says what moved.
+    let shortlist = |k: usize, out: &str| -> String {
+        let text = EXPERIMENT.replace(
+            "[classifier]",
+            &format!("fusion = \"shortlist:{k}\"\n[classifier]"),
+        );
+        let path = tmp.path().join(format!("{out}.toml"));
+        fs::write(&path, text).unwrap();
+        let data_root = data_root.to_str().unwrap();
+        let path = path.to_str().unwrap();
+        let args = [
+            "--data-root",
+            data_root,
+            "--artifacts",
+            "artifacts",
+            "evaluate",
+            "--out",
+            out,
+            "--seeds",
+            "3",
+            "--experiment",
+            path,
+        ];
+        String::from_utf8(run_vpr(&args, tmp.path()).stderr).unwrap()
+    };
+    // Every pair's and all fused's queries on the three datasets.
+    let fused = (111 + 200 + 210) * 3;
+    let said = shortlist(210, "whole");
+    assert!(
+        fs::read(tmp.path().join("whole/report.json")).unwrap() == report_bytes,
+        "a shortlist of every reference changed report.json"
+    );
+    assert_eq!(shortlist_counts(&said), (fused, 0), "{said}");
+    let said = shortlist(20, "short");
+    let (certified, moved) = shortlist_counts(&said);
+    assert!(
+        certified + moved <= fused && certified > 0,
+        "{certified} + {moved}: {said}"
+    );
+
     // The online path on the unseen dataset gives the offline figures exactly: it describes
     // each query afresh with the same techniques and fuses the same rows.
     run(&["index", "build", "--out", "db"]);
@@ -512,6 +554,84 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
         let r = online["strategies"][i]["recall_at_1"].as_f64().unwrap();
         assert!((r - cell(2, strategy, 0)).abs() < 1e-12, "{strategy}: {r}");
     }
+
+    // Shortlist fusion online: a shortlist of every reference is MPF's, each top-1 certified;
+    // from an HNSW index of the base's references (`vpr index ann`) the lines say no
+    // certificate (the index's K need not be the base's true top K), and an index whose
+    // record names another technique is refused.
+    let online_recall = |extra: &[&str]| -> (f64, Vec<serde_json::Value>) {
+        let mut args = vec!["--own-queries", "--summary", "short.json"];
+        args.extend(extra);
+        let out = localize(&args, "");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let summary: serde_json::Value =
+            serde_json::from_slice(&fs::read(tmp.path().join("short.json")).unwrap()).unwrap();
+        let lines = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        (
+            summary["strategies"][0]["recall_at_1"].as_f64().unwrap(),
+            lines,
+        )
+    };
+    let (recall, lines) = online_recall(&["--fusion", "shortlist:210"]);
+    assert!((recall - cell(2, "ours", 0)).abs() < 1e-12, "{recall}");
+    assert!(lines.iter().all(|l| l["certified"] == true));
+    let ann = tmp.path().join("base.usearch");
+    run_vpr(
+        &["index", "ann", "--db", "db", "--out", ann.to_str().unwrap()],
+        tmp.path(),
+    );
+    let (exact_recall, exact_lines) = online_recall(&["--fusion", "shortlist:50"]);
+    let (recall, lines) =
+        online_recall(&["--fusion", "shortlist:50", "--ann", ann.to_str().unwrap()]);
+    assert_eq!(lines.len(), 210);
+    assert!(lines.iter().all(|l| l["certified"] == false));
+    // A graph of 210 references finds the base's exact top 50, and the base's range estimated
+    // from a sample of the map normalises nearly as its whole row does: most top-1s are the
+    // exact shortlist's (188 of 210 when measured; normalised over the shortlist alone the
+    // base's weight doubles and Recall@1 fell by two thirds), Recall@1 close to its.
+    let same = lines
+        .iter()
+        .zip(&exact_lines)
+        .filter(|(a, e)| a["top"][0]["ref_idx"] == e["top"][0]["ref_idx"])
+        .count();
+    assert!(
+        same >= 168 && (recall - exact_recall).abs() <= 0.03,
+        "{same} of 210 top-1s are the exact shortlist's; Recall@1 {recall} against {exact_recall}"
+    );
+    let record = tmp.path().join("base.usearch.json");
+    let text = fs::read_to_string(&record).unwrap();
+    let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    json["fingerprint"] = serde_json::json!({"kind": "another"});
+    fs::write(&record, json.to_string()).unwrap();
+    let out = localize(
+        &[
+            "--own-queries",
+            "--fusion",
+            "shortlist:50",
+            "--ann",
+            ann.to_str().unwrap(),
+        ],
+        "",
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("built for another technique"),
+        "{stderr}"
+    );
+    // An index needs shortlist fusion.
+    let out = localize(&["--own-queries", "--ann", ann.to_str().unwrap()], "");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("needs shortlist fusion"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 
     // Streamed paths: an undecodable one is reported on its line and the next still runs.
     let queries = data_root.join("essex3in1-thumbs/query");

@@ -7,7 +7,7 @@
 use std::fs;
 use std::path::Path;
 
-use vpr_tests::{run_vpr, shared_dir};
+use vpr_tests::{run_vpr, shared_dir, shortlist_counts};
 
 /// `vpr recall --json`'s Recall@1 of a matrix on `dataset`.
 fn recall_at_1(cwd: &Path, dataset: &str, matrix: &str) -> f64 {
@@ -24,26 +24,6 @@ fn recall_at_1(cwd: &Path, dataset: &str, matrix: &str) -> f64 {
     );
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     report["recall@1"].as_f64().unwrap()
-}
-
-/// The certified and moved counts `vpr fuse --fusion shortlist:K` says.
-fn said_counts(stderr: &str) -> (usize, usize) {
-    let line = stderr
-        .lines()
-        .find(|l| l.contains("certified exact MPF's"))
-        .unwrap_or_else(|| panic!("no shortlist summary in {stderr}"));
-    let number_after = |marker: &str| -> usize {
-        let at = line.find(marker).unwrap() + marker.len();
-        line[at..]
-            .split_whitespace()
-            .next()
-            .unwrap()
-            .parse()
-            .unwrap()
-    };
-    let moved = line.rsplit("; ").next().unwrap();
-    let moved = moved.split_whitespace().next().unwrap().parse().unwrap();
-    (number_after("the top-1 of "), moved)
 }
 
 #[test]
@@ -84,7 +64,7 @@ fn shortlist_fusion_matches_the_numpy_reference_and_whole_shortlists_are_mpf() {
             String::from_utf8_lossy(&run_vpr(&args, cwd).stderr).into_owned()
         };
         fuse("mpf", "mpf.npy");
-        let (certified, said_moved) = said_counts(&fuse("shortlist:100", "short.npy"));
+        let (certified, said_moved) = shortlist_counts(&fuse("shortlist:100", "short.npy"));
         assert_eq!(
             said_moved as u64,
             moved.as_u64().unwrap(),
@@ -132,7 +112,7 @@ fn shortlist_fusion_matches_the_numpy_reference_and_whole_shortlists_are_mpf() {
         .stderr,
     )
     .into_owned();
-    assert_eq!(said_counts(&said), (n_queries, 0), "{said}");
+    assert_eq!(shortlist_counts(&said), (n_queries, 0), "{said}");
     run_vpr(
         &[
             "fuse",

@@ -1045,6 +1045,7 @@ mod tests {
                     chosen_share: vec![0.5, 0.5],
                 }],
                 sequence: None,
+                shortlist: None,
             },
             examples: Vec::new(),
         }

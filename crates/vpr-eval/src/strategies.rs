@@ -13,6 +13,7 @@ use ndarray::{Array2, ArrayView2};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use vpr_data::{DatasetRole, GroundTruth, Splits};
+use vpr_fusion::shortlist::{Fusion, ShortlistStats, fuse_matrices};
 use vpr_fusion::{argmax, fuse};
 
 use crate::gate::{Fallback, Gate, GateQuery, calibrate};
@@ -137,6 +138,9 @@ pub struct DatasetOutcomes {
     pub pairs: Vec<Vec<Outcome>>,
     /// MPF of the base and every candidate, per query.
     pub all_fused: Vec<Outcome>,
+    /// With a shortlist fusion, how its fused top-1s went over every pair and all fused
+    /// (`n_queries` counts each fused query once per strategy matrix); `None` with MPF.
+    pub shortlist: Option<ShortlistStats>,
 }
 
 /// The outcome of every row of `scores`.
@@ -152,8 +156,8 @@ fn outcomes(scores: ArrayView2<'_, f32>, gt: &GroundTruth) -> Vec<Outcome> {
 }
 
 impl DatasetOutcomes {
-    /// Fuses and ranks every pair and all techniques of `input`.
-    pub fn compute(input: &DatasetInput<'_>) -> Result<Self, EvalError> {
+    /// Fuses, as `fusion` says, and ranks every pair and all techniques of `input`.
+    pub fn compute(input: &DatasetInput<'_>, fusion: Fusion) -> Result<Self, EvalError> {
         let rows = input.base.nrows();
         if rows != input.ground_truth.n_queries() {
             return Err(EvalError::QueryCount {
@@ -206,24 +210,35 @@ impl DatasetOutcomes {
                 n_candidates: input.candidates.len(),
             });
         }
-        let fusion = |matrices: &[ArrayView2<'_, f32>]| -> Result<Array2<f32>, EvalError> {
-            fuse(matrices).map_err(|source| EvalError::Fusion {
-                dataset: input.name.clone(),
-                source,
-            })
+        let mut shortlist: Option<ShortlistStats> = None;
+        let mut fused = |matrices: &[ArrayView2<'_, f32>]| -> Result<Array2<f32>, EvalError> {
+            let (matrix, stats) =
+                fuse_matrices(matrices, fusion).map_err(|source| EvalError::Fusion {
+                    dataset: input.name.clone(),
+                    source,
+                })?;
+            if let Some(stats) = stats {
+                let sum = shortlist.get_or_insert_with(ShortlistStats::default);
+                sum.n_queries += stats.n_queries;
+                sum.certified += stats.certified;
+                sum.moved += stats.moved;
+            }
+            Ok(matrix)
         };
         let gt = input.ground_truth;
         let pairs = input
             .candidates
             .iter()
-            .map(|c| Ok(outcomes(fusion(&[input.base, *c])?.view(), gt)))
+            .map(|c| Ok(outcomes(fused(&[input.base, *c])?.view(), gt)))
             .collect::<Result<Vec<_>, EvalError>>()?;
         let mut everything = vec![input.base];
         everything.extend(input.candidates.iter().copied());
+        let all_fused = outcomes(fused(&everything)?.view(), gt);
         Ok(DatasetOutcomes {
             base: outcomes(input.base, gt),
             pairs,
-            all_fused: outcomes(fusion(&everything)?.view(), gt),
+            all_fused,
+            shortlist,
         })
     }
 
@@ -441,6 +456,11 @@ pub struct TableTwo {
     /// when the experiment asks for none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sequence: Option<SequenceTable>,
+    /// With a shortlist fusion, how its fused top-1s went on every dataset (see
+    /// [`DatasetOutcomes::shortlist`]). Not part of `report.json`: a shortlist of every
+    /// reference gives MPF's report, byte for byte.
+    #[serde(skip)]
+    pub shortlist: Option<ShortlistStats>,
 }
 
 /// Table II's rows with sequence matching on top: each sequential dataset's test queries
@@ -488,6 +508,8 @@ pub struct TableOptions {
     pub gate: bool,
     /// Sequence matching on top of the strategies, on the sequential datasets.
     pub sequence: Option<vpr_sequence::Sequence>,
+    /// How the strategies fuse (not sequence matching, which needs every reference's score).
+    pub fusion: Fusion,
 }
 
 /// One dataset's outcomes on one set of test queries: `strategies[s][i]` is the `s`-th
@@ -617,7 +639,7 @@ pub fn table_two(
                     names: candidates.len(),
                 });
             }
-            DatasetOutcomes::compute(input)
+            DatasetOutcomes::compute(input, options.fusion)
         })
         .collect::<Result<Vec<_>, _>>()?;
     let n_seeds = inputs.first().map_or(0, |i| i.seed_choices.len());
@@ -755,6 +777,14 @@ pub fn table_two(
         Some(method) => sequence_table(&datasets, average, method, options.bootstrap)?,
         None => None,
     };
+    let shortlist = datasets
+        .iter()
+        .filter_map(|d| d.outcomes.shortlist)
+        .reduce(|a, b| ShortlistStats {
+            n_queries: a.n_queries + b.n_queries,
+            certified: a.certified + b.certified,
+            moved: a.moved + b.moved,
+        });
     Ok(TableTwo {
         recall_at: RECALL_AT.to_vec(),
         candidates: candidates.to_vec(),
@@ -766,6 +796,7 @@ pub fn table_two(
         tables,
         traces,
         sequence,
+        shortlist,
     })
 }
 
@@ -1376,6 +1407,31 @@ mod tests {
             serde_json::to_string(&again).unwrap(),
             serde_json::to_string(&table).unwrap()
         );
+        // A shortlist of every reference gives MPF's table, byte for byte, with every fused
+        // top-1 (each pair's and all fused's, on every dataset) certified.
+        let n_refs = inputs.iter().map(|i| i.base.ncols()).max().unwrap();
+        let whole = TableOptions {
+            fusion: Fusion::Shortlist { k: n_refs },
+            ..options.clone()
+        };
+        let short = table_two(&inputs, &names, &whole).unwrap();
+        assert_eq!(
+            serde_json::to_string(&short).unwrap(),
+            serde_json::to_string(&table).unwrap()
+        );
+        let fused: usize = inputs
+            .iter()
+            .map(|i| i.base.nrows() * (i.candidates.len() + 1))
+            .sum();
+        assert_eq!(
+            short.shortlist,
+            Some(ShortlistStats {
+                n_queries: fused,
+                certified: fused,
+                moved: 0
+            })
+        );
+        assert_eq!(table.shortlist, None);
     }
 
     #[test]
@@ -1398,7 +1454,7 @@ mod tests {
             seed_choices: Vec::new(),
             sequential: false,
         };
-        let o = DatasetOutcomes::compute(&input).unwrap();
+        let o = DatasetOutcomes::compute(&input, Fusion::Mpf).unwrap();
         assert_eq!(o.pairs[0][0].rank, Some(1));
         assert_eq!(o.pairs[1][0].rank, Some(0));
         assert_eq!(o.oracle_choice(0), 1);

@@ -58,6 +58,15 @@ pub enum RowRange {
         /// No score is above this.
         hi: f32,
     },
+    /// An estimate of the row's minimum and maximum (over the shortlist and a sample of other
+    /// references, where an approximate index shortlists the base): the technique is
+    /// normalised by it as by its row's own range, but nothing is certified.
+    Estimated {
+        /// The estimated minimum.
+        min: f32,
+        /// The estimated maximum.
+        max: f32,
+    },
     /// Nothing: the row's range could be anything that contains the shortlisted scores.
     Unknown,
 }
@@ -93,7 +102,7 @@ pub fn fuse_shortlist(
     let over: Vec<Option<(f32, f32)>> = ranges
         .iter()
         .map(|r| match *r {
-            RowRange::Exact { min, max } => Some((min, max)),
+            RowRange::Exact { min, max } | RowRange::Estimated { min, max } => Some((min, max)),
             RowRange::Bounded { .. } | RowRange::Unknown => None,
         })
         .collect();
@@ -102,8 +111,13 @@ pub fn fuse_shortlist(
         return Ok(None);
     };
     // The rule proves nothing of an approximate shortlist (it may miss a better reference
-    // whose base score exceeds the K-th), nor with ranges the shortlisted scores break.
+    // whose base score exceeds the K-th), nor with estimated ranges or ones the shortlisted
+    // scores break.
+    let estimated = ranges
+        .iter()
+        .any(|r| matches!(r, RowRange::Estimated { .. }));
     let certified = exact_top_k
+        && !estimated
         && ranges_hold(rows, ranges)
         && (refs.len() >= n_refs || certify(refs, rows, ranges, best));
     Ok(Some(ShortlistBest {
@@ -121,7 +135,7 @@ fn ranges_hold(rows: &[ArrayView1<'_, f32>], ranges: &[RowRange]) -> bool {
             RowRange::Exact { min: lo, max: hi } | RowRange::Bounded { lo, hi } => {
                 row.iter().all(|&s| lo <= s && s <= hi)
             }
-            RowRange::Unknown => true,
+            RowRange::Estimated { .. } | RowRange::Unknown => true,
         })
 }
 
@@ -150,7 +164,7 @@ fn range_interval(t: usize, row: ArrayView1<'_, f32>, range: RowRange) -> (f32, 
         RowRange::Exact { min, max } => (max - min, max - min),
         RowRange::Bounded { lo, .. } if t == 0 => (s_max - s_min, s_max - lo),
         RowRange::Bounded { lo, hi } => (s_max - s_min, hi - lo),
-        RowRange::Unknown => (s_max - s_min, f32::INFINITY),
+        RowRange::Estimated { .. } | RowRange::Unknown => (s_max - s_min, f32::INFINITY),
     }
 }
 
@@ -236,8 +250,10 @@ fn certify(refs: &[usize], rows: &[ArrayView1<'_, f32>], ranges: &[RowRange], be
 }
 
 /// How techniques are fused: multi-process fusion over every reference (the default, and the
-/// reference), or over the base's shortlist of `k` references (`shortlist:K`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// reference), or over the base's shortlist of `k` references (`shortlist:K`). Written, parsed
+/// and stored (serde) as that text.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "String", into = "String")]
 pub enum Fusion {
     /// MPF over every reference.
     #[default]
@@ -276,6 +292,27 @@ impl std::str::FromStr for Fusion {
     }
 }
 
+impl Fusion {
+    /// Whether this is MPF over every reference, the default.
+    pub fn is_mpf(&self) -> bool {
+        *self == Fusion::Mpf
+    }
+}
+
+impl TryFrom<String> for Fusion {
+    type Error = crate::FusionError;
+
+    fn try_from(text: String) -> Result<Self, crate::FusionError> {
+        text.parse()
+    }
+}
+
+impl From<Fusion> for String {
+    fn from(fusion: Fusion) -> String {
+        fusion.to_string()
+    }
+}
+
 /// How a shortlist fusion of every query went.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct ShortlistStats {
@@ -286,6 +323,20 @@ pub struct ShortlistStats {
     /// Those whose top-1 is not exact MPF's (known when every reference's scores are at hand,
     /// as from whole matrices).
     pub moved: usize,
+}
+
+impl std::fmt::Display for ShortlistStats {
+    /// `the top-1 of C of N queries certified exact MPF's (P %); M differ from exact MPF's`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the top-1 of {} of {} queries certified exact MPF's ({:.1} %); {} differ from exact MPF's",
+            self.certified,
+            self.n_queries,
+            100.0 * self.certified as f64 / self.n_queries.max(1) as f64,
+            self.moved
+        )
+    }
 }
 
 /// The score every reference outside a query's shortlist gets in a fused matrix: below every
@@ -362,6 +413,39 @@ pub fn fuse_shortlist_streamed<S: crate::RowSource>(
     }
     Ok(stats)
 }
+
+/// Fuses whole matrices as `fusion` says, `matrices[0]` the base: [`crate::fuse`] for MPF;
+/// for a shortlist, [`fuse_shortlist_streamed`] with each other matrix bounded by its own range
+/// ([`source_bounds`]), the fused rows [`OUTSIDE`] off each query's shortlist, and how the
+/// shortlist went (`None` for MPF). With `k` at least the number of references the matrix is
+/// [`crate::fuse`]'s, bit for bit.
+pub fn fuse_matrices(
+    matrices: &[ndarray::ArrayView2<'_, f32>],
+    fusion: Fusion,
+) -> Result<(ndarray::Array2<f32>, Option<ShortlistStats>), crate::FusionError> {
+    let Fusion::Shortlist { k } = fusion else {
+        return Ok((crate::fuse(matrices)?, None));
+    };
+    let mut sources = matrices.to_vec();
+    let (rows, cols) = crate::check_sources(&sources)?;
+    let ranges = sources[1..]
+        .iter_mut()
+        .map(|m| source_bounds(m, rows))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut fused = ndarray::Array2::zeros((rows, cols));
+    let stats =
+        fuse_shortlist_streamed(&mut sources, FUSED_ROWS, k, &ranges, |start, block, _| {
+            fused
+                .slice_mut(ndarray::s![start..start + block.nrows(), ..])
+                .assign(&block);
+            Ok(())
+        })?;
+    Ok((fused, Some(stats)))
+}
+
+/// Queries [`fuse_matrices`] fuses at a time: its block buffers stay a small share of the
+/// matrix it returns.
+const FUSED_ROWS: usize = 256;
 
 /// Bounds on every score of a source: its minimum and maximum over all its rows, read a block
 /// at a time. Bounds a technique's scores on this map, for [`fuse_shortlist_streamed`]'s
@@ -561,6 +645,49 @@ mod tests {
     }
 
     #[test]
+    fn whole_matrices_fuse_as_mpf_with_every_reference_and_rank_the_shortlist_first() {
+        let a = Array2::from_shape_fn((6, 10), |(q, r)| ((q * 7 + r * 3) % 11) as f32 / 10.0);
+        let b = Array2::from_shape_fn((6, 10), |(q, r)| ((q * 5 + r * 2) % 7) as f32 / 6.0);
+        let m = [a.view(), b.view()];
+        let exact = crate::fuse(&m).unwrap();
+        let bits = |x: &Array2<f32>| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let (mpf, none) = fuse_matrices(&m, Fusion::Mpf).unwrap();
+        assert_eq!((bits(&mpf), none), (bits(&exact), None));
+        // K at or past the references: MPF's bits, every top-1 certified.
+        for k in [10, 11] {
+            let (whole, stats) = fuse_matrices(&m, Fusion::Shortlist { k }).unwrap();
+            assert_eq!(bits(&whole), bits(&exact));
+            let stats = stats.unwrap();
+            assert_eq!((stats.n_queries, stats.certified, stats.moved), (6, 6, 0));
+        }
+        // K = 3: each row's three shortlisted references hold their fused scores, the rest
+        // OUTSIDE, and the shortlist is the base's top 3.
+        let (short, _) = fuse_matrices(&m, Fusion::Shortlist { k: 3 }).unwrap();
+        for (q, row) in short.outer_iter().enumerate() {
+            let mut kept: Vec<usize> = (0..10).filter(|&r| row[r] != OUTSIDE).collect();
+            let mut top = top_k(a.row(q), 3);
+            kept.sort_unstable();
+            top.sort_unstable();
+            assert_eq!(kept, top, "query {q}");
+            assert!(kept.iter().all(|&r| row[r] >= 0.0));
+        }
+        // Shapes are checked as MPF checks them.
+        let narrow = Array2::<f32>::zeros((6, 9));
+        assert!(fuse_matrices(&[a.view(), narrow.view()], Fusion::Shortlist { k: 3 }).is_err());
+    }
+
+    #[test]
+    fn fusion_is_stored_as_its_text() {
+        let json = |f: Fusion| serde_json::to_string(&f).unwrap();
+        assert_eq!(json(Fusion::Shortlist { k: 100 }), "\"shortlist:100\"");
+        assert_eq!(json(Fusion::Mpf), "\"mpf\"");
+        let back: Fusion = serde_json::from_str("\"shortlist:5\"").unwrap();
+        assert_eq!(back, Fusion::Shortlist { k: 5 });
+        let bad = serde_json::from_str::<Fusion>("\"shortlist:-1\"").unwrap_err();
+        assert!(bad.to_string().contains("shortlist:-1"), "{bad}");
+    }
+
+    #[test]
     fn a_clear_winner_is_certified_and_a_close_one_is_not() {
         // Reference 0 leads the base by far and the other technique agrees: nothing outside the
         // shortlist of 2 can overtake it.
@@ -619,6 +746,38 @@ mod tests {
             let expected = exact_top_k && range == (RowRange::Bounded { lo: -1.0, hi: 1.0 });
             assert_eq!(best.certified, expected, "{range:?} {exact_top_k}");
         }
+    }
+
+    #[test]
+    fn estimated_ranges_normalise_as_exact_ones_and_certify_nothing() {
+        let base = Array1::from(vec![0.9f32, 0.5, 0.2]);
+        let other = Array1::from(vec![1.0f32, 0.0, 0.4]);
+        let refs = [0, 1, 2];
+        let rows = [base.view(), other.view()];
+        let fuse = |ranges: [RowRange; 2]| {
+            let mut fused = Array1::zeros(3);
+            let best = fuse_shortlist(&refs, &rows, &ranges, 3, true, fused.view_mut())
+                .unwrap()
+                .unwrap();
+            (fused, best)
+        };
+        let (exact, best) = fuse([
+            RowRange::Exact { min: 0.0, max: 1.0 },
+            RowRange::Exact {
+                min: -1.0,
+                max: 1.0,
+            },
+        ]);
+        assert!(best.certified);
+        let (estimated, best) = fuse([
+            RowRange::Estimated { min: 0.0, max: 1.0 },
+            RowRange::Estimated {
+                min: -1.0,
+                max: 1.0,
+            },
+        ]);
+        assert_eq!(estimated, exact);
+        assert_eq!((best.ref_idx, best.certified), (0, false));
     }
 
     #[test]

@@ -9,7 +9,11 @@
 //! of the graph's own top 10 and of its top 100 rescored exactly, the fused top-1's agreement
 //! with exact MPF when the shortlist is the graph's top 100 (`vpr_fusion::shortlist`), and
 //! per-query latency at 1 and 2 threads. Sizes come from `VPR_SCALE_REFS` (default 1,000,000)
-//! and `VPR_SCALE_QUERIES` (10,000); the table goes to stdout and `target/scale-bench.json`.
+//! and `VPR_SCALE_QUERIES` (10,000), the graph's parameters from `VPR_SCALE_CONNECTIVITY` (32),
+//! `VPR_SCALE_EXPANSION_ADD` (256) and `VPR_SCALE_EXPANSION_SEARCH` (256), the configurations
+//! from `VPR_SCALE_CONFIGS` (`512-f32,4096-i8`); the table goes to stdout and
+//! `target/scale-bench.json`. The exact pass's products are the `gemm` crate's, on every thread,
+//! as the pipeline's similarity stage computes them.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -18,6 +22,7 @@ use std::time::Instant;
 use ndarray::{Array1, Array2, ArrayView1};
 use rayon::prelude::*;
 use serde_json::{Value, json};
+use vpr_descriptors::matching::dot_products;
 use vpr_fusion::shortlist::{RowRange, fuse_shortlist};
 use vpr_index::usearch::{Open, Quantization, UsearchIndex, UsearchParams};
 use vpr_index::{Hit, Metric, RefIndex};
@@ -149,7 +154,10 @@ fn exact(map: Map, out: &Path) -> Value {
             map.refs(10, map.dim, block.clone()),
             map.refs(20, OTHER_DIM, block.clone()),
         );
-        let (sb, so) = (base_q.dot(&b.t()), other_q.dot(&o.t()));
+        let (sb, so) = (
+            dot_products(base_q.view(), b.view()),
+            dot_products(other_q.view(), o.view()),
+        );
         top.par_iter_mut()
             .zip(ranges.par_iter_mut())
             .enumerate()
@@ -173,7 +181,10 @@ fn exact(map: Map, out: &Path) -> Value {
             map.refs(10, map.dim, block.clone()),
             map.refs(20, OTHER_DIM, block.clone()),
         );
-        let (sb, so) = (base_q.dot(&b.t()), other_q.dot(&o.t()));
+        let (sb, so) = (
+            dot_products(base_q.view(), b.view()),
+            dot_products(other_q.view(), o.view()),
+        );
         fused_best.par_iter_mut().enumerate().for_each(|(q, best)| {
             let r = ranges[q];
             let (ia, ib) = (1.0 / (r[1] - r[0]), 1.0 / (r[3] - r[2]));
@@ -203,14 +214,23 @@ fn keep_best(hits: &mut Vec<Hit>, k: usize) {
     hits.sort_unstable_by(cmp);
 }
 
-/// The graph's parameters for a storage.
+/// A number from the environment variable `var`, else `default`.
+fn number(var: &str, default: usize) -> usize {
+    std::env::var(var)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+/// The graph's parameters for a storage (the environment's, else the defaults that met the
+/// issue's targets on this map: see docs/benchmarks.md).
 fn params(quantization: Quantization) -> UsearchParams {
     UsearchParams {
         metric: Metric::Cosine,
         quantization,
-        connectivity: 16,
-        expansion_add: 128,
-        expansion_search: 128,
+        connectivity: number("VPR_SCALE_CONNECTIVITY", 32),
+        expansion_add: number("VPR_SCALE_EXPANSION_ADD", 256),
+        expansion_search: number("VPR_SCALE_EXPANSION_SEARCH", 256),
     }
 }
 
@@ -267,7 +287,7 @@ fn latencies(index: &UsearchIndex, queries: &Array2<f32>, threads: usize) -> Val
 fn search(map: Map, path: &Path, how: Open, truth: &Path) -> Value {
     let truth: Value = serde_json::from_slice(&std::fs::read(truth).unwrap()).unwrap();
     let index = UsearchIndex::open(path, how).unwrap();
-    index.set_expansion_search(128);
+    index.set_expansion_search(params(Quantization::F32).expansion_search);
     let (base_q, other_q) = (map.queries(10, map.dim), map.queries(20, OTHER_DIM));
     let hits = index.search(base_q.view(), K).unwrap();
     let exact_top = |q: usize| -> Vec<usize> {
@@ -359,12 +379,6 @@ fn child(args: &[String]) -> Value {
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let number = |var: &str, default: usize| {
-        std::env::var(var)
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(default)
-    };
     if let Some(at) = args.iter().position(|a| a == "--child") {
         let a = &args[at + 1..];
         let map = Map {
@@ -394,7 +408,12 @@ fn main() {
     );
     let dir = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).unwrap();
     let mut all = Vec::new();
-    for (dim, quantization) in [(512usize, "f32"), (4096, "i8")] {
+    let configs = std::env::var("VPR_SCALE_CONFIGS").unwrap_or_else(|_| "512-f32,4096-i8".into());
+    for config in configs.split(',') {
+        let (dim, quantization) = config
+            .split_once('-')
+            .expect("a configuration is DIM-STORAGE");
+        let dim: usize = dim.parse().expect("a dimension");
         let path = dir.path().join(format!("{dim}.usearch"));
         let truth = dir.path().join(format!("{dim}.truth.json"));
         let step = |name: &str| {
@@ -411,8 +430,11 @@ fn main() {
             eprintln!("scale bench: d = {dim} {quantization}, {name}");
             child(&a)
         };
+        let p = params(Quantization::F32);
         let report = json!({
             "refs": n_refs, "queries": n_queries, "dim": dim, "storage": quantization,
+            "connectivity": p.connectivity, "expansion_add": p.expansion_add,
+            "expansion_search": p.expansion_search,
             "exact": step("exact"), "build": step("build"), "load": step("load"), "view": step("view"),
         });
         println!("{}", serde_json::to_string_pretty(&report).unwrap());

@@ -83,6 +83,49 @@ pub enum Metric {
     Dot,
 }
 
+impl std::str::FromStr for Metric {
+    type Err = IndexError;
+
+    /// `cosine` or `dot`.
+    fn from_str(text: &str) -> Result<Self, IndexError> {
+        match text {
+            "cosine" => Ok(Metric::Cosine),
+            "dot" => Ok(Metric::Dot),
+            _ => Err(IndexError::Params {
+                reason: format!("metric `{text}` is neither cosine nor dot"),
+            }),
+        }
+    }
+}
+
+/// How each reference vector is stored in an approximate index's graph.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Quantization {
+    /// 4 bytes a value.
+    F32,
+    /// 2 bytes a value (IEEE half).
+    F16,
+    /// 1 byte a value: for cosine only (usearch scales unit vectors to ±127).
+    I8,
+}
+
+impl std::str::FromStr for Quantization {
+    type Err = IndexError;
+
+    /// `f32`, `f16` or `i8`.
+    fn from_str(text: &str) -> Result<Self, IndexError> {
+        match text {
+            "f32" => Ok(Quantization::F32),
+            "f16" => Ok(Quantization::F16),
+            "i8" => Ok(Quantization::I8),
+            _ => Err(IndexError::Params {
+                reason: format!("storage `{text}` is none of f32, f16, i8"),
+            }),
+        }
+    }
+}
+
 /// One reference found for a query.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Hit {

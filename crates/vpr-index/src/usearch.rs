@@ -16,19 +16,8 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use usearch::{Index, IndexOptions, MetricKind, ScalarKind};
 
+pub use crate::Quantization;
 use crate::{Hit, IndexError, Metric, RefIndex, check_dim, sort_hits};
-
-/// How each reference vector is stored in the graph.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Quantization {
-    /// 4 bytes a value.
-    F32,
-    /// 2 bytes a value (IEEE half).
-    F16,
-    /// 1 byte a value: for cosine only (usearch scales unit vectors to ±127).
-    I8,
-}
 
 /// Unchecked HNSW parameters (0 lets usearch choose).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -124,6 +124,25 @@ pub enum LocalizeError {
     /// The database has no references.
     #[error("the database has no references")]
     Empty,
+    /// An index of other references than the database's base references.
+    #[error("{}: holds {} references of {} values, but the database's base has {} of {}", .path.display(), .found[0], .found[1], .expected[0], .expected[1])]
+    IndexShape {
+        /// The index file.
+        path: std::path::PathBuf,
+        /// Its references and their length.
+        found: [usize; 2],
+        /// The database's.
+        expected: [usize; 2],
+    },
+    /// An index given without shortlist fusion, which is what reads it.
+    #[error("{}: an index shortlists the base's references; it needs shortlist fusion (`shortlist:K`)", .path.display())]
+    IndexWithoutShortlist {
+        /// The index file.
+        path: std::path::PathBuf,
+    },
+    /// The index failed, or was built for another technique.
+    #[error(transparent)]
+    Index(#[from] vpr_index::IndexError),
     /// Reading or writing a file failed.
     #[error(transparent)]
     Data(#[from] vpr_data::DataError),

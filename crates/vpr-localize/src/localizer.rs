@@ -1,14 +1,22 @@
 //! Localising one query image against a [`Database`]: the paper's online path (describe with
 //! the base, its top-1, the classifier's choice, describe with the chosen technique only, fuse
 //! the two) and, for comparison, a static pair and brute-force fusion of every technique.
+//!
+//! Fusion is MPF over every reference, or ([`Localizer::with_fusion`]) over the base's shortlist
+//! of K references (`vpr_fusion::shortlist`): the other techniques then score only those. The
+//! shortlist is the base's exact top K (it scores every reference), or an index's K nearest
+//! ([`Localizer::with_index`], an approximate index such as usearch's HNSW), scored again
+//! exactly by the base, so the base need not score every reference either.
 
 use std::time::Instant;
 
 use image::DynamicImage;
-use ndarray::{Array1, Array2, ArrayView2};
+use ndarray::{Array1, Array2, ArrayView1, ArrayView2, Axis};
 use serde::Serialize;
 use vpr_descriptors::{Technique, describe_together, share_a_pass};
+use vpr_fusion::shortlist::{Fusion, RowRange, fuse_shortlist};
 use vpr_fusion::{argmax, fuse_row_into, top_k};
+use vpr_index::RefIndex;
 
 use crate::database::Database;
 use crate::{LocalizeError, Result};
@@ -60,6 +68,10 @@ pub struct Localization {
     pub chosen: Option<String>,
     /// The best references, best first.
     pub top: Vec<Match>,
+    /// With shortlist fusion, whether the certificate proves the top-1 is the one MPF over
+    /// every reference would give; absent with MPF.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub certified: Option<bool>,
     /// Where the time went.
     pub times: StepTimes,
 }
@@ -71,6 +83,10 @@ fn lap(start: &mut Instant) -> f64 {
     *start = now;
     ms
 }
+
+/// References, evenly spaced over the map, the base scores besides an index's shortlist, to
+/// estimate its row's range.
+const RANGE_SAMPLE: usize = 16;
 
 /// Whether binding compares each technique's fingerprint with the database's.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -88,14 +104,21 @@ pub struct Localizer<'a> {
     candidates: Vec<&'a dyn Technique>,
     /// The candidates one pass of the base's network describes too (their indices).
     with_base: Vec<usize>,
+    /// MPF over every reference or over the base's shortlist.
+    fusion: Fusion,
+    /// Where the shortlist comes from when not from the base's exact scores of every reference.
+    index: Option<&'a dyn RefIndex>,
 }
 
 /// The base's step of one localisation.
 struct BaseStep {
     /// The query's features row (the base's when it is the features technique).
     features: Vec<f32>,
-    /// Its similarities to every reference.
+    /// Its similarities to every reference, or to those of `shortlist`, in its order.
     similarities: Array1<f32>,
+    /// The references an index shortlisted, best first by the base's exact scores, and the
+    /// estimate of the base row's range; `None` when the base scored every reference.
+    shortlist: Option<(Vec<usize>, RowRange)>,
     /// Its top-1 reference.
     top1: usize,
     /// Rows of the candidates the base's pass described too, by candidate index.
@@ -182,7 +205,45 @@ impl<'a> Localizer<'a> {
             features,
             candidates,
             with_base,
+            fusion: Fusion::Mpf,
+            index: None,
         })
+    }
+
+    /// Fuses as `fusion` says: MPF over every reference (the default) or over the base's
+    /// shortlist, whose length also bounds the references reported.
+    pub fn with_fusion(mut self, fusion: Fusion) -> Self {
+        self.fusion = fusion;
+        self
+    }
+
+    /// Takes the base's shortlist from `index` (with [`Fusion::Shortlist`] only), which must
+    /// hold the database's base references: built for the same technique (fingerprint), as
+    /// many, of the same length. Its hits are scored again by the base itself.
+    pub fn with_index(mut self, index: &'a dyn RefIndex, path: &std::path::Path) -> Result<Self> {
+        if self.fusion.is_mpf() {
+            return Err(LocalizeError::IndexWithoutShortlist {
+                path: path.to_owned(),
+            });
+        }
+        let name = &self.db.index.base;
+        let record = self
+            .db
+            .record(name)
+            .ok_or_else(|| LocalizeError::Technique {
+                technique: name.clone(),
+                reason: "has no references in the database".into(),
+            })?;
+        vpr_index::check_fingerprint(index, &record.fingerprint, path)?;
+        if (index.n_refs(), index.dim()) != (self.db.index.n_refs, record.dim) {
+            return Err(LocalizeError::IndexShape {
+                path: path.to_owned(),
+                found: [index.n_refs(), index.dim()],
+                expected: [self.db.index.n_refs, record.dim],
+            });
+        }
+        self.index = Some(index);
+        Ok(self)
     }
 
     /// The database.
@@ -197,15 +258,94 @@ impl<'a> Localizer<'a> {
         })
     }
 
-    /// One technique's similarities of `image` to every reference.
-    fn similarities(&self, t: &dyn Technique, name: &str, row: Vec<f32>) -> Result<Array1<f32>> {
+    /// One technique's similarities of a query's `row` to every reference, or to `at`'s only.
+    fn similarities(
+        &self,
+        t: &dyn Technique,
+        name: &str,
+        row: Vec<f32>,
+        at: Option<&[usize]>,
+    ) -> Result<Array1<f32>> {
         let q =
             Array2::from_shape_vec((1, row.len()), row).map_err(|e| LocalizeError::Technique {
                 technique: name.to_owned(),
                 reason: e.to_string(),
             })?;
-        let s = t.similarity(q.view(), self.refs(name)?)?;
+        let refs = self.refs(name)?;
+        let s = match at {
+            None => t.similarity(q.view(), refs)?,
+            Some(at) => t.similarity(q.view(), refs.select(Axis(0), at).view())?,
+        };
         Ok(s.row(0).to_owned())
+    }
+
+    /// The references the other techniques score for a query: every one (`None`) under MPF,
+    /// else the base's shortlist.
+    fn fused_refs(&self, base: &BaseStep) -> Option<Vec<usize>> {
+        match self.fusion {
+            Fusion::Mpf => None,
+            Fusion::Shortlist { k } => Some(match &base.shortlist {
+                Some((refs, _)) => refs.clone(),
+                None => top_k(base.similarities.view(), k),
+            }),
+        }
+    }
+
+    /// The fused top `k` of the base's similarities and `others` (each technique's scores of
+    /// `refs`, or of every reference when `None`), and under shortlist fusion the certificate.
+    fn fuse(
+        &self,
+        base: BaseStep,
+        refs: Option<&[usize]>,
+        others: Vec<Array1<f32>>,
+        k: usize,
+    ) -> Result<(Vec<Match>, Option<bool>)> {
+        let Some(refs) = refs else {
+            let mut rows = vec![base.similarities];
+            rows.extend(others);
+            return Ok((Self::fused_top(&rows, k)?, None));
+        };
+        // The base's scores of the shortlist, and its row's range where it scored every one.
+        let (base_scores, base_range) = match base.shortlist {
+            Some((_, range)) => (base.similarities, range),
+            None => {
+                let (min, max) = base
+                    .similarities
+                    .iter()
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| {
+                        (lo.min(s), hi.max(s))
+                    });
+                let at: Array1<f32> = refs.iter().map(|&r| base.similarities[r]).collect();
+                (at, RowRange::Exact { min, max })
+            }
+        };
+        let mut rows: Vec<ArrayView1<'_, f32>> = vec![base_scores.view()];
+        rows.extend(others.iter().map(|o| o.view()));
+        // The techniques declare no bounds on their scores: the others' ranges are unknown.
+        let mut ranges = vec![base_range];
+        ranges.resize(rows.len(), RowRange::Unknown);
+        let mut fused = Array1::<f32>::zeros(refs.len());
+        let exact_top_k = self.index.is_none_or(|i| i.is_exact());
+        let best = fuse_shortlist(
+            refs,
+            &rows,
+            &ranges,
+            self.db.index.n_refs,
+            exact_top_k,
+            fused.view_mut(),
+        )
+        .map_err(|technique| LocalizeError::NonFinite { technique })?;
+        let mut order: Vec<usize> = (0..refs.len()).collect();
+        order.sort_by(|&a, &b| fused[b].total_cmp(&fused[a]).then(refs[a].cmp(&refs[b])));
+        let top = order
+            .into_iter()
+            .take(k)
+            .map(|i| Match {
+                ref_idx: refs[i],
+                score: fused[i],
+            })
+            .collect();
+        Ok((top, best.map(|b| b.certified)))
     }
 
     /// The fused scores of `rows` and their top `k`.
@@ -244,12 +384,50 @@ impl<'a> Localizer<'a> {
         };
         let shared = self.with_base.iter().copied().zip(rows).collect();
         times.describe_base_ms = lap(clock);
-        let similarities = self.similarities(self.base, &self.db.index.base, base_row)?;
-        let top1 = argmax(similarities.view()).ok_or(LocalizeError::Empty)?;
+        let name = &self.db.index.base;
+        let (similarities, shortlist, top1) = match (self.index, self.fusion) {
+            (Some(index), Fusion::Shortlist { k }) => {
+                let q = ArrayView2::from_shape((1, base_row.len()), &base_row).map_err(|e| {
+                    LocalizeError::Technique {
+                        technique: name.clone(),
+                        reason: e.to_string(),
+                    }
+                })?;
+                let hits = index.search(q, k)?.into_iter().next().unwrap_or_default();
+                let found: Vec<usize> = hits.iter().map(|h| h.ref_idx).collect();
+                // The base scores the shortlist and an even sample of the map: the sample's
+                // lowest score estimates the row's minimum, which normalising over the
+                // shortlist alone would overstate (on essex3in1 with HOG, Recall@1 0.067
+                // instead of 0.186 at K = 50).
+                let n_refs = self.db.index.n_refs;
+                let sample =
+                    (0..RANGE_SAMPLE.min(n_refs)).map(|i| i * n_refs / RANGE_SAMPLE.min(n_refs));
+                let probed: Vec<usize> = found.iter().copied().chain(sample).collect();
+                let exact = self.similarities(self.base, name, base_row, Some(&probed))?;
+                let (min, max) = exact
+                    .iter()
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| {
+                        (lo.min(s), hi.max(s))
+                    });
+                // Best first by the base's own scores, ties to the lower reference.
+                let mut order: Vec<usize> = (0..found.len()).collect();
+                order.sort_by(|&a, &b| exact[b].total_cmp(&exact[a]).then(found[a].cmp(&found[b])));
+                let refs: Vec<usize> = order.iter().map(|&i| found[i]).collect();
+                let scores: Array1<f32> = order.iter().map(|&i| exact[i]).collect();
+                let top1 = *refs.first().ok_or(LocalizeError::Empty)?;
+                (scores, Some((refs, RowRange::Estimated { min, max })), top1)
+            }
+            _ => {
+                let all = self.similarities(self.base, name, base_row, None)?;
+                let top1 = argmax(all.view()).ok_or(LocalizeError::Empty)?;
+                (all, None, top1)
+            }
+        };
         times.match_base_ms = lap(clock);
         Ok(BaseStep {
             features,
             similarities,
+            shortlist,
             top1,
             shared,
         })
@@ -278,10 +456,12 @@ impl<'a> Localizer<'a> {
         )?;
         let chosen = model.choose(model.logits(f.view()).view());
         times.classify_ms = lap(&mut clock);
-        let (top, chosen_name) = self.pair_steps(image, base, chosen, k, &mut times, &mut clock)?;
+        let (top, certified, chosen_name) =
+            self.pair_steps(image, base, chosen, k, &mut times, &mut clock)?;
         Ok(Localization {
             chosen: Some(chosen_name),
             top,
+            certified,
             times,
         })
     }
@@ -295,15 +475,16 @@ impl<'a> Localizer<'a> {
         k: usize,
         times: &mut StepTimes,
         clock: &mut Instant,
-    ) -> Result<(Vec<Match>, String)> {
+    ) -> Result<(Vec<Match>, Option<bool>, String)> {
         let name = &self.db.index.candidates[c];
         let row = self.candidate_row(c, image, &base)?;
         times.describe_others_ms = lap(clock);
-        let sim = self.similarities(self.candidates[c], name, row)?;
+        let refs = self.fused_refs(&base);
+        let sim = self.similarities(self.candidates[c], name, row, refs.as_deref())?;
         times.match_others_ms = lap(clock);
-        let top = Self::fused_top(&[base.similarities, sim], k)?;
+        let (top, certified) = self.fuse(base, refs.as_deref(), vec![sim], k)?;
         times.fuse_ms = lap(clock);
-        Ok((top, name.clone()))
+        Ok((top, certified, name.clone()))
     }
 
     /// A static pair: the base fused with candidate `c` for every query.
@@ -317,10 +498,11 @@ impl<'a> Localizer<'a> {
         let mut times = StepTimes::default();
         let mut clock = Instant::now();
         let base = self.base_step(image, &mut times, &mut clock)?;
-        let (top, name) = self.pair_steps(image, base, c, k, &mut times, &mut clock)?;
+        let (top, certified, name) = self.pair_steps(image, base, c, k, &mut times, &mut clock)?;
         Ok(Localization {
             chosen: Some(name),
             top,
+            certified,
             times,
         })
     }
@@ -344,21 +526,23 @@ impl<'a> Localizer<'a> {
             });
         }
         times.describe_others_ms = lap(&mut clock);
-        let mut sims = vec![base.similarities];
+        let refs = self.fused_refs(&base);
+        let mut sims = Vec::with_capacity(rows.len());
         for ((technique, name), row) in self
             .candidates
             .iter()
             .zip(&self.db.index.candidates)
             .zip(rows)
         {
-            sims.push(self.similarities(*technique, name, row)?);
+            sims.push(self.similarities(*technique, name, row, refs.as_deref())?);
         }
         times.match_others_ms = lap(&mut clock);
-        let top = Self::fused_top(&sims, k)?;
+        let (top, certified) = self.fuse(base, refs.as_deref(), sims, k)?;
         times.fuse_ms = lap(&mut clock);
         Ok(Localization {
             chosen: None,
             top,
+            certified,
             times,
         })
     }

@@ -74,6 +74,7 @@ mod tests {
         let l = |ms: f64| Localization {
             chosen: None,
             top: Vec::new(),
+            certified: None,
             times: StepTimes {
                 describe_base_ms: ms,
                 ..StepTimes::default()

@@ -12,6 +12,7 @@ use vpr_eval::stats::BootstrapSpec;
 use vpr_eval::strategies::{
     DatasetInput, TableOptions, TableTwo, TestQueries, best_pair, table_two,
 };
+use vpr_fusion::shortlist::Fusion;
 use vpr_project::{ArtifactKey, Protocol};
 
 use crate::experiment::{DatasetData, ExperimentRun};
@@ -81,12 +82,14 @@ pub(crate) fn table_options(protocol: Protocol) -> TableOptions {
             first: TestQueries::All,
             gate: true,
             sequence: None,
+            fusion: Fusion::Mpf,
         },
         Protocol::Paper => TableOptions {
             bootstrap: BootstrapSpec::default(),
             first: TestQueries::Curated,
             gate: false,
             sequence: None,
+            fusion: Fusion::Mpf,
         },
     }
 }
@@ -319,6 +322,7 @@ impl ExperimentRun<'_> {
             })
             .collect();
         let mut options = table_options(exp.params.protocol);
+        options.fusion = exp.params.fusion;
         // Checked when the experiment was read; an error here names the parameter again.
         options.sequence = exp
             .params

@@ -264,6 +264,9 @@ impl<'p> ExperimentRun<'p> {
         let exp = &self.experiment;
         let mut params = exp.params.clone();
         params.classifier.seed = seed;
+        // How Table II fuses is applied after the model: experiments that differ only in it
+        // share their models and predictions.
+        params.fusion = vpr_fusion::shortlist::Fusion::Mpf;
         let checksums: Vec<&str> = self
             .datasets
             .iter()

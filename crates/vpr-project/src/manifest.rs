@@ -285,6 +285,11 @@ pub struct ExperimentParams {
     /// none when absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sequence: Option<vpr_sequence::SequenceParams>,
+    /// How Table II's strategies fuse the base with other techniques: `"mpf"` over every
+    /// reference (the default), or `"shortlist:K"` over the base's K best references (see
+    /// `vpr_fusion::shortlist`). Labels and the classifier do not depend on it: they are MPF's.
+    #[serde(default, skip_serializing_if = "vpr_fusion::shortlist::Fusion::is_mpf")]
+    pub fusion: vpr_fusion::shortlist::Fusion,
 }
 
 /// A validated experiment: every dataset and technique it names exists.

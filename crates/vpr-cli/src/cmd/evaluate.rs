@@ -33,6 +33,13 @@ pub fn run(ctx: &Context, args: EvaluateArgs) -> Result<()> {
     let choices = run.load_predictions(&model, &data, &args.exp.experiment)?;
     let others = run.seed_choices(&data, usize::from(args.seeds.seeds), &args.exp.experiment)?;
     let table = run.table(&data, &choices, &others)?;
+    if let Some(stats) = &table.shortlist {
+        // Each pair's and all fused's queries, on every dataset.
+        ctx.say(format!(
+            "{} over every strategy's fusion: {stats}",
+            run.experiment().params.fusion
+        ));
+    }
     let costs = run.costs(&data, &table, &model)?;
     let examples = run.examples(&data, &choices, vpr_pipeline::EXAMPLES_PER_DATASET)?;
     let report = run.report(&data, table, examples);

@@ -124,14 +124,7 @@ pub fn run(ctx: &Context, args: FuseArgs) -> Result<()> {
                 Failure::Source(e) => name(e),
                 Failure::Write(e) => e.into(),
             })?;
-            ctx.say(format!(
-                "{}: the top-1 of {} of {} queries certified exact MPF's ({:.1} %); {} top-1s differ from exact MPF's",
-                args.fusion,
-                stats.certified,
-                stats.n_queries,
-                100.0 * stats.certified as f64 / stats.n_queries.max(1) as f64,
-                stats.moved
-            ));
+            ctx.say(format!("{}: {stats}", args.fusion));
         }
         None => write_fused(&mut sources, &args).map_err(|e| match e {
             Failure::Source(e) => name(e),

@@ -1,5 +1,8 @@
 //! `vpr index build`: the reference database of the online path — every technique's reference
-//! descriptors of one dataset and the experiment's trained model, in one folder.
+//! descriptors of one dataset and the experiment's trained model, in one folder; `vpr index
+//! ann`: an approximate index (usearch's HNSW) of a database's base references, from which
+//! `vpr localize --fusion shortlist:K --ann FILE` takes each query's shortlist; `vpr index
+//! merge`: the shards of `vpr describe` joined into one matrix.
 
 use std::path::PathBuf;
 
@@ -19,6 +22,36 @@ pub enum IndexCommand {
     /// checking that every shard is there and that all were made by one technique (fingerprint
     /// and learned state's checksums) on one side of one dataset.
     Merge(MergeArgs),
+    /// Build an HNSW index (usearch) of a database's base references, for `vpr localize
+    /// --fusion shortlist:K --ann FILE`; it carries the base's fingerprint.
+    Ann(AnnArgs),
+}
+
+/// Arguments of `vpr index ann`.
+#[derive(Debug, Args)]
+pub struct AnnArgs {
+    /// The database (`vpr index build --out`).
+    #[arg(long)]
+    db: PathBuf,
+    /// The index file to write (usearch's format), with its record beside it as `FILE.json`.
+    #[arg(long)]
+    out: PathBuf,
+    /// How descriptors are compared while searching (the shortlist is then scored again by
+    /// the base's own similarity): `cosine` or `dot`.
+    #[arg(long, default_value = "cosine")]
+    metric: vpr_index::Metric,
+    /// How each vector is stored: `f32`, `f16` or `i8` (cosine only).
+    #[arg(long, default_value = "f32")]
+    storage: vpr_index::Quantization,
+    /// Edges per node of the graph.
+    #[arg(long, default_value_t = 32)]
+    connectivity: usize,
+    /// Candidates kept while inserting.
+    #[arg(long, default_value_t = 256)]
+    expansion_add: usize,
+    /// Candidates kept while searching (at least the shortlist's K is searched).
+    #[arg(long, default_value_t = 256)]
+    expansion_search: usize,
 }
 
 /// Arguments of `vpr index merge`.
@@ -50,7 +83,50 @@ pub fn run(ctx: &Context, command: IndexCommand) -> Result<()> {
     match command {
         IndexCommand::Build(args) => build(ctx, args),
         IndexCommand::Merge(args) => merge(ctx, args),
+        IndexCommand::Ann(args) => ann(ctx, args),
     }
+}
+
+#[cfg(feature = "usearch")]
+fn ann(ctx: &Context, args: AnnArgs) -> Result<()> {
+    use vpr_index::usearch::{UsearchIndex, UsearchParams, record_path};
+    let db = vpr_localize::Database::open(&args.db)?;
+    let base = &db.index.base;
+    let (Some(refs), Some(record)) = (db.refs(base), db.record(base)) else {
+        anyhow::bail!(
+            "database {}: no references of its base `{base}`",
+            args.db.display()
+        );
+    };
+    let record_out = record_path(&args.out);
+    let inputs = [args.db.join("index.json")];
+    for out in [&args.out, &record_out] {
+        super::refuse_input_as_output(out, inputs.iter().map(PathBuf::as_path))?;
+    }
+    let params = UsearchParams {
+        metric: args.metric,
+        quantization: args.storage,
+        connectivity: args.connectivity,
+        expansion_add: args.expansion_add,
+        expansion_search: args.expansion_search,
+    };
+    let index = UsearchIndex::build(refs, params, record.fingerprint.clone())?;
+    index.save(&args.out)?;
+    ctx.say(format!(
+        "index {}: {} references of {} ({} values, {:?}), record {}",
+        args.out.display(),
+        refs.nrows(),
+        base,
+        refs.ncols(),
+        params.quantization,
+        record_out.display()
+    ));
+    Ok(())
+}
+
+#[cfg(not(feature = "usearch"))]
+fn ann(_: &Context, _: AnnArgs) -> Result<()> {
+    anyhow::bail!("this vpr was built without feature `usearch`: `vpr index ann` needs it")
 }
 
 fn merge(ctx: &Context, args: MergeArgs) -> Result<()> {

@@ -53,6 +53,16 @@ pub struct LocalizeArgs {
     /// Refuse a database built for another experiment.
     #[arg(long)]
     experiment: Option<String>,
+    /// `mpf` (over every reference) or `shortlist:K`: MPF over the base's K best references,
+    /// the other techniques scoring only those (and no more than K reported); each line then
+    /// says whether the certificate proves its top-1 is MPF's over every reference.
+    #[arg(long, default_value = "mpf")]
+    fusion: vpr_fusion::shortlist::Fusion,
+    /// With `--fusion shortlist:K`: the base's K from this index (`vpr index ann`), scored
+    /// again by the base, instead of the base scoring every reference. Refused if built for
+    /// another technique (fingerprint) or for other references.
+    #[arg(long)]
+    ann: Option<PathBuf>,
 }
 
 /// Query paths, given or streamed from stdin.
@@ -96,7 +106,13 @@ pub fn run(ctx: &Context, args: LocalizeArgs) -> Result<()> {
     for (name, b) in built.iter() {
         techniques.insert(name, b.technique(name)?);
     }
-    let localizer = Localizer::new(&db, |name| techniques.get(name).copied())?;
+    let ann = args.ann.as_deref().map(open_ann).transpose()?;
+    let localizer =
+        Localizer::new(&db, |name| techniques.get(name).copied())?.with_fusion(args.fusion);
+    let localizer = match (&ann, &args.ann) {
+        (Some(index), Some(path)) => localizer.with_index(index.as_ref(), path)?,
+        _ => localizer,
+    };
     let static_pair = db
         .index
         .candidates
@@ -184,6 +200,21 @@ fn refuse_summary_over_inputs(summary: &Path, args: &LocalizeArgs) -> Result<()>
 }
 
 /// The database, refused when it was built for another experiment than `--experiment`.
+/// The approximate index of `--ann`, memory-mapped.
+#[cfg(feature = "usearch")]
+fn open_ann(path: &Path) -> Result<Box<dyn vpr_index::RefIndex>> {
+    use vpr_index::usearch::{Open, UsearchIndex};
+    Ok(Box::new(UsearchIndex::open(path, Open::View)?))
+}
+
+#[cfg(not(feature = "usearch"))]
+fn open_ann(path: &Path) -> Result<Box<dyn vpr_index::RefIndex>> {
+    bail!(
+        "{}: this vpr was built without feature `usearch`, which reads it",
+        path.display()
+    )
+}
+
 fn open_database(args: &LocalizeArgs) -> Result<Database> {
     let index = Database::read_index(&args.db)?;
     if let Some(expected) = &args.experiment
