@@ -593,9 +593,9 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
     assert_eq!(lines.len(), 210);
     assert!(lines.iter().all(|l| l["certified"] == false));
     // A graph of 210 references finds the base's exact top 50, and the base's range estimated
-    // from a sample of the map normalises nearly as its whole row does: most top-1s are the
-    // exact shortlist's (188 of 210 when measured; normalised over the shortlist alone the
-    // base's weight doubles and Recall@1 fell by two thirds), Recall@1 close to its.
+    // from the map's range sample normalises nearly as its whole row does: most top-1s are the
+    // exact shortlist's and Recall@1 is close to its (normalised over the shortlist alone, the
+    // base's weight doubled and Recall@1 fell by two thirds).
     let same = lines
         .iter()
         .zip(&exact_lines)

@@ -1,8 +1,10 @@
 //! Shortlist fusion (`vpr fuse --fusion shortlist:K`) on SPEDTEST with VPR-Bench's stored
 //! outputs, NetVLAD the base: at K = 100 the number of top-1s that differ from exact MPF's is
 //! what an independent numpy reference (`tests/fixtures/shortlist/generate.py`) finds for each
-//! of nine partners; no certified top-1 is among them; a Recall@1 moves by at most the moved
-//! share; and a shortlist of every reference is exact MPF's matrix, byte for byte.
+//! of nine partners; no certified top-1 is among them; both Recall@1s are the reference's, and
+//! none moves by more than 0.005 (the other technique normalised over the shortlist and the
+//! map's range sample of 64; over the shortlist alone CALC's fell by 0.0115); and a shortlist
+//! of every reference is exact MPF's matrix, byte for byte.
 
 use std::fs;
 use std::path::Path;
@@ -83,9 +85,14 @@ fn shortlist_fusion_matches_the_numpy_reference_and_whole_shortlists_are_mpf() {
             recall_at_1(cwd, dataset, "mpf.npy"),
             recall_at_1(cwd, dataset, "short.npy"),
         );
-        // Each moved top-1 changes at most one query's hit.
+        let reference = &expected["recall_at_1"][name];
         assert!(
-            (short - exact).abs() <= said_moved as f64 / n_queries as f64 + 1e-12,
+            (exact - reference["mpf"].as_f64().unwrap()).abs() < 1e-9
+                && (short - reference["shortlist"].as_f64().unwrap()).abs() < 1e-9,
+            "{name}: Recall@1 {exact} → {short}, the reference's {reference}"
+        );
+        assert!(
+            (short - exact).abs() <= 0.005,
             "{name}: Recall@1 {exact} → {short} with {said_moved} moved"
         );
         eprintln!(

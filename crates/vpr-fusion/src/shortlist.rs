@@ -6,9 +6,10 @@
 //! Each technique's scores of the shortlisted references are min–max normalised and summed,
 //! with [`crate::fuse_row_into`]'s arithmetic: over the technique's whole row where that row's
 //! range is known (the exact backend scores every reference for the base, so it knows the
-//! base's), over the shortlist otherwise. A shortlist of every reference so gives the same bits
-//! as fusing everything; the best is the highest fused score, ties to the lower reference
-//! index. (Normalising the base over the shortlist too would stretch the others' weight: on
+//! base's), otherwise over the shortlist and an even sample of [`RANGE_SAMPLE`] references of
+//! the map, which the technique scores besides ([`fuse_shortlist_sampled`]; [`fuse_shortlist`]
+//! takes the shortlist alone). A shortlist of every reference so gives the same bits as fusing
+//! everything; the best is the highest fused score, ties to the lower reference index. (Normalising the base over the shortlist too would stretch the others' weight: on
 //! SPEDTEST with NetVLAD and HOG at K = 100, 34 of 607 top-1s then differ from exact MPF's,
 //! against 13 with the base's own range.)
 //!
@@ -32,6 +33,30 @@
 use ndarray::{ArrayView1, ArrayViewMut1};
 
 use crate::fuse_row_into;
+
+/// References, evenly spaced over the map, whose scores a shortlist fusion adds to the
+/// shortlist's to normalise a technique whose row it does not wholly see
+/// ([`fuse_shortlist_sampled`]). On SPEDTEST with NetVLAD and K = 100 of 607, normalising the
+/// other technique over the shortlist alone changed Recall@1 by up to 0.0115 (CALC); with 64
+/// references more, by at most 0.0049.
+pub const RANGE_SAMPLE: usize = 64;
+
+/// The [`RANGE_SAMPLE`] references (all, on a map no larger) sampled evenly from `n_refs`:
+/// `i · n_refs / RANGE_SAMPLE`, a pure function of the map's size, so runs agree.
+pub fn range_sample(n_refs: usize) -> Vec<usize> {
+    let n = RANGE_SAMPLE.min(n_refs);
+    (0..n).map(|i| i * n_refs / n).collect()
+}
+
+/// The least and greatest of `row`'s scores at `refs` and at `sample`: a sampled range.
+pub fn sampled_range(row: ArrayView1<'_, f32>, refs: &[usize], sample: &[usize]) -> (f32, f32) {
+    refs.iter()
+        .chain(sample)
+        .map(|&r| row[r])
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), s| {
+            (lo.min(s), hi.max(s))
+        })
+}
 
 /// The margin, per technique fused, by which a certified top-1 must beat every other reference:
 /// far above the rounding of a sum of a few normalised f32 scores (each within a few ulps of
@@ -57,15 +82,6 @@ pub enum RowRange {
         lo: f32,
         /// No score is above this.
         hi: f32,
-    },
-    /// An estimate of the row's minimum and maximum (over the shortlist and a sample of other
-    /// references, where an approximate index shortlists the base): the technique is
-    /// normalised by it as by its row's own range, but nothing is certified.
-    Estimated {
-        /// The estimated minimum.
-        min: f32,
-        /// The estimated maximum.
-        max: f32,
     },
     /// Nothing: the row's range could be anything that contains the shortlisted scores.
     Unknown,
@@ -97,13 +113,31 @@ pub fn fuse_shortlist(
     ranges: &[RowRange],
     n_refs: usize,
     exact_top_k: bool,
+    fused: ArrayViewMut1<'_, f32>,
+) -> Result<Option<ShortlistBest>, usize> {
+    fuse_shortlist_sampled(refs, rows, ranges, &[], n_refs, exact_top_k, fused)
+}
+
+/// [`fuse_shortlist`], but a technique whose range is not [`RowRange::Exact`] is normalised by
+/// `sampled[t]` where given: the minimum and maximum of its scores over the shortlist and a
+/// sample of the other references ([`range_sample`]), closer to its whole row's than the
+/// shortlist's alone. The certificate is unchanged: it bounds exact MPF over every row range
+/// `ranges` allow, whichever normalisation picked the best.
+pub fn fuse_shortlist_sampled(
+    refs: &[usize],
+    rows: &[ArrayView1<'_, f32>],
+    ranges: &[RowRange],
+    sampled: &[Option<(f32, f32)>],
+    n_refs: usize,
+    exact_top_k: bool,
     mut fused: ArrayViewMut1<'_, f32>,
 ) -> Result<Option<ShortlistBest>, usize> {
     let over: Vec<Option<(f32, f32)>> = ranges
         .iter()
-        .map(|r| match *r {
-            RowRange::Exact { min, max } | RowRange::Estimated { min, max } => Some((min, max)),
-            RowRange::Bounded { .. } | RowRange::Unknown => None,
+        .enumerate()
+        .map(|(t, r)| match *r {
+            RowRange::Exact { min, max } => Some((min, max)),
+            RowRange::Bounded { .. } | RowRange::Unknown => sampled.get(t).copied().flatten(),
         })
         .collect();
     crate::fuse_row_over_into(rows, &over, fused.view_mut())?;
@@ -111,13 +145,10 @@ pub fn fuse_shortlist(
         return Ok(None);
     };
     // The rule proves nothing of an approximate shortlist (it may miss a better reference
-    // whose base score exceeds the K-th), nor with estimated ranges or ones the shortlisted
-    // scores break.
-    let estimated = ranges
-        .iter()
-        .any(|r| matches!(r, RowRange::Estimated { .. }));
+    // whose base score exceeds the K-th), nor with ranges the shortlisted scores break. It
+    // holds whatever the normalisation that picked the best: it bounds exact MPF's over every
+    // row range `ranges` allow.
     let certified = exact_top_k
-        && !estimated
         && ranges_hold(rows, ranges)
         && (refs.len() >= n_refs || certify(refs, rows, ranges, best));
     Ok(Some(ShortlistBest {
@@ -135,7 +166,7 @@ fn ranges_hold(rows: &[ArrayView1<'_, f32>], ranges: &[RowRange]) -> bool {
             RowRange::Exact { min: lo, max: hi } | RowRange::Bounded { lo, hi } => {
                 row.iter().all(|&s| lo <= s && s <= hi)
             }
-            RowRange::Estimated { .. } | RowRange::Unknown => true,
+            RowRange::Unknown => true,
         })
 }
 
@@ -164,7 +195,7 @@ fn range_interval(t: usize, row: ArrayView1<'_, f32>, range: RowRange) -> (f32, 
         RowRange::Exact { min, max } => (max - min, max - min),
         RowRange::Bounded { lo, .. } if t == 0 => (s_max - s_min, s_max - lo),
         RowRange::Bounded { lo, hi } => (s_max - s_min, hi - lo),
-        RowRange::Estimated { .. } | RowRange::Unknown => (s_max - s_min, f32::INFINITY),
+        RowRange::Unknown => (s_max - s_min, f32::INFINITY),
     }
 }
 
@@ -493,11 +524,17 @@ fn shortlist_row(
         .map(|r| refs.iter().map(|&i| r[i]).collect())
         .collect();
     let views: Vec<ArrayView1<'_, f32>> = picked.iter().map(|r| r.view()).collect();
+    let sample = range_sample(base.len());
+    let sampled: Vec<Option<(f32, f32)>> = rows
+        .iter()
+        .map(|r| Some(sampled_range(*r, &refs, &sample)))
+        .collect();
     let mut fused = ndarray::Array1::zeros(refs.len());
-    let best = fuse_shortlist(
+    let best = fuse_shortlist_sampled(
         &refs,
         &views,
         &all_ranges,
+        &sampled,
         base.len(),
         true,
         fused.view_mut(),
@@ -746,38 +783,6 @@ mod tests {
             let expected = exact_top_k && range == (RowRange::Bounded { lo: -1.0, hi: 1.0 });
             assert_eq!(best.certified, expected, "{range:?} {exact_top_k}");
         }
-    }
-
-    #[test]
-    fn estimated_ranges_normalise_as_exact_ones_and_certify_nothing() {
-        let base = Array1::from(vec![0.9f32, 0.5, 0.2]);
-        let other = Array1::from(vec![1.0f32, 0.0, 0.4]);
-        let refs = [0, 1, 2];
-        let rows = [base.view(), other.view()];
-        let fuse = |ranges: [RowRange; 2]| {
-            let mut fused = Array1::zeros(3);
-            let best = fuse_shortlist(&refs, &rows, &ranges, 3, true, fused.view_mut())
-                .unwrap()
-                .unwrap();
-            (fused, best)
-        };
-        let (exact, best) = fuse([
-            RowRange::Exact { min: 0.0, max: 1.0 },
-            RowRange::Exact {
-                min: -1.0,
-                max: 1.0,
-            },
-        ]);
-        assert!(best.certified);
-        let (estimated, best) = fuse([
-            RowRange::Estimated { min: 0.0, max: 1.0 },
-            RowRange::Estimated {
-                min: -1.0,
-                max: 1.0,
-            },
-        ]);
-        assert_eq!(estimated, exact);
-        assert_eq!((best.ref_idx, best.certified), (0, false));
     }
 
     #[test]

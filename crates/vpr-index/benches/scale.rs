@@ -9,8 +9,8 @@
 //! of the graph's own top 10 and of its top 100 rescored exactly, the fused top-1's agreement
 //! with exact MPF when the shortlist is the graph's top 100 (`vpr_fusion::shortlist`), and
 //! per-query latency at 1 and 2 threads. Sizes come from `VPR_SCALE_REFS` (default 1,000,000)
-//! and `VPR_SCALE_QUERIES` (10,000), the graph's parameters from `VPR_SCALE_CONNECTIVITY` (32),
-//! `VPR_SCALE_EXPANSION_ADD` (256) and `VPR_SCALE_EXPANSION_SEARCH` (256), the configurations
+//! and `VPR_SCALE_QUERIES` (10,000), the graph's parameters from `VPR_SCALE_CONNECTIVITY` (16),
+//! `VPR_SCALE_EXPANSION_ADD` (128) and `VPR_SCALE_EXPANSION_SEARCH` (512), the configurations
 //! from `VPR_SCALE_CONFIGS` (`512-f32,4096-i8`); the table goes to stdout and
 //! `target/scale-bench.json`. The exact pass's products are the `gemm` crate's, on every thread,
 //! as the pipeline's similarity stage computes them.
@@ -23,7 +23,7 @@ use ndarray::{Array1, Array2, ArrayView1};
 use rayon::prelude::*;
 use serde_json::{Value, json};
 use vpr_descriptors::matching::dot_products;
-use vpr_fusion::shortlist::{RowRange, fuse_shortlist};
+use vpr_fusion::shortlist::{RowRange, fuse_shortlist_sampled, range_sample};
 use vpr_index::usearch::{Open, Quantization, UsearchIndex, UsearchParams};
 use vpr_index::{Hit, Metric, RefIndex};
 
@@ -228,9 +228,9 @@ fn params(quantization: Quantization) -> UsearchParams {
     UsearchParams {
         metric: Metric::Cosine,
         quantization,
-        connectivity: number("VPR_SCALE_CONNECTIVITY", 32),
-        expansion_add: number("VPR_SCALE_EXPANSION_ADD", 256),
-        expansion_search: number("VPR_SCALE_EXPANSION_SEARCH", 256),
+        connectivity: number("VPR_SCALE_CONNECTIVITY", 16),
+        expansion_add: number("VPR_SCALE_EXPANSION_ADD", 128),
+        expansion_search: number("VPR_SCALE_EXPANSION_SEARCH", 512),
     }
 }
 
@@ -332,15 +332,29 @@ fn search(map: Map, path: &Path, how: Open, truth: &Path) -> Value {
             .map(|&i| map.reference(20, OTHER_DIM, i).dot(&other_q.row(q)))
             .collect();
         let rows: [ArrayView1<'_, f32>; 2] = [a.view(), b.view()];
-        let ranges = [
-            RowRange::Bounded { lo: -1.0, hi: 1.0 },
-            RowRange::Bounded { lo: -1.0, hi: 1.0 },
+        // As `vpr localize --ann` does: each technique normalised by its scores over the
+        // shortlist and the map's range sample.
+        let sample = range_sample(map.n_refs);
+        let range_of = |stream: u64, dim: usize, query: ArrayView1<'_, f32>, own: &Array1<f32>| {
+            sample
+                .iter()
+                .map(|&i| map.reference(stream, dim, i).dot(&query))
+                .chain(own.iter().copied())
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), s| {
+                    (lo.min(s), hi.max(s))
+                })
+        };
+        let sampled = [
+            Some(range_of(10, map.dim, base_q.row(q), &a)),
+            Some(range_of(20, OTHER_DIM, other_q.row(q), &b)),
         ];
+        let ranges = [RowRange::Unknown, RowRange::Unknown];
         let mut fused = Array1::zeros(sorted.len());
-        let best = fuse_shortlist(
+        let best = fuse_shortlist_sampled(
             &sorted,
             &rows,
             &ranges,
+            &sampled,
             map.n_refs,
             index.is_exact(),
             fused.view_mut(),

@@ -14,7 +14,7 @@ use image::DynamicImage;
 use ndarray::{Array1, Array2, ArrayView1, ArrayView2, Axis};
 use serde::Serialize;
 use vpr_descriptors::{Technique, describe_together, share_a_pass};
-use vpr_fusion::shortlist::{Fusion, RowRange, fuse_shortlist};
+use vpr_fusion::shortlist::{Fusion, RowRange, fuse_shortlist_sampled, range_sample};
 use vpr_fusion::{argmax, fuse_row_into, top_k};
 use vpr_index::RefIndex;
 
@@ -84,10 +84,6 @@ fn lap(start: &mut Instant) -> f64 {
     ms
 }
 
-/// References, evenly spaced over the map, the base scores besides an index's shortlist, to
-/// estimate its row's range.
-const RANGE_SAMPLE: usize = 16;
-
 /// Whether binding compares each technique's fingerprint with the database's.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Fingerprints {
@@ -117,8 +113,9 @@ struct BaseStep {
     /// Its similarities to every reference, or to those of `shortlist`, in its order.
     similarities: Array1<f32>,
     /// The references an index shortlisted, best first by the base's exact scores, and the
-    /// estimate of the base row's range; `None` when the base scored every reference.
-    shortlist: Option<(Vec<usize>, RowRange)>,
+    /// least and greatest of its scores there and at `range_sample`'s references (what it is
+    /// normalised by); `None` when the base scored every reference.
+    shortlist: Option<(Vec<usize>, (f32, f32))>,
     /// Its top-1 reference.
     top1: usize,
     /// Rows of the candidates the base's pass described too, by candidate index.
@@ -291,8 +288,16 @@ impl<'a> Localizer<'a> {
         }
     }
 
+    /// The references a technique scores under shortlist fusion: the shortlist `refs`, then the
+    /// map's range sample (`vpr_fusion::shortlist::range_sample`), whose scores normalise it.
+    fn probed(&self, refs: &[usize]) -> Vec<usize> {
+        let sample = range_sample(self.db.index.n_refs);
+        refs.iter().copied().chain(sample).collect()
+    }
+
     /// The fused top `k` of the base's similarities and `others` (each technique's scores of
-    /// `refs`, or of every reference when `None`), and under shortlist fusion the certificate.
+    /// [`probed`](Self::probed)`(refs)`, or of every reference when `None`), and under
+    /// shortlist fusion the certificate.
     fn fuse(
         &self,
         base: BaseStep,
@@ -306,8 +311,8 @@ impl<'a> Localizer<'a> {
             return Ok((Self::fused_top(&rows, k)?, None));
         };
         // The base's scores of the shortlist, and its row's range where it scored every one.
-        let (base_scores, base_range) = match base.shortlist {
-            Some((_, range)) => (base.similarities, range),
+        let (base_scores, base_range, base_sampled) = match base.shortlist {
+            Some((_, sampled)) => (base.similarities, RowRange::Unknown, Some(sampled)),
             None => {
                 let (min, max) = base
                     .similarities
@@ -316,20 +321,30 @@ impl<'a> Localizer<'a> {
                         (lo.min(s), hi.max(s))
                     });
                 let at: Array1<f32> = refs.iter().map(|&r| base.similarities[r]).collect();
-                (at, RowRange::Exact { min, max })
+                (at, RowRange::Exact { min, max }, None)
             }
         };
         let mut rows: Vec<ArrayView1<'_, f32>> = vec![base_scores.view()];
-        rows.extend(others.iter().map(|o| o.view()));
+        let mut sampled = vec![base_sampled];
+        for o in &others {
+            rows.push(o.slice(ndarray::s![..refs.len()]));
+            let (lo, hi) = o
+                .iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| {
+                    (lo.min(s), hi.max(s))
+                });
+            sampled.push(Some((lo, hi)));
+        }
         // The techniques declare no bounds on their scores: the others' ranges are unknown.
         let mut ranges = vec![base_range];
         ranges.resize(rows.len(), RowRange::Unknown);
         let mut fused = Array1::<f32>::zeros(refs.len());
         let exact_top_k = self.index.is_none_or(|i| i.is_exact());
-        let best = fuse_shortlist(
+        let best = fuse_shortlist_sampled(
             refs,
             &rows,
             &ranges,
+            &sampled,
             self.db.index.n_refs,
             exact_top_k,
             fused.view_mut(),
@@ -399,10 +414,7 @@ impl<'a> Localizer<'a> {
                 // lowest score estimates the row's minimum, which normalising over the
                 // shortlist alone would overstate (on essex3in1 with HOG, Recall@1 0.067
                 // instead of 0.186 at K = 50).
-                let n_refs = self.db.index.n_refs;
-                let sample =
-                    (0..RANGE_SAMPLE.min(n_refs)).map(|i| i * n_refs / RANGE_SAMPLE.min(n_refs));
-                let probed: Vec<usize> = found.iter().copied().chain(sample).collect();
+                let probed = self.probed(&found);
                 let exact = self.similarities(self.base, name, base_row, Some(&probed))?;
                 let (min, max) = exact
                     .iter()
@@ -415,7 +427,7 @@ impl<'a> Localizer<'a> {
                 let refs: Vec<usize> = order.iter().map(|&i| found[i]).collect();
                 let scores: Array1<f32> = order.iter().map(|&i| exact[i]).collect();
                 let top1 = *refs.first().ok_or(LocalizeError::Empty)?;
-                (scores, Some((refs, RowRange::Estimated { min, max })), top1)
+                (scores, Some((refs, (min, max))), top1)
             }
             _ => {
                 let all = self.similarities(self.base, name, base_row, None)?;
@@ -480,7 +492,8 @@ impl<'a> Localizer<'a> {
         let row = self.candidate_row(c, image, &base)?;
         times.describe_others_ms = lap(clock);
         let refs = self.fused_refs(&base);
-        let sim = self.similarities(self.candidates[c], name, row, refs.as_deref())?;
+        let probed = refs.as_deref().map(|r| self.probed(r));
+        let sim = self.similarities(self.candidates[c], name, row, probed.as_deref())?;
         times.match_others_ms = lap(clock);
         let (top, certified) = self.fuse(base, refs.as_deref(), vec![sim], k)?;
         times.fuse_ms = lap(clock);
@@ -527,6 +540,7 @@ impl<'a> Localizer<'a> {
         }
         times.describe_others_ms = lap(&mut clock);
         let refs = self.fused_refs(&base);
+        let probed = refs.as_deref().map(|r| self.probed(r));
         let mut sims = Vec::with_capacity(rows.len());
         for ((technique, name), row) in self
             .candidates
@@ -534,7 +548,7 @@ impl<'a> Localizer<'a> {
             .zip(&self.db.index.candidates)
             .zip(rows)
         {
-            sims.push(self.similarities(*technique, name, row, refs.as_deref())?);
+            sims.push(self.similarities(*technique, name, row, probed.as_deref())?);
         }
         times.match_others_ms = lap(&mut clock);
         let (top, certified) = self.fuse(base, refs.as_deref(), sims, k)?;

@@ -44,13 +44,14 @@ pub struct AnnArgs {
     #[arg(long, default_value = "f32")]
     storage: vpr_index::Quantization,
     /// Edges per node of the graph.
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = 16)]
     connectivity: usize,
     /// Candidates kept while inserting.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = 128)]
     expansion_add: usize,
-    /// Candidates kept while searching (at least the shortlist's K is searched).
-    #[arg(long, default_value_t = 256)]
+    /// Candidates kept while searching (at least the shortlist's K is searched). The defaults
+    /// reached recall@10 0.965 at 100,000 references (docs/benchmarks.md).
+    #[arg(long, default_value_t = 512)]
     expansion_search: usize,
 }
 
