@@ -489,19 +489,53 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
         ];
         String::from_utf8(run_vpr(&args, tmp.path()).stderr).unwrap()
     };
-    // Every pair's and all fused's queries on the three datasets.
-    let fused = (111 + 200 + 210) * 3;
     let said = shortlist(210, "whole");
     assert!(
         fs::read(tmp.path().join("whole/report.json")).unwrap() == report_bytes,
         "a shortlist of every reference changed report.json"
     );
-    assert_eq!(shortlist_counts(&said), (fused, 0), "{said}");
+    assert!(said.contains("covers every reference"), "{said}");
+    // Shorter, the report records the fusion and what it said: every pair's and all fused's
+    // queries on the three datasets, some certified, the fused Recall@1s no longer all MPF's.
     let said = shortlist(20, "short");
     let (certified, moved) = shortlist_counts(&said);
+    let short: serde_json::Value =
+        serde_json::from_slice(&fs::read(tmp.path().join("short/report.json")).unwrap()).unwrap();
+    let recorded = &short["table_two"]["shortlist"];
+    assert_eq!(recorded["fusion"], "shortlist:20");
+    assert_eq!(recorded["n_queries"], (111 + 200 + 210) * 3);
+    assert_eq!(
+        (recorded["certified"].as_u64(), recorded["moved"].as_u64()),
+        (Some(certified as u64), Some(moved as u64))
+    );
+    assert!(certified > 0 && moved > 0, "{said}");
+    assert_ne!(short["table_two"]["tables"], report["table_two"]["tables"]);
+    // Shorter than Table II's Recall@20, refused.
+    let exp = tmp.path().join("nineteen.toml");
+    fs::write(
+        &exp,
+        EXPERIMENT.replace("[classifier]", "fusion = \"shortlist:19\"\n[classifier]"),
+    )
+    .unwrap();
+    let stderr = vpr_tests::fails(
+        &[
+            "--data-root",
+            data_root.to_str().unwrap(),
+            "--artifacts",
+            "artifacts",
+            "evaluate",
+            "--out",
+            "nineteen",
+            "--seeds",
+            "3",
+            "--experiment",
+            exp.to_str().unwrap(),
+        ],
+        tmp.path(),
+    );
     assert!(
-        certified + moved <= fused && certified > 0,
-        "{certified} + {moved}: {said}"
+        stderr.contains("shorter than Table II's Recall@20"),
+        "{stderr}"
     );
 
     // The online path on the unseen dataset gives the offline figures exactly: it describes
@@ -582,11 +616,21 @@ fn every_stage_then_report_cells_recomputed_from_the_artifacts() {
     let (recall, lines) = online_recall(&["--fusion", "shortlist:210"]);
     assert!((recall - cell(2, "ours", 0)).abs() < 1e-12, "{recall}");
     assert!(lines.iter().all(|l| l["certified"] == true));
+    let mpf: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    for (short, mpf) in lines.iter().zip(&mpf) {
+        assert_eq!(short["top"], mpf["top"], "{}", short["query"]);
+    }
     let ann = tmp.path().join("base.usearch");
     run_vpr(
         &["index", "ann", "--db", "db", "--out", ann.to_str().unwrap()],
         tmp.path(),
     );
+    // An approximate shortlist is never certified, even of every reference.
+    let (_, lines) = online_recall(&["--fusion", "shortlist:210", "--ann", ann.to_str().unwrap()]);
+    assert!(lines.iter().all(|l| l["certified"] == false));
     let (exact_recall, exact_lines) = online_recall(&["--fusion", "shortlist:50"]);
     let (recall, lines) =
         online_recall(&["--fusion", "shortlist:50", "--ann", ann.to_str().unwrap()]);

@@ -61,6 +61,17 @@ pub enum EvalError {
     /// An evaluation without candidate techniques.
     #[error("no candidate technique to evaluate")]
     NoCandidates,
+    /// A shortlist shorter than the longest Recall@N Table II reports: references outside it
+    /// are unranked, so Recall@N past K would count them by index.
+    #[error(
+        "fusion shortlist:{k} is shorter than Table II's Recall@{longest}: use a shortlist of at least {longest}"
+    )]
+    ShortShortlist {
+        /// The shortlist's length.
+        k: usize,
+        /// The longest N of Recall@N.
+        longest: usize,
+    },
     /// The classifier's choices do not cover the dataset's queries.
     #[error("dataset {dataset}: {chosen} choices for {n_queries} queries")]
     ChoiceCount {

@@ -456,11 +456,21 @@ pub struct TableTwo {
     /// when the experiment asks for none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sequence: Option<SequenceTable>,
-    /// With a shortlist fusion, how its fused top-1s went on every dataset (see
-    /// [`DatasetOutcomes::shortlist`]). Not part of `report.json`: a shortlist of every
-    /// reference gives MPF's report, byte for byte.
-    #[serde(skip)]
-    pub shortlist: Option<ShortlistStats>,
+    /// With a shortlist shorter than some dataset's references, the fusion and how its fused
+    /// top-1s went on every dataset (see [`DatasetOutcomes::shortlist`]); absent otherwise, so
+    /// that a shortlist of every reference, which is MPF, gives MPF's report byte for byte.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shortlist: Option<ShortlistSummary>,
+}
+
+/// How Table II's shortlist fusion went.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ShortlistSummary {
+    /// The fusion (`shortlist:K`).
+    pub fusion: Fusion,
+    /// Over every pair's and all fused's queries on every dataset.
+    #[serde(flatten)]
+    pub stats: ShortlistStats,
 }
 
 /// Table II's rows with sequence matching on top: each sequential dataset's test queries
@@ -629,6 +639,12 @@ pub fn table_two(
     candidates: &[String],
     options: &TableOptions,
 ) -> Result<TableTwo, EvalError> {
+    let longest = RECALL_AT[RECALL_AT.len() - 1];
+    if let Fusion::Shortlist { k } = options.fusion
+        && k < longest
+    {
+        return Err(EvalError::ShortShortlist { k, longest });
+    }
     let outcomes = inputs
         .iter()
         .map(|input| {
@@ -784,6 +800,17 @@ pub fn table_two(
             n_queries: a.n_queries + b.n_queries,
             certified: a.certified + b.certified,
             moved: a.moved + b.moved,
+        })
+        .filter(|_| {
+            let k = match options.fusion {
+                Fusion::Shortlist { k } => k,
+                Fusion::Mpf => usize::MAX,
+            };
+            inputs.iter().any(|i| k < i.base.ncols())
+        })
+        .map(|stats| ShortlistSummary {
+            fusion: options.fusion,
+            stats,
         });
     Ok(TableTwo {
         recall_at: RECALL_AT.to_vec(),
@@ -1423,15 +1450,29 @@ mod tests {
             .iter()
             .map(|i| i.base.nrows() * (i.candidates.len() + 1))
             .sum();
-        assert_eq!(
-            short.shortlist,
-            Some(ShortlistStats {
-                n_queries: fused,
-                certified: fused,
-                moved: 0
-            })
-        );
-        assert_eq!(table.shortlist, None);
+        // It is MPF: nothing of the shortlist is recorded.
+        assert_eq!((short.shortlist, table.shortlist), (None, None));
+        // Shorter, it is recorded, with every fused query counted; shorter than Recall@20,
+        // refused.
+        let k = n_refs - 1;
+        let shorter = TableOptions {
+            fusion: Fusion::Shortlist { k },
+            ..options.clone()
+        };
+        let summary = table_two(&inputs, &names, &shorter)
+            .unwrap()
+            .shortlist
+            .unwrap();
+        assert_eq!(summary.fusion, Fusion::Shortlist { k });
+        assert_eq!(summary.stats.n_queries, fused);
+        let too_short = TableOptions {
+            fusion: Fusion::Shortlist { k: 19 },
+            ..options.clone()
+        };
+        assert!(matches!(
+            table_two(&inputs, &names, &too_short),
+            Err(EvalError::ShortShortlist { k: 19, longest: 20 })
+        ));
     }
 
     #[test]

@@ -38,7 +38,7 @@ use crate::fuse_row_into;
 /// shortlist's to normalise a technique whose row it does not wholly see
 /// ([`fuse_shortlist_sampled`]). On SPEDTEST with NetVLAD and K = 100 of 607, normalising the
 /// other technique over the shortlist alone changed Recall@1 by up to 0.0115 (CALC); with 64
-/// references more, by at most 0.0049.
+/// references more, by at most 0.0033.
 pub const RANGE_SAMPLE: usize = 64;
 
 /// The [`RANGE_SAMPLE`] references (all, on a map no larger) sampled evenly from `n_refs`:
@@ -132,6 +132,8 @@ pub fn fuse_shortlist_sampled(
     exact_top_k: bool,
     mut fused: ArrayViewMut1<'_, f32>,
 ) -> Result<Option<ShortlistBest>, usize> {
+    // A shortlist of every reference is the whole row: its own extremes normalise it, as MPF's.
+    let sampled = if refs.len() >= n_refs { &[] } else { sampled };
     let over: Vec<Option<(f32, f32)>> = ranges
         .iter()
         .enumerate()
@@ -345,7 +347,7 @@ impl From<Fusion> for String {
 }
 
 /// How a shortlist fusion of every query went.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct ShortlistStats {
     /// Queries fused.
     pub n_queries: usize,
@@ -378,7 +380,8 @@ pub const OUTSIDE: f32 = -1.0;
 /// Shortlist fusion of whole rows, streamed in blocks of `block_rows` queries (`sources[0]` the
 /// base): per query, the base's top `k` as the exact backend finds them (its whole row, whose
 /// minimum and maximum it then knows), the others' scores at those references, and
-/// [`fuse_shortlist`] with `ranges` for the others. `on_block(start, fused, best)` gets each
+/// [`fuse_shortlist_sampled`] with `ranges` for the others, each normalised over the shortlist
+/// and the map's [`range_sample`]. `on_block(start, fused, best)` gets each
 /// block's fused rows ([`OUTSIDE`] off the shortlist) and bests. Since the rows are whole, each
 /// best is also compared with exact MPF's ([`ShortlistStats::moved`]). With `k` at least the
 /// number of references the fused rows are [`crate::fuse_streamed`]'s, bit for bit.
@@ -461,7 +464,7 @@ pub fn fuse_matrices(
     let (rows, cols) = crate::check_sources(&sources)?;
     let ranges = sources[1..]
         .iter_mut()
-        .map(|m| source_bounds(m, rows))
+        .map(|m| source_bounds(m, FUSED_ROWS))
         .collect::<Result<Vec<_>, _>>()?;
     let mut fused = ndarray::Array2::zeros((rows, cols));
     let stats =
@@ -559,6 +562,16 @@ mod tests {
     /// Exact MPF's best of one query and the shortlist's, with its certificate, where the base's
     /// range is known exactly and the others' bounded by `bounds`.
     fn both(rows: &[Array1<f32>], k: usize, bounds: (f32, f32)) -> (usize, ShortlistBest) {
+        both_sampled(rows, k, bounds, &[])
+    }
+
+    /// [`both`], the others normalised over the shortlist and the references `sample`.
+    fn both_sampled(
+        rows: &[Array1<f32>],
+        k: usize,
+        bounds: (f32, f32),
+        sample: &[usize],
+    ) -> (usize, ShortlistBest) {
         let views: Vec<ArrayView1<'_, f32>> = rows.iter().map(|r| r.view()).collect();
         let mut all = Array1::zeros(rows[0].len());
         fuse_row_into(&views, all.view_mut()).unwrap();
@@ -578,11 +591,19 @@ mod tests {
             lo: bounds.0,
             hi: bounds.1,
         }));
+        let sampled: Vec<Option<(f32, f32)>> = if sample.is_empty() {
+            Vec::new()
+        } else {
+            rows.iter()
+                .map(|r| Some(sampled_range(r.view(), &refs, sample)))
+                .collect()
+        };
         let mut fused = Array1::zeros(refs.len());
-        let best = fuse_shortlist(
+        let best = fuse_shortlist_sampled(
             &refs,
             &picked_views,
             &ranges,
+            &sampled,
             base.len(),
             true,
             fused.view_mut(),
@@ -611,6 +632,19 @@ mod tests {
         #[test]
         fn a_certified_best_is_exact_mpfs((rows, k) in rows_strategy()) {
             let (exact, best) = both(&rows, k, (-1.0, 1.0));
+            if best.certified {
+                prop_assert_eq!(best.ref_idx, exact);
+            }
+        }
+
+        /// A certified top-1 is exact MPF's also when the others are normalised over a sample
+        /// of references besides the shortlist (which changes the best, not the proof).
+        #[test]
+        fn a_certified_best_is_exact_mpfs_with_a_sample(
+            (rows, k) in rows_strategy(), every in 1usize..7,
+        ) {
+            let sample: Vec<usize> = (0..rows[0].len()).step_by(every).collect();
+            let (exact, best) = both_sampled(&rows, k, (-1.0, 1.0), &sample);
             if best.certified {
                 prop_assert_eq!(best.ref_idx, exact);
             }

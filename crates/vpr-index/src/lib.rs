@@ -151,6 +151,11 @@ pub trait RefIndex: Send + Sync {
     fn search(&self, queries: ArrayView2<'_, f32>, k: usize) -> Result<Vec<Vec<Hit>>, IndexError>;
 }
 
+/// Where the record of index file `path` lives: `path` with `.json` appended.
+pub fn record_path(path: &std::path::Path) -> PathBuf {
+    vpr_data::atomic::beside(path, ".json")
+}
+
 /// Refuses `index` (read from `path`) unless it was built for the technique of fingerprint
 /// `expected`.
 pub fn check_fingerprint(

@@ -8,7 +8,7 @@
 //! open would cost what memory-mapping saves, and usearch's loader reads what the header
 //! claims (a mapped file truncated while in use faults the process).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use ndarray::ArrayView2;
 use rayon::prelude::*;
@@ -16,8 +16,8 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use usearch::{Index, IndexOptions, MetricKind, ScalarKind};
 
-pub use crate::Quantization;
 use crate::{Hit, IndexError, Metric, RefIndex, check_dim, sort_hits};
+pub use crate::{Quantization, record_path};
 
 /// Unchecked HNSW parameters (0 lets usearch choose).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -118,11 +118,6 @@ fn backend(path: &Path, e: impl std::fmt::Display) -> IndexError {
         path: path.to_owned(),
         reason: e.to_string(),
     }
-}
-
-/// Where the record of index file `path` lives: `path` with `.json` appended.
-pub fn record_path(path: &Path) -> PathBuf {
-    vpr_data::atomic::beside(path, ".json")
 }
 
 impl UsearchIndex {

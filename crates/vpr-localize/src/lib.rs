@@ -83,7 +83,7 @@ pub mod localizer;
 pub mod summary;
 
 pub use database::{Database, Index, Provenance, References};
-pub use localizer::{Localization, Localizer, Match, StepTimes};
+pub use localizer::{Localization, Localizer, Match, StepTimes, index_fingerprint};
 pub use summary::{Summary, summarize};
 
 use std::path::PathBuf;

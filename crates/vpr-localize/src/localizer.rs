@@ -84,6 +84,22 @@ fn lap(start: &mut Instant) -> f64 {
     ms
 }
 
+/// The fingerprint an index of a database's references of one technique carries: the
+/// technique's and the sha256 of the references file it was built from, so that an index of
+/// another map of the same size is refused too.
+pub fn index_fingerprint(record: &crate::database::TechniqueRecord) -> serde_json::Value {
+    serde_json::json!({ "technique": record.fingerprint, "references_sha256": record.sha256 })
+}
+
+/// The least and greatest of `scores`; `None` if one is not finite.
+fn finite_range(scores: ArrayView1<'_, f32>) -> Option<(f32, f32)> {
+    scores
+        .iter()
+        .try_fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| {
+            s.is_finite().then(|| (lo.min(s), hi.max(s)))
+        })
+}
+
 /// Whether binding compares each technique's fingerprint with the database's.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Fingerprints {
@@ -215,8 +231,9 @@ impl<'a> Localizer<'a> {
     }
 
     /// Takes the base's shortlist from `index` (with [`Fusion::Shortlist`] only), which must
-    /// hold the database's base references: built for the same technique (fingerprint), as
-    /// many, of the same length. Its hits are scored again by the base itself.
+    /// hold the database's base references: its fingerprint [`index_fingerprint`]'s (the
+    /// technique's and its references file's sha256), as many, of the same length. Its hits are
+    /// scored again by the base itself.
     pub fn with_index(mut self, index: &'a dyn RefIndex, path: &std::path::Path) -> Result<Self> {
         if self.fusion.is_mpf() {
             return Err(LocalizeError::IndexWithoutShortlist {
@@ -231,7 +248,7 @@ impl<'a> Localizer<'a> {
                 technique: name.clone(),
                 reason: "has no references in the database".into(),
             })?;
-        vpr_index::check_fingerprint(index, &record.fingerprint, path)?;
+        vpr_index::check_fingerprint(index, &index_fingerprint(record), path)?;
         if (index.n_refs(), index.dim()) != (self.db.index.n_refs, record.dim) {
             return Err(LocalizeError::IndexShape {
                 path: path.to_owned(),
@@ -291,8 +308,10 @@ impl<'a> Localizer<'a> {
     /// The references a technique scores under shortlist fusion: the shortlist `refs`, then the
     /// map's range sample (`vpr_fusion::shortlist::range_sample`), whose scores normalise it.
     fn probed(&self, refs: &[usize]) -> Vec<usize> {
+        let listed: std::collections::HashSet<usize> = refs.iter().copied().collect();
         let sample = range_sample(self.db.index.n_refs);
-        refs.iter().copied().chain(sample).collect()
+        let more = sample.into_iter().filter(|r| !listed.contains(r));
+        refs.iter().copied().chain(more).collect()
     }
 
     /// The fused top `k` of the base's similarities and `others` (each technique's scores of
@@ -326,14 +345,11 @@ impl<'a> Localizer<'a> {
         };
         let mut rows: Vec<ArrayView1<'_, f32>> = vec![base_scores.view()];
         let mut sampled = vec![base_sampled];
-        for o in &others {
+        for (t, o) in others.iter().enumerate() {
             rows.push(o.slice(ndarray::s![..refs.len()]));
-            let (lo, hi) = o
-                .iter()
-                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| {
-                    (lo.min(s), hi.max(s))
-                });
-            sampled.push(Some((lo, hi)));
+            sampled.push(Some(
+                finite_range(o.view()).ok_or(LocalizeError::NonFinite { technique: t + 1 })?,
+            ));
         }
         // The techniques declare no bounds on their scores: the others' ranges are unknown.
         let mut ranges = vec![base_range];
@@ -416,11 +432,8 @@ impl<'a> Localizer<'a> {
                 // instead of 0.186 at K = 50).
                 let probed = self.probed(&found);
                 let exact = self.similarities(self.base, name, base_row, Some(&probed))?;
-                let (min, max) = exact
-                    .iter()
-                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| {
-                        (lo.min(s), hi.max(s))
-                    });
+                let (min, max) =
+                    finite_range(exact.view()).ok_or(LocalizeError::NonFinite { technique: 0 })?;
                 // Best first by the base's own scores, ties to the lower reference.
                 let mut order: Vec<usize> = (0..found.len()).collect();
                 order.sort_by(|&a, &b| exact[b].total_cmp(&exact[a]).then(found[a].cmp(&found[b])));

@@ -33,12 +33,17 @@ pub fn run(ctx: &Context, args: EvaluateArgs) -> Result<()> {
     let choices = run.load_predictions(&model, &data, &args.exp.experiment)?;
     let others = run.seed_choices(&data, usize::from(args.seeds.seeds), &args.exp.experiment)?;
     let table = run.table(&data, &choices, &others)?;
-    if let Some(stats) = &table.shortlist {
+    let fusion = run.experiment().params.fusion;
+    match &table.shortlist {
         // Each pair's and all fused's queries, on every dataset.
-        ctx.say(format!(
-            "{} over every strategy's fusion: {stats}",
-            run.experiment().params.fusion
-        ));
+        Some(s) => ctx.say(format!(
+            "{} over every strategy's fusion: {}",
+            s.fusion, s.stats
+        )),
+        None if !fusion.is_mpf() => ctx.say(format!(
+            "{fusion} covers every reference of every dataset: MPF's figures"
+        )),
+        None => {}
     }
     let costs = run.costs(&data, &table, &model)?;
     let examples = run.examples(&data, &choices, vpr_pipeline::EXAMPLES_PER_DATASET)?;

@@ -100,7 +100,10 @@ fn ann(ctx: &Context, args: AnnArgs) -> Result<()> {
         );
     };
     let record_out = record_path(&args.out);
-    let inputs = [args.db.join("index.json")];
+    // Nothing of the database's folder may be replaced.
+    let inputs: Vec<PathBuf> = std::fs::read_dir(&args.db)
+        .map(|entries| entries.filter_map(|e| e.ok().map(|e| e.path())).collect())
+        .unwrap_or_default();
     for out in [&args.out, &record_out] {
         super::refuse_input_as_output(out, inputs.iter().map(PathBuf::as_path))?;
     }
@@ -111,7 +114,7 @@ fn ann(ctx: &Context, args: AnnArgs) -> Result<()> {
         expansion_add: args.expansion_add,
         expansion_search: args.expansion_search,
     };
-    let index = UsearchIndex::build(refs, params, record.fingerprint.clone())?;
+    let index = UsearchIndex::build(refs, params, vpr_localize::index_fingerprint(record))?;
     index.save(&args.out)?;
     ctx.say(format!(
         "index {}: {} references of {} ({} values, {:?}), record {}",

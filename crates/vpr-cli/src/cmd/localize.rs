@@ -191,15 +191,17 @@ fn refuse_summary_over_inputs(summary: &Path, args: &LocalizeArgs) -> Result<()>
     let db_files: Vec<PathBuf> = std::fs::read_dir(&args.db)
         .map(|dir| dir.filter_map(|e| e.ok().map(|e| e.path())).collect())
         .unwrap_or_default();
+    let ann_record = args.ann.as_deref().map(vpr_index::record_path);
     let inputs = args
         .queries
         .iter()
         .chain(&args.ground_truth)
+        .chain(&args.ann)
+        .chain(&ann_record)
         .chain(&db_files);
     super::refuse_input_as_output(summary, inputs.map(|p| p.as_path()))
 }
 
-/// The database, refused when it was built for another experiment than `--experiment`.
 /// The approximate index of `--ann`, memory-mapped.
 #[cfg(feature = "usearch")]
 fn open_ann(path: &Path) -> Result<Box<dyn vpr_index::RefIndex>> {
@@ -215,6 +217,7 @@ fn open_ann(path: &Path) -> Result<Box<dyn vpr_index::RefIndex>> {
     )
 }
 
+/// The database, refused when it was built for another experiment than `--experiment`.
 fn open_database(args: &LocalizeArgs) -> Result<Database> {
     let index = Database::read_index(&args.db)?;
     if let Some(expected) = &args.experiment
