@@ -223,7 +223,7 @@ fn number(var: &str, default: usize) -> usize {
 }
 
 /// The graph's parameters for a storage (the environment's, else the defaults that met the
-/// issue's targets on this map: see docs/benchmarks.md).
+/// issue's targets on this map at 100,000 references, not at a million: docs/benchmarks.md).
 fn params(quantization: Quantization) -> UsearchParams {
     UsearchParams {
         metric: Metric::Cosine,

@@ -50,7 +50,8 @@ pub struct AnnArgs {
     #[arg(long, default_value_t = 128)]
     expansion_add: usize,
     /// Candidates kept while searching (at least the shortlist's K is searched). The defaults
-    /// reached recall@10 0.965 at 100,000 references (docs/benchmarks.md).
+    /// recalled 0.965 of the exact top 10 at 100,000 synthetic references and 0.672 at a
+    /// million (docs/benchmarks.md).
     #[arg(long, default_value_t = 512)]
     expansion_search: usize,
 }
