@@ -1,6 +1,6 @@
 //! Shortlist fusion: multi-process fusion over the base technique's K best references only, the
-//! other techniques scoring just those, with a certificate of when a query's top-1 is the one
-//! fusion over every reference would give.
+//! other techniques scoring just those (and a sample of the map that normalises them), with a
+//! certificate of when a query's top-1 is the one fusion over every reference would give.
 //!
 //! The shortlist is the base's top K, best first, ties to the lower index ([`crate::top_k`]).
 //! Each technique's scores of the shortlisted references are min–max normalised and summed,

@@ -3,10 +3,10 @@
 //! the two) and, for comparison, a static pair and brute-force fusion of every technique.
 //!
 //! Fusion is MPF over every reference, or ([`Localizer::with_fusion`]) over the base's shortlist
-//! of K references (`vpr_fusion::shortlist`): the other techniques then score only those. The
-//! shortlist is the base's exact top K (it scores every reference), or an index's K nearest
-//! ([`Localizer::with_index`], an approximate index such as usearch's HNSW), scored again
-//! exactly by the base, so the base need not score every reference either.
+//! of K references (`vpr_fusion::shortlist`): the other techniques then score only those and a
+//! sample of the map. The shortlist is the base's exact top K (it scores every reference), or
+//! an index's K nearest ([`Localizer::with_index`], an approximate index such as usearch's
+//! HNSW), scored again exactly by the base, so the base need not score every reference either.
 
 use std::time::Instant;
 

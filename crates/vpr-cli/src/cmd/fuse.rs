@@ -39,9 +39,10 @@ pub struct FuseArgs {
     #[arg(long, default_value_t = 512)]
     block: usize,
     /// `mpf` (over every reference), or `shortlist:K`: MPF over the first matrix's K best
-    /// references of each query, the others scoring only those; references outside score -1 in
-    /// the fused matrix. Says how many queries' top-1 a certificate proves is exact MPF's (each
-    /// other matrix bounded by its own range) and how many top-1s differ from exact MPF's.
+    /// references of each query, the others scoring only those and an even sample of 64 (which
+    /// normalises them); references outside score -1 in the fused matrix. Says how many
+    /// queries' top-1 a certificate proves is exact MPF's (each other matrix bounded by its own
+    /// range) and how many top-1s differ from exact MPF's.
     #[arg(long, default_value = "mpf", conflicts_with = "top_k")]
     fusion: vpr_fusion::shortlist::Fusion,
 }

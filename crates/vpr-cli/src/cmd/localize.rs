@@ -54,8 +54,9 @@ pub struct LocalizeArgs {
     #[arg(long)]
     experiment: Option<String>,
     /// `mpf` (over every reference) or `shortlist:K`: MPF over the base's K best references,
-    /// the other techniques scoring only those (and no more than K reported); each line then
-    /// says whether the certificate proves its top-1 is MPF's over every reference.
+    /// the other techniques scoring only those and an even sample of 64 (no more than K
+    /// reported); each line then says whether the certificate proves its top-1 is MPF's over
+    /// every reference.
     #[arg(long, default_value = "mpf")]
     fusion: vpr_fusion::shortlist::Fusion,
     /// With `--fusion shortlist:K`: the base's K from this index (`vpr index ann`), scored
