@@ -144,10 +144,14 @@ class Localizer:
         manifests: Optional[Union[str, "os.PathLike[str]"]] = None,
         artifacts: Optional[Union[str, "os.PathLike[str]"]] = None,
         data_root: Optional[Union[str, "os.PathLike[str]"]] = None,
-    ) -> "Localizer": ...
+        fusion: str = "mpf",
+        ann: Optional[Union[str, "os.PathLike[str]"]] = None,
+    ) -> "Localizer":
+        """`fusion` is `"mpf"` or `"shortlist:K"`, `ann` the base's index `vpr index ann`
+        wrote (with a shortlist only), as `vpr localize --fusion --ann` take them."""
     def localize(self, image: _Image, top: int = 5) -> dict[str, Any]:
         """One query as a line of `vpr localize`: `chosen`, `top` (`ref_idx`, `score`),
-        `times`, and `query` when given a path."""
+        `times`, `certified` under a shortlist, and `query` when given a path."""
 
 def technique_names(manifests: Optional[Union[str, "os.PathLike[str]"]] = None) -> list[str]:
     """The technique entries `Technique.from_manifest` builds (VPR-Bench's precomputed

@@ -28,6 +28,22 @@ fn recall_at_1(cwd: &Path, dataset: &str, matrix: &str) -> f64 {
     report["recall@1"].as_f64().unwrap()
 }
 
+/// `vpr fuse` of NetVLAD and `other` with `fusion` into `out`; what it said on stderr.
+fn fuse(cwd: &Path, other: &str, fusion: &str, out: &str) -> String {
+    let args = [
+        "fuse",
+        "--similarity",
+        "NetVLAD.npy",
+        "--similarity",
+        other,
+        "--out",
+        out,
+        "--fusion",
+        fusion,
+    ];
+    String::from_utf8_lossy(&run_vpr(&args, cwd).stderr).into_owned()
+}
+
 #[test]
 fn shortlist_fusion_matches_the_numpy_reference_and_whole_shortlists_are_mpf() {
     let Some(shared) = shared_dir() else { return };
@@ -59,14 +75,10 @@ fn shortlist_fusion_matches_the_numpy_reference_and_whole_shortlists_are_mpf() {
     import("NetVLAD");
     for (name, moved) in expected["moved"].as_object().unwrap() {
         import(name);
-        let fuse = |fusion: &str, out: &str| {
-            let mut args = vec!["fuse", "--similarity", "NetVLAD.npy", "--similarity"];
-            let other = format!("{name}.npy");
-            args.extend([other.as_str(), "--out", out, "--fusion", fusion]);
-            String::from_utf8_lossy(&run_vpr(&args, cwd).stderr).into_owned()
-        };
-        fuse("mpf", "mpf.npy");
-        let (certified, said_moved) = shortlist_counts(&fuse("shortlist:100", "short.npy"));
+        let other = format!("{name}.npy");
+        fuse(cwd, &other, "mpf", "mpf.npy");
+        let (certified, said_moved) =
+            shortlist_counts(&fuse(cwd, &other, "shortlist:100", "short.npy"));
         assert_eq!(
             said_moved as u64,
             moved.as_u64().unwrap(),
@@ -101,36 +113,18 @@ fn shortlist_fusion_matches_the_numpy_reference_and_whole_shortlists_are_mpf() {
         );
     }
     // K = every reference: exact MPF's bytes, every top-1 certified.
-    let said = String::from_utf8_lossy(
-        &run_vpr(
-            &[
-                "fuse",
-                "--similarity",
-                "NetVLAD.npy",
-                "--similarity",
-                "HOG.npy",
-                "--out",
-                "all.npy",
-                "--fusion",
-                "shortlist:607",
-            ],
-            cwd,
-        )
-        .stderr,
-    )
-    .into_owned();
+    let said = fuse(cwd, "HOG.npy", "shortlist:607", "all.npy");
     assert_eq!(shortlist_counts(&said), (n_queries, 0), "{said}");
-    run_vpr(
-        &[
-            "fuse",
-            "--similarity",
-            "NetVLAD.npy",
-            "--similarity",
-            "HOG.npy",
-            "--out",
-            "mpf.npy",
-        ],
-        cwd,
-    );
+    // The default fusion, without `--fusion`.
+    let args = [
+        "fuse",
+        "--similarity",
+        "NetVLAD.npy",
+        "--similarity",
+        "HOG.npy",
+        "--out",
+        "mpf.npy",
+    ];
+    run_vpr(&args, cwd);
     assert!(fs::read(cwd.join("all.npy")).unwrap() == fs::read(cwd.join("mpf.npy")).unwrap());
 }

@@ -95,6 +95,14 @@ fn localize_os(e: &vpr_localize::LocalizeError) -> Option<io::ErrorKind> {
     }
 }
 
+/// [`data_os`] of an index's errors.
+fn index_os(e: &vpr_index::IndexError) -> Option<io::ErrorKind> {
+    match e {
+        vpr_index::IndexError::Data(d) => data_os(d),
+        _ => None,
+    }
+}
+
 /// [`data_os`] of the pipeline's errors, wherever in them a file failed.
 fn pipeline_os(e: &vpr_pipeline::PipelineError) -> Option<io::ErrorKind> {
     use vpr_pipeline::PipelineError as P;
@@ -124,6 +132,7 @@ from_library! {
     vpr_data::DataError => data_os,
     vpr_project::ProjectError => project_os,
     vpr_localize::LocalizeError => localize_os,
+    vpr_index::IndexError => index_os,
     vpr_pipeline::PipelineError => pipeline_os,
     vpr_descriptors::DescriptorError => |_| None,
     vpr_classifier::ClassifierError => |_| None,

@@ -1,5 +1,6 @@
 //! The online path: `Database.open(path)` of a database `vpr index build` wrote, and
-//! `Localizer(db).localize(image)`, one query as `vpr localize` prints it.
+//! `Localizer(db).localize(image)`, one query as `vpr localize` prints it (with its `fusion`
+//! and `ann` as `--fusion` and `--ann`).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -7,6 +8,8 @@ use std::sync::Arc;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use vpr_descriptors::Technique;
+use vpr_fusion::shortlist::Fusion;
+use vpr_index::usearch::{Open, UsearchIndex};
 use vpr_localize::{Database, Localizer};
 use vpr_pipeline::{Pipeline, Techniques};
 use vpr_project::ArtifactStore;
@@ -82,6 +85,10 @@ impl PyDatabase {
 pub struct PyLocalizer {
     db: Arc<Database>,
     techniques: Techniques,
+    /// How the chosen technique is fused with the base.
+    fusion: Fusion,
+    /// The base's HNSW index (`vpr index ann`), memory-mapped, and its path.
+    ann: Option<(UsearchIndex, PathBuf)>,
 }
 
 /// `given`, else the environment variable `var`, else `default`: how `vpr` finds its folders.
@@ -110,14 +117,24 @@ impl PyLocalizer {
     fn bound(&self) -> Result<Localizer<'_>> {
         let techniques = self.resolved()?;
         let lookup = |name: &str| find(&techniques, name);
-        Ok(Localizer::new_checked_before(&self.db, lookup)?)
+        self.with_options(Localizer::new_checked_before(&self.db, lookup)?)
     }
 
-    /// Checks every technique against the database: names, descriptor lengths, fingerprints.
+    /// Checks every technique against the database (names, descriptor lengths, fingerprints)
+    /// and the index against the fusion and the database's base.
     fn check(&self) -> Result<()> {
         let techniques = self.resolved()?;
-        Localizer::new(&self.db, |name| find(&techniques, name))?;
+        self.with_options(Localizer::new(&self.db, |name| find(&techniques, name))?)?;
         Ok(())
+    }
+
+    /// `localizer` with this one's fusion and index.
+    fn with_options<'a>(&'a self, localizer: Localizer<'a>) -> Result<Localizer<'a>> {
+        let localizer = localizer.with_fusion(self.fusion);
+        Ok(match &self.ann {
+            Some((index, path)) => localizer.with_index(index, path)?,
+            None => localizer,
+        })
     }
 }
 
@@ -132,16 +149,22 @@ impl PyLocalizer {
     /// else the built-in entries), as `vpr localize` does. A technique that learned from the
     /// experiment's training split finds its learned state in the artifact store (`artifacts`,
     /// else `$VPR_ARTIFACTS`, else `./artifacts`), or learns it again from the datasets
-    /// (`data_root`, else `$VPR_DATA_ROOT`, else `./data`).
+    /// (`data_root`, else `$VPR_DATA_ROOT`, else `./data`). `fusion` is `"mpf"` (every
+    /// reference) or `"shortlist:K"` (the chosen technique scores the base's K best only), and
+    /// `ann` the base's HNSW index `vpr index ann` wrote, memory-mapped, for the shortlist, as
+    /// `vpr localize --fusion --ann` take them.
     #[new]
-    #[pyo3(signature = (db, *, manifests = None, artifacts = None, data_root = None))]
+    #[pyo3(signature = (db, *, manifests = None, artifacts = None, data_root = None, fusion = "mpf", ann = None))]
     fn new(
         py: Python<'_>,
         db: &PyDatabase,
         manifests: Option<PathBuf>,
         artifacts: Option<PathBuf>,
         data_root: Option<PathBuf>,
+        fusion: &str,
+        ann: Option<PathBuf>,
     ) -> PyResult<Self> {
+        let fusion: Fusion = fusion.parse().map_err(Error::from)?;
         let manifests = crate::manifests::read(manifests.as_deref())?;
         let store = ArtifactStore::new(folder(artifacts, "VPR_ARTIFACTS", "artifacts"));
         let pipeline = Pipeline::new(
@@ -152,8 +175,17 @@ impl PyLocalizer {
         let db = Arc::clone(&db.db);
         // Building and binding load the networks and may learn: without the GIL.
         let localizer = py.detach(|| -> Result<PyLocalizer> {
+            let ann = match ann {
+                Some(path) => Some((UsearchIndex::open(&path, Open::View)?, path)),
+                None => None,
+            };
             let techniques = pipeline.database_techniques(&db, &manifests)?;
-            let localizer = PyLocalizer { db, techniques };
+            let localizer = PyLocalizer {
+                db,
+                techniques,
+                fusion,
+                ann,
+            };
             // Every technique is checked against the database once, here.
             localizer.check()?;
             Ok(localizer)

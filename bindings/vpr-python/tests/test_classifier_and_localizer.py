@@ -94,6 +94,34 @@ def test_localize_equals_vpr_localize(trained: Trained, datasets: Path, repo: Pa
     assert "query" not in got and as_f32(got["top"]) == as_f32(json.loads(lines[0])["top"])
 
 
+def test_shortlist_and_ann_equal_vpr_localize_s(trained: Trained, datasets: Path, repo: Path) -> None:
+    db = vt.Database.open(trained.db)
+    ann = trained.db.parent / "base.usearch"
+    if not ann.exists():
+        trained.vpr("index", "ann", "--db", str(trained.db), "--out", str(ann))
+    queries = vt.Dataset(datasets / "corridor").queries[:5]
+    common = {"artifacts": trained.artifacts, "manifests": repo / "data-manifests"}
+    for options, flags in [
+        ({"fusion": "shortlist:20"}, ["--fusion", "shortlist:20"]),
+        ({"fusion": "shortlist:20", "ann": ann}, ["--fusion", "shortlist:20", "--ann", str(ann)]),
+    ]:
+        localizer = vt.Localizer(db, **common, **options)
+        lines = trained.vpr("localize", "--db", str(trained.db), "--top", "3", *flags, *queries)
+        for path, line in zip(queries, lines.splitlines(), strict=True):
+            expected, got = json.loads(line), localizer.localize(path, top=3)
+            assert got["chosen"] == expected["chosen"] and got["certified"] == expected["certified"]
+            as_f32 = lambda top: [(m["ref_idx"], np.float32(m["score"])) for m in top]  # noqa: E731
+            assert as_f32(got["top"]) == as_f32(expected["top"]), options
+        # An approximate shortlist is never certified.
+        assert "ann" not in options or not got["certified"]
+    with pytest.raises(ValueError, match="shortlist:0"):
+        vt.Localizer(db, **common, fusion="shortlist:0")
+    with pytest.raises(ValueError, match=str(ann)):
+        vt.Localizer(db, **common, ann=ann)
+    with pytest.raises(FileNotFoundError, match="missing.usearch"):
+        vt.Localizer(db, **common, fusion="shortlist:20", ann=ann.parent / "missing.usearch")
+
+
 def test_bad_files_raise_the_library_s_errors(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="missing.safetensors"):
         vt.Classifier.load(tmp_path / "missing.safetensors")

@@ -5,13 +5,16 @@
 //! (d = 512 stored f32, d = 4,096 stored i8), child processes of itself, one per step, each
 //! reporting its own peak RSS (`VmHWM`): `exact` (every reference scored for every query: the
 //! exact top 100 and exact MPF's top-1 with a second, 64-value technique), `build` (the graph,
-//! saved), then `search` once with the index loaded and once memory-mapped (`view()`): recall@10
-//! of the graph's own top 10 and of its top 100 rescored exactly, the fused top-1's agreement
-//! with exact MPF when the shortlist is the graph's top 100 (`vpr_fusion::shortlist`), and
-//! per-query latency at 1 and 2 threads. Sizes come from `VPR_SCALE_REFS` (default 1,000,000)
-//! and `VPR_SCALE_QUERIES` (10,000), the graph's parameters from `VPR_SCALE_CONNECTIVITY` (16),
-//! `VPR_SCALE_EXPANSION_ADD` (128) and `VPR_SCALE_EXPANSION_SEARCH` (512), the configurations
-//! from `VPR_SCALE_CONFIGS` (`512-f32,4096-i8`); the table goes to stdout and
+//! saved), then `search` with the index loaded, once per search expansion, and once
+//! memory-mapped (`view()`) at the first: recall@10 of the graph's own top 10 and of its top 100
+//! rescored exactly, the fused top-1's agreement with exact MPF when the shortlist is the
+//! graph's top 100 (`vpr_fusion::shortlist`), and per-query latency at 1 and 2 threads. Sizes
+//! come from `VPR_SCALE_REFS` (default 1,000,000) and `VPR_SCALE_QUERIES` (10,000), a query's
+//! noise (a random direction, its length relative to the unit reference's) from
+//! `VPR_SCALE_QUERY_NOISE` (1.0: cosine 0.71 with its reference), the graph's parameters from
+//! `VPR_SCALE_CONNECTIVITY` (16), `VPR_SCALE_EXPANSION_ADD` (128) and
+//! `VPR_SCALE_EXPANSION_SEARCH` (512, or a list such as `512,1024`), the configurations from
+//! `VPR_SCALE_CONFIGS` (`512-f32,4096-i8`); the table goes to stdout and
 //! `target/scale-bench.json`. The exact pass's products are the `gemm` crate's, on every thread,
 //! as the pipeline's similarity stage computes them.
 
@@ -40,6 +43,8 @@ struct Map {
     n_refs: usize,
     n_queries: usize,
     dim: usize,
+    /// The query noise's length relative to its reference's.
+    query_noise: f32,
 }
 
 /// splitmix64 of `x`: any row's values are a pure function of its index, so no step keeps the
@@ -79,12 +84,13 @@ impl Map {
         (mix(q as u64 ^ 0xABCD) % self.n_refs as u64) as usize
     }
 
-    /// Query `q` of the technique: its reference plus noise, unit length.
+    /// Query `q` of the technique: its (unit) reference plus a random direction of length
+    /// `query_noise`, unit length, so its cosine with its reference is
+    /// 1 / sqrt(1 + query_noise²) at every `dim`.
     fn query(&self, stream: u64, dim: usize, q: usize) -> Array1<f32> {
         let r = self.reference(stream, dim, self.truth(q));
-        unit(Array1::from_shape_fn(dim, |j| {
-            r[j] + 0.25 * noise(stream + 2, q, j)
-        }))
+        let n = unit(Array1::from_shape_fn(dim, |j| noise(stream + 2, q, j)));
+        unit(&r + &(n * self.query_noise))
     }
 
     /// Rows `range` of the references (`stream` 10 the base, 20 the other).
@@ -150,14 +156,7 @@ fn exact(map: Map, out: &Path) -> Value {
         .map(|s| s..(s + REF_BLOCK).min(map.n_refs))
         .collect();
     for block in &blocks {
-        let (b, o) = (
-            map.refs(10, map.dim, block.clone()),
-            map.refs(20, OTHER_DIM, block.clone()),
-        );
-        let (sb, so) = (
-            dot_products(base_q.view(), b.view()),
-            dot_products(other_q.view(), o.view()),
-        );
+        let (sb, so) = block_products(map, [&base_q, &other_q], block.clone());
         top.par_iter_mut()
             .zip(ranges.par_iter_mut())
             .enumerate()
@@ -177,14 +176,7 @@ fn exact(map: Map, out: &Path) -> Value {
     }
     let mut fused_best = vec![(f32::NEG_INFINITY, 0usize); n];
     for block in &blocks {
-        let (b, o) = (
-            map.refs(10, map.dim, block.clone()),
-            map.refs(20, OTHER_DIM, block.clone()),
-        );
-        let (sb, so) = (
-            dot_products(base_q.view(), b.view()),
-            dot_products(other_q.view(), o.view()),
-        );
+        let (sb, so) = block_products(map, [&base_q, &other_q], block.clone());
         fused_best.par_iter_mut().enumerate().for_each(|(q, best)| {
             let r = ranges[q];
             let (ia, ib) = (1.0 / (r[1] - r[0]), 1.0 / (r[3] - r[2]));
@@ -202,6 +194,24 @@ fn exact(map: Map, out: &Path) -> Value {
     });
     std::fs::write(out, serde_json::to_vec(&truth).unwrap()).unwrap();
     json!({ "exact_seconds": started.elapsed().as_secs_f64(), "exact_peak_rss_mib": peak_rss_mib() })
+}
+
+/// Every query's scores against references `block`, the base's and the other technique's,
+/// the block's rows regenerated (each pass of [`exact`] regenerates them rather than keep the
+/// map).
+fn block_products(
+    map: Map,
+    [base_q, other_q]: [&Array2<f32>; 2],
+    block: std::ops::Range<usize>,
+) -> (Array2<f32>, Array2<f32>) {
+    let (b, o) = (
+        map.refs(10, map.dim, block.clone()),
+        map.refs(20, OTHER_DIM, block),
+    );
+    (
+        dot_products(base_q.view(), b.view()),
+        dot_products(other_q.view(), o.view()),
+    )
 }
 
 /// Keeps the best `k` hits, best first, ties to the lower index.
@@ -222,15 +232,34 @@ fn number(var: &str, default: usize) -> usize {
         .unwrap_or(default)
 }
 
-/// The graph's parameters for a storage (the environment's, else the defaults that met the
-/// issue's targets on this map at 100,000 references, not at a million: docs/benchmarks.md).
+/// The search expansions to measure, from `VPR_SCALE_EXPANSION_SEARCH` (a comma-separated
+/// list; each is one search step over the same graph), else 512.
+fn search_expansions() -> Vec<usize> {
+    std::env::var("VPR_SCALE_EXPANSION_SEARCH")
+        .ok()
+        .map(|v| v.split(',').filter_map(|e| e.trim().parse().ok()).collect())
+        .filter(|e: &Vec<usize>| !e.is_empty())
+        .unwrap_or_else(|| vec![512])
+}
+
+/// The query noise's relative length, from `VPR_SCALE_QUERY_NOISE`, else 1 (a query's cosine
+/// with its reference 0.71, with its reference's cluster 0.35).
+fn query_noise() -> f32 {
+    std::env::var("VPR_SCALE_QUERY_NOISE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1.0)
+}
+
+/// The graph's parameters for a storage (the environment's, else the defaults of
+/// `vpr index ann`: docs/benchmarks.md).
 fn params(quantization: Quantization) -> UsearchParams {
     UsearchParams {
         metric: Metric::Cosine,
         quantization,
         connectivity: number("VPR_SCALE_CONNECTIVITY", 16),
         expansion_add: number("VPR_SCALE_EXPANSION_ADD", 128),
-        expansion_search: number("VPR_SCALE_EXPANSION_SEARCH", 512),
+        expansion_search: search_expansions()[0],
     }
 }
 
@@ -284,10 +313,10 @@ fn latencies(index: &UsearchIndex, queries: &Array2<f32>, threads: usize) -> Val
 }
 
 /// Searches the saved graph (loaded or viewed): recall, fused agreement, latency, peak RSS.
-fn search(map: Map, path: &Path, how: Open, truth: &Path) -> Value {
+fn search(map: Map, path: &Path, how: Open, truth: &Path, expansion: usize) -> Value {
     let truth: Value = serde_json::from_slice(&std::fs::read(truth).unwrap()).unwrap();
     let index = UsearchIndex::open(path, how).unwrap();
-    index.set_expansion_search(params(Quantization::F32).expansion_search);
+    index.set_expansion_search(expansion);
     let (base_q, other_q) = (map.queries(10, map.dim), map.queries(20, OTHER_DIM));
     let hits = index.search(base_q.view(), K).unwrap();
     let exact_top = |q: usize| -> Vec<usize> {
@@ -366,6 +395,7 @@ fn search(map: Map, path: &Path, how: Open, truth: &Path) -> Value {
     }
     let n = map.n_queries as f64;
     json!({
+        "expansion_search": expansion,
         "recall_at_10": raw as f64 / (10.0 * n),
         "recall_at_10_of_100_rescored": rescored_found as f64 / (10.0 * n),
         "fused_top1_agreement": agree as f64 / n,
@@ -399,6 +429,7 @@ fn main() {
             n_refs: a[1].parse().unwrap(),
             n_queries: a[2].parse().unwrap(),
             dim: a[3].parse().unwrap(),
+            query_noise: a[7].parse().unwrap(),
         };
         let quantization = if a[4] == "i8" {
             Quantization::I8
@@ -406,11 +437,12 @@ fn main() {
             Quantization::F32
         };
         let (path, truth) = (PathBuf::from(&a[5]), PathBuf::from(&a[6]));
+        let expansion = a[8].parse().unwrap();
         let report = match a[0].as_str() {
             "exact" => exact(map, &truth),
             "build" => build(map, quantization, &path),
-            "load" => search(map, &path, Open::Load, &truth),
-            _ => search(map, &path, Open::View, &truth),
+            "load" => search(map, &path, Open::Load, &truth, expansion),
+            _ => search(map, &path, Open::View, &truth, expansion),
         };
         println!("{report}");
         return;
@@ -421,6 +453,7 @@ fn main() {
         number("VPR_SCALE_QUERIES", 10_000),
     );
     let dir = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).unwrap();
+    let (noise, expansions) = (query_noise(), search_expansions());
     let mut all = Vec::new();
     let configs = std::env::var("VPR_SCALE_CONFIGS").unwrap_or_else(|_| "512-f32,4096-i8".into());
     for config in configs.split(',') {
@@ -430,7 +463,7 @@ fn main() {
         let dim: usize = dim.parse().expect("a dimension");
         let path = dir.path().join(format!("{dim}.usearch"));
         let truth = dir.path().join(format!("{dim}.truth.json"));
-        let step = |name: &str| {
+        let step = |name: &str, expansion: usize| {
             let a = [
                 name,
                 &n_refs.to_string(),
@@ -439,17 +472,25 @@ fn main() {
                 quantization,
                 path.to_str().unwrap(),
                 truth.to_str().unwrap(),
+                &noise.to_string(),
+                &expansion.to_string(),
             ]
             .map(String::from);
-            eprintln!("scale bench: d = {dim} {quantization}, {name}");
+            eprintln!(
+                "scale bench: d = {dim} {quantization}, {name} (search expansion {expansion})"
+            );
             child(&a)
         };
         let p = params(Quantization::F32);
+        let (exact, build) = (
+            step("exact", p.expansion_search),
+            step("build", p.expansion_search),
+        );
+        let load: Vec<Value> = expansions.iter().map(|&e| step("load", e)).collect();
         let report = json!({
             "refs": n_refs, "queries": n_queries, "dim": dim, "storage": quantization,
-            "connectivity": p.connectivity, "expansion_add": p.expansion_add,
-            "expansion_search": p.expansion_search,
-            "exact": step("exact"), "build": step("build"), "load": step("load"), "view": step("view"),
+            "query_noise": noise, "connectivity": p.connectivity, "expansion_add": p.expansion_add,
+            "exact": exact, "build": build, "load": load, "view": step("view", p.expansion_search),
         });
         println!("{}", serde_json::to_string_pretty(&report).unwrap());
         all.push(report);
