@@ -50,8 +50,8 @@ pub struct AnnArgs {
     #[arg(long, default_value_t = 128)]
     expansion_add: usize,
     /// Candidates kept while searching (at least the shortlist's K is searched). The defaults
-    /// recalled 0.965 of the exact top 10 at 100,000 synthetic references and 0.672 at a
-    /// million (docs/benchmarks.md).
+    /// recalled 0.986 of the exact top 10 at a million synthetic references, 0.672 where the
+    /// queries lie far from every reference (docs/benchmarks.md).
     #[arg(long, default_value_t = 512)]
     expansion_search: usize,
 }
