@@ -15,7 +15,10 @@
 //! `VPR_SCALE_CONNECTIVITY` (16), `VPR_SCALE_EXPANSION_ADD` (128) and
 //! `VPR_SCALE_EXPANSION_SEARCH` (512, or a list such as `512,1024`), the configurations from
 //! `VPR_SCALE_CONFIGS` (`512-f32,4096-i8`); the table goes to stdout and
-//! `target/scale-bench.json`. The exact pass's products are the `gemm` crate's, on every thread,
+//! `target/scale-bench.json`. With `VPR_SCALE_DIR` set, that folder keeps each configuration's
+//! graph, truth and step reports (`4096-i8.build.json`, …) and a rerun skips every step whose
+//! report is there, while the build saves a checkpoint every 65,536 references and resumes from
+//! it: a million references at d = 4,096 take longer than one sitting. The exact pass's products are the `gemm` crate's, on every thread,
 //! as the pipeline's similarity stage computes them.
 
 use std::path::{Path, PathBuf};
@@ -24,6 +27,7 @@ use std::time::Instant;
 
 use ndarray::{Array1, Array2, ArrayView1};
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 use vpr_descriptors::matching::dot_products;
 use vpr_fusion::shortlist::{RowRange, fuse_shortlist_sampled, range_sample};
@@ -131,8 +135,10 @@ fn peak_rss_mib() -> f64 {
         .map_or(f64::NAN, |kib| kib / 1024.0)
 }
 
-/// References scored at a time by the exact pass.
+/// References scored at a time by the exact pass, and generated at a time by the build.
 const REF_BLOCK: usize = 8192;
+/// References added between a kept build's checkpoints (about ten minutes at d = 4,096 here).
+const CHECKPOINT: usize = 8 * REF_BLOCK;
 
 /// The exact pass: every query against every reference, a block of references at a time, in
 /// two passes (MPF needs each row's range before it can rank). Writes the exact top `K` of the
@@ -263,30 +269,94 @@ fn params(quantization: Quantization) -> UsearchParams {
     }
 }
 
-/// Builds the graph, inserting references generated a block at a time, and saves it.
-fn build(map: Map, quantization: Quantization, path: &Path) -> Value {
-    let started = Instant::now();
+/// Where a build stands between processes: the references added so far, the seconds their
+/// adding took (saves not counted), how many processes have worked on it, and the checkpoint
+/// holding them.
+#[derive(Serialize, Deserialize)]
+struct Progress {
+    refs: usize,
+    seconds: f64,
+    processes: usize,
+    checkpoint: PathBuf,
+}
+
+/// Builds the graph, inserting references generated a block at a time, and saves it. With
+/// `checkpoint` > 0 the graph is saved after every `checkpoint` references (beside `path`, with a
+/// progress file naming it) and a build killed part-way resumes from its last checkpoint: a
+/// million references at d = 4,096 take longer than one sitting.
+fn build(map: Map, quantization: Quantization, path: &Path, checkpoint: usize) -> Value {
+    let progress_path = path.with_extension("progress.json");
+    let progress: Option<Progress> = std::fs::read(&progress_path)
+        .ok()
+        .map(|b| serde_json::from_slice(&b).expect("a build's progress file"));
+    let (index, mut progress) = match progress {
+        Some(p) => {
+            let index = UsearchIndex::open(&p.checkpoint, Open::Load).unwrap();
+            assert_eq!(index.n_refs(), p.refs, "{}", p.checkpoint.display());
+            index.reserve(map.n_refs).unwrap();
+            let processes = p.processes + 1;
+            (index, Progress { processes, ..p })
+        }
+        None => {
+            let fingerprint = json!({"synthetic": map.dim});
+            let index =
+                UsearchIndex::with_capacity(map.n_refs, map.dim, params(quantization), fingerprint);
+            let checkpoint = PathBuf::new();
+            let start = Progress {
+                refs: 0,
+                seconds: 0.0,
+                processes: 1,
+                checkpoint,
+            };
+            (index.unwrap(), start)
+        }
+    };
+    let mut save_seconds = 0.0;
+    let mut since = 0;
     // usearch takes its vectors one by one; the rows are generated in blocks and dropped.
-    let first = map.refs(10, map.dim, 0..map.n_refs.min(REF_BLOCK));
-    let index = UsearchIndex::with_capacity(
-        map.n_refs,
-        map.dim,
-        params(quantization),
-        json!({"synthetic": map.dim}),
-    )
-    .unwrap();
-    index.add_rows(0, first.view()).unwrap();
-    for start in (REF_BLOCK..map.n_refs).step_by(REF_BLOCK) {
-        let rows = map.refs(10, map.dim, start..(start + REF_BLOCK).min(map.n_refs));
-        index.add_rows(start, rows.view()).unwrap();
+    for start in (progress.refs..map.n_refs).step_by(REF_BLOCK) {
+        let started = Instant::now();
+        let end = (start + REF_BLOCK).min(map.n_refs);
+        index
+            .add_rows(start, map.refs(10, map.dim, start..end).view())
+            .unwrap();
+        progress.seconds += started.elapsed().as_secs_f64();
+        since += end - start;
+        if checkpoint > 0 && since >= checkpoint && end < map.n_refs {
+            let saving = Instant::now();
+            let at = path.with_extension(format!("at-{end}.usearch"));
+            index.save(&at).unwrap();
+            let old = std::mem::replace(&mut progress.checkpoint, at);
+            progress.refs = end;
+            vpr_data::atomic::write_atomic(&progress_path, |w| {
+                serde_json::to_writer(w, &progress).map_err(std::io::Error::other)
+            })
+            .unwrap();
+            if !old.as_os_str().is_empty() {
+                remove_index(&old);
+            }
+            save_seconds += saving.elapsed().as_secs_f64();
+            since = 0;
+        }
     }
-    let seconds = started.elapsed().as_secs_f64();
     index.save(path).unwrap();
+    if !progress.checkpoint.as_os_str().is_empty() {
+        remove_index(&progress.checkpoint);
+        std::fs::remove_file(&progress_path).unwrap();
+    }
     json!({
-        "build_seconds": seconds,
+        "build_seconds": progress.seconds,
+        "build_processes": progress.processes,
+        "checkpoint_save_seconds_last_process": save_seconds,
         "index_mib": std::fs::metadata(path).unwrap().len() as f64 / (1 << 20) as f64,
         "build_peak_rss_mib": peak_rss_mib(),
     })
+}
+
+/// Removes a saved index and its record.
+fn remove_index(path: &Path) {
+    std::fs::remove_file(path).unwrap();
+    std::fs::remove_file(vpr_index::usearch::record_path(path)).unwrap();
 }
 
 /// Latency percentiles (ms) of one search per query, `threads` searching at once.
@@ -437,10 +507,10 @@ fn main() {
             Quantization::F32
         };
         let (path, truth) = (PathBuf::from(&a[5]), PathBuf::from(&a[6]));
-        let expansion = a[8].parse().unwrap();
+        let (expansion, checkpoint) = (a[8].parse().unwrap(), a[9].parse().unwrap());
         let report = match a[0].as_str() {
             "exact" => exact(map, &truth),
-            "build" => build(map, quantization, &path),
+            "build" => build(map, quantization, &path, checkpoint),
             "load" => search(map, &path, Open::Load, &truth, expansion),
             _ => search(map, &path, Open::View, &truth, expansion),
         };
@@ -452,7 +522,14 @@ fn main() {
         number("VPR_SCALE_REFS", 1_000_000),
         number("VPR_SCALE_QUERIES", 10_000),
     );
-    let dir = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).unwrap();
+    // A kept folder holds each configuration's graph, truth and step reports, so a run stopped
+    // part-way (or a build longer than a sitting) goes on where it was; a step whose report is
+    // there is not run again.
+    let kept = std::env::var_os("VPR_SCALE_DIR").map(PathBuf::from);
+    let scratch = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).unwrap();
+    let dir = kept.clone().unwrap_or_else(|| scratch.path().to_owned());
+    std::fs::create_dir_all(&dir).unwrap();
+    let checkpoint = if kept.is_some() { CHECKPOINT } else { 0 };
     let (noise, expansions) = (query_noise(), search_expansions());
     let mut all = Vec::new();
     let configs = std::env::var("VPR_SCALE_CONFIGS").unwrap_or_else(|_| "512-f32,4096-i8".into());
@@ -461,9 +538,26 @@ fn main() {
             .split_once('-')
             .expect("a configuration is DIM-STORAGE");
         let dim: usize = dim.parse().expect("a dimension");
-        let path = dir.path().join(format!("{dim}.usearch"));
-        let truth = dir.path().join(format!("{dim}.truth.json"));
+        let p = params(Quantization::F32);
+        let setup = json!({
+            "refs": n_refs, "queries": n_queries, "dim": dim, "storage": quantization,
+            "query_noise": noise, "connectivity": p.connectivity, "expansion_add": p.expansion_add,
+        });
+        keep_setup(&dir.join(format!("{config}.setup.json")), &setup);
+        let path = dir.join(format!("{config}.usearch"));
+        let truth = dir.join(format!("{config}.truth.json"));
         let step = |name: &str, expansion: usize| {
+            let report = match name {
+                "exact" | "build" => dir.join(format!("{config}.{name}.json")),
+                _ => dir.join(format!("{config}.{name}-{expansion}.json")),
+            };
+            if let Ok(bytes) = std::fs::read(&report) {
+                eprintln!(
+                    "scale bench: d = {dim} {quantization}, {name} kept in {}",
+                    report.display()
+                );
+                return serde_json::from_slice(&bytes).unwrap();
+            }
             let a = [
                 name,
                 &n_refs.to_string(),
@@ -474,28 +568,57 @@ fn main() {
                 truth.to_str().unwrap(),
                 &noise.to_string(),
                 &expansion.to_string(),
+                &checkpoint.to_string(),
             ]
             .map(String::from);
             eprintln!(
                 "scale bench: d = {dim} {quantization}, {name} (search expansion {expansion})"
             );
-            child(&a)
+            let value = child(&a);
+            if kept.is_some() {
+                vpr_data::atomic::write_atomic(&report, |w| {
+                    serde_json::to_writer_pretty(w, &value).map_err(std::io::Error::other)
+                })
+                .unwrap();
+            }
+            value
         };
-        let p = params(Quantization::F32);
         let (exact, build) = (
             step("exact", p.expansion_search),
             step("build", p.expansion_search),
         );
         let load: Vec<Value> = expansions.iter().map(|&e| step("load", e)).collect();
-        let report = json!({
-            "refs": n_refs, "queries": n_queries, "dim": dim, "storage": quantization,
-            "query_noise": noise, "connectivity": p.connectivity, "expansion_add": p.expansion_add,
-            "exact": exact, "build": build, "load": load, "view": step("view", p.expansion_search),
-        });
+        let mut report = setup;
+        report["exact"] = exact;
+        report["build"] = build;
+        report["load"] = load.into();
+        report["view"] = step("view", p.expansion_search);
         println!("{}", serde_json::to_string_pretty(&report).unwrap());
         all.push(report);
-        let _ = std::fs::remove_file(&path);
+        if kept.is_none() {
+            let _ = std::fs::remove_file(&path);
+        }
     }
     let target = Path::new(env!("CARGO_TARGET_TMPDIR")).join("../scale-bench.json");
     std::fs::write(&target, serde_json::to_vec_pretty(&all).unwrap()).unwrap();
+}
+
+/// Writes a configuration's setup into a kept folder, or checks the one there: a folder's graph
+/// and truth serve only the map and graph they were made for.
+fn keep_setup(path: &Path, setup: &Value) {
+    match std::fs::read(path) {
+        Ok(bytes) => {
+            let there: Value = serde_json::from_slice(&bytes).unwrap();
+            assert_eq!(
+                &there,
+                setup,
+                "{} was made for another setup: use another VPR_SCALE_DIR",
+                path.display()
+            );
+        }
+        Err(_) => vpr_data::atomic::write_atomic(path, |w| {
+            serde_json::to_writer_pretty(w, setup).map_err(std::io::Error::other)
+        })
+        .unwrap(),
+    }
 }

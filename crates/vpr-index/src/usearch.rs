@@ -156,6 +156,18 @@ impl UsearchIndex {
         Ok(UsearchIndex { index, record })
     }
 
+    /// Makes room for `n_refs` references in all, so an index opened with [`Open::Load`] can be
+    /// added to (a long build resumed from a saved checkpoint); a memory-mapped one still refuses
+    /// [`add_rows`](Self::add_rows).
+    pub fn reserve(&self, n_refs: usize) -> Result<(), IndexError> {
+        self.index
+            .reserve_capacity_and_threads(
+                n_refs.max(self.index.size()),
+                rayon::current_num_threads(),
+            )
+            .map_err(|e| backend(Path::new(""), e))
+    }
+
     /// Adds `rows` as references `start..start + rows.nrows()`, in parallel on rayon's threads.
     pub fn add_rows(&self, start: usize, rows: ArrayView2<'_, f32>) -> Result<(), IndexError> {
         check_dim(rows, self.record.dim)?;
@@ -444,5 +456,45 @@ mod tests {
             .unwrap()
             .to_string();
         assert!(err.contains("use metric cosine"), "{err}");
+    }
+
+    #[test]
+    fn a_build_resumed_from_a_saved_half_answers_as_one_made_at_once() {
+        let refs = clustered(4000, 64, 40, 1);
+        let queries = clustered(200, 64, 40, 2);
+        let exact = ExactIndex::new(refs.clone(), Metric::Cosine, Value::Null);
+        let params = UsearchParams {
+            expansion_search: 128,
+            ..UsearchParams::default()
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let half = dir.path().join("half.usearch");
+        let first = UsearchIndex::with_capacity(4000, 64, params, Value::Null).unwrap();
+        first
+            .add_rows(0, refs.slice(ndarray::s![..2000, ..]))
+            .unwrap();
+        first.save(&half).unwrap();
+        drop(first);
+        // A view cannot grow; a loaded index can, once it has room.
+        let viewed = UsearchIndex::open(&half, Open::View).unwrap();
+        assert!(
+            viewed
+                .add_rows(2000, refs.slice(ndarray::s![2000..2001, ..]))
+                .is_err()
+        );
+        let resumed = UsearchIndex::open(&half, Open::Load).unwrap();
+        resumed.reserve(4000).unwrap();
+        resumed
+            .add_rows(2000, refs.slice(ndarray::s![2000.., ..]))
+            .unwrap();
+        assert_eq!(resumed.n_refs(), 4000);
+        let recall = recall_at_10(&resumed, &exact, queries.view());
+        assert!(recall >= 0.95, "recall@10 {recall}");
+        // Every reference is findable under its own index.
+        let own = resumed
+            .search(refs.slice(ndarray::s![1990..2010, ..]), 1)
+            .unwrap();
+        let found: Vec<usize> = own.iter().map(|h| h[0].ref_idx).collect();
+        assert_eq!(found, (1990..2010).collect::<Vec<_>>());
     }
 }
