@@ -18,8 +18,9 @@
 //! `target/scale-bench.json`. With `VPR_SCALE_DIR` set, that folder keeps each configuration's
 //! graph, truth and step reports (`4096-i8.build.json`, …) and a rerun skips every step whose
 //! report is there, while the build saves a checkpoint every 65,536 references and resumes from
-//! it: a million references at d = 4,096 take longer than one sitting. The exact pass's products are the `gemm` crate's, on every thread,
-//! as the pipeline's similarity stage computes them.
+//! it: a million references at d = 4,096 take longer than one sitting. The exact pass's
+//! products are the `gemm` crate's, on every thread, as the pipeline's similarity stage
+//! computes them.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -271,13 +272,13 @@ fn params(quantization: Quantization) -> UsearchParams {
 
 /// Where a build stands between processes: the references added so far, the seconds their
 /// adding took (saves not counted), how many processes have worked on it, and the checkpoint
-/// holding them.
+/// holding them (none before the first).
 #[derive(Serialize, Deserialize)]
 struct Progress {
     refs: usize,
     seconds: f64,
     processes: usize,
-    checkpoint: PathBuf,
+    checkpoint: Option<PathBuf>,
 }
 
 /// Builds the graph, inserting references generated a block at a time, and saves it. With
@@ -291,8 +292,13 @@ fn build(map: Map, quantization: Quantization, path: &Path, checkpoint: usize) -
         .map(|b| serde_json::from_slice(&b).expect("a build's progress file"));
     let (index, mut progress) = match progress {
         Some(p) => {
-            let index = UsearchIndex::open(&p.checkpoint, Open::Load).unwrap();
-            assert_eq!(index.n_refs(), p.refs, "{}", p.checkpoint.display());
+            // A progress file is written only after its checkpoint.
+            let at = p
+                .checkpoint
+                .as_deref()
+                .expect("a progress file names its checkpoint");
+            let index = UsearchIndex::open(at, Open::Load).unwrap();
+            assert_eq!(index.n_refs(), p.refs, "{}", at.display());
             index.reserve(map.n_refs).unwrap();
             let processes = p.processes + 1;
             (index, Progress { processes, ..p })
@@ -301,12 +307,11 @@ fn build(map: Map, quantization: Quantization, path: &Path, checkpoint: usize) -
             let fingerprint = json!({"synthetic": map.dim});
             let index =
                 UsearchIndex::with_capacity(map.n_refs, map.dim, params(quantization), fingerprint);
-            let checkpoint = PathBuf::new();
             let start = Progress {
                 refs: 0,
                 seconds: 0.0,
                 processes: 1,
-                checkpoint,
+                checkpoint: None,
             };
             (index.unwrap(), start)
         }
@@ -326,13 +331,13 @@ fn build(map: Map, quantization: Quantization, path: &Path, checkpoint: usize) -
             let saving = Instant::now();
             let at = path.with_extension(format!("at-{end}.usearch"));
             index.save(&at).unwrap();
-            let old = std::mem::replace(&mut progress.checkpoint, at);
+            let old = progress.checkpoint.replace(at);
             progress.refs = end;
             vpr_data::atomic::write_atomic(&progress_path, |w| {
                 serde_json::to_writer(w, &progress).map_err(std::io::Error::other)
             })
             .unwrap();
-            if !old.as_os_str().is_empty() {
+            if let Some(old) = old {
                 remove_index(&old);
             }
             save_seconds += saving.elapsed().as_secs_f64();
@@ -340,8 +345,8 @@ fn build(map: Map, quantization: Quantization, path: &Path, checkpoint: usize) -
         }
     }
     index.save(path).unwrap();
-    if !progress.checkpoint.as_os_str().is_empty() {
-        remove_index(&progress.checkpoint);
+    if let Some(at) = &progress.checkpoint {
+        remove_index(at);
         std::fs::remove_file(&progress_path).unwrap();
     }
     json!({
