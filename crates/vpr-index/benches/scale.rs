@@ -333,10 +333,7 @@ fn build(map: Map, quantization: Quantization, path: &Path, checkpoint: usize) -
             index.save(&at).unwrap();
             let old = progress.checkpoint.replace(at);
             progress.refs = end;
-            vpr_data::atomic::write_atomic(&progress_path, |w| {
-                serde_json::to_writer(w, &progress).map_err(std::io::Error::other)
-            })
-            .unwrap();
+            write_json(&progress_path, &progress);
             if let Some(old) = old {
                 remove_index(&old);
             }
@@ -581,10 +578,7 @@ fn main() {
             );
             let value = child(&a);
             if kept.is_some() {
-                vpr_data::atomic::write_atomic(&report, |w| {
-                    serde_json::to_writer_pretty(w, &value).map_err(std::io::Error::other)
-                })
-                .unwrap();
+                write_json(&report, &value);
             }
             value
         };
@@ -621,9 +615,15 @@ fn keep_setup(path: &Path, setup: &Value) {
                 path.display()
             );
         }
-        Err(_) => vpr_data::atomic::write_atomic(path, |w| {
-            serde_json::to_writer_pretty(w, setup).map_err(std::io::Error::other)
-        })
-        .unwrap(),
+        Err(_) => write_json(path, setup),
     }
+}
+
+/// Writes `value` to `path` as JSON, through a temp file renamed into place: a kept folder never
+/// holds half a report.
+fn write_json(path: &Path, value: &impl Serialize) {
+    vpr_data::atomic::write_atomic(path, |w| {
+        serde_json::to_writer_pretty(w, value).map_err(std::io::Error::other)
+    })
+    .unwrap();
 }
